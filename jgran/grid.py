@@ -1,0 +1,103 @@
+"""The staggered (MAC) grid of the box 0 <= x <= Lx, 0 <= z <= Lz.
+
+Where each field sits (i along x, j along z, z up, j = 0 at the plate)::
+
+    +-----vz[i,j]-----+          rho[i, j]  cell centre   x=(i+1/2)dx, z=(j+1/2)dz
+    |                 |          vx[i, j]   vertical face  x=(i+1)dx,   z=(j+1/2)dz
+    |    rho[i,j]   vx[i,j]      vz[i, j]   horizontal face x=(i+1/2)dx, z=(j+1)dz
+    |                 |
+    +-----vz[i,j-1]---+
+
+Only interior faces are stored: a wall's normal velocity is zero by the boundary
+condition, so vx has shape (nx - 1, nz) and vz has shape (nx, nz - 1). The
+staggering is what lets the pressure term see a density that alternates from
+cell to cell (a collocated centred scheme cannot, and settles into a spurious
+checkerboard at Gamma = 0).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+WALLS = ("no-slip", "free-slip")
+
+
+class Grid(eqx.Module):
+    """Cells of the box and the kind of its walls.
+
+    **Arguments:**
+
+    - `nx`, `nz`: number of cells along x and z (static; at least 3 each).
+    - `dx`, `dz`: grid spacing (array leaves; `dz` defaults to `dx`).
+    - `x_boundary`: the side walls, `"no-slip"` (the paper's) or `"free-slip"`.
+    - `z_boundary`: the plate and the rigid lid, `"no-slip"` or `"free-slip"`.
+    """
+
+    nx: int = eqx.field(static=True)
+    nz: int = eqx.field(static=True)
+    dx: jnp.ndarray
+    dz: jnp.ndarray
+    x_boundary: str = eqx.field(static=True)
+    z_boundary: str = eqx.field(static=True)
+
+    def __init__(self, nx: int, nz: int, dx=1.0, dz=None, x_boundary="no-slip", z_boundary="no-slip"):
+        for name, n in (("nx", nx), ("nz", nz)):
+            if isinstance(n, bool) or not isinstance(n, (int, np.integer)):
+                raise ValueError(f"{name} must be an integer number of cells, got {n!r}")
+            if n < 3:
+                raise ValueError(f"{name} = {n}: the grid needs at least 3 cells in each direction")
+        dz = dx if dz is None else dz
+        for name, h in (("dx", dx), ("dz", dz)):
+            if isinstance(h, (int, float, np.floating, np.integer)) and not (np.isfinite(h) and h > 0):
+                raise ValueError(f"{name} = {h}: the grid spacing must be a positive finite number")
+        for name, b in (("x_boundary", x_boundary), ("z_boundary", z_boundary)):
+            if b not in WALLS:
+                raise ValueError(f"{name} = {b!r}: choose one of {', '.join(WALLS)}")
+        self.nx = int(nx)
+        self.nz = int(nz)
+        self.dx = jnp.asarray(dx, dtype=float)
+        self.dz = jnp.asarray(dz, dtype=float)
+        self.x_boundary = x_boundary
+        self.z_boundary = z_boundary
+
+    @property
+    def lx(self):
+        """Width of the box."""
+        return self.nx * self.dx
+
+    @property
+    def lz(self):
+        """Height of the box."""
+        return self.nz * self.dz
+
+    @property
+    def aspect_ratio(self) -> float:
+        """Width over height, Nx/Nz in the paper (for equal spacings)."""
+        return float(self.lx / self.lz)
+
+    @property
+    def shapes(self) -> dict[str, tuple[int, int]]:
+        """Array shapes of the fields rho, vx, vz."""
+        return {"rho": (self.nx, self.nz), "vx": (self.nx - 1, self.nz), "vz": (self.nx, self.nz - 1)}
+
+    def x_centres(self):
+        return (np.arange(self.nx) + 0.5) * float(self.dx)
+
+    def z_centres(self):
+        return (np.arange(self.nz) + 0.5) * float(self.dz)
+
+    def x_faces(self):
+        """x of every vertical face, walls included (nx + 1 values)."""
+        return np.arange(self.nx + 1) * float(self.dx)
+
+    def z_faces(self):
+        """z of every horizontal face, plate and lid included (nz + 1 values)."""
+        return np.arange(self.nz + 1) * float(self.dz)
+
+    def cell_index(self, x: float, z: float) -> tuple[int, int]:
+        """Index (i, j) of the cell that holds the point (x, z)."""
+        i = int(np.clip(np.floor(x / float(self.dx)), 0, self.nx - 1))
+        j = int(np.clip(np.floor(z / float(self.dz)), 0, self.nz - 1))
+        return i, j

@@ -1,0 +1,102 @@
+"""Right-hand side of model B (eqs. 1-4) on the staggered grid, one function per term.
+
+    d_t rho + d_x(rho vx) + d_z(rho vz) = 0
+    d_t vx + vx d_x vx + vz d_z vx = -(T/rho) d_x rho + mu lap vx
+    d_t vz + vx d_x vz + vz d_z vz = (V(rho,t) - vz)/tau - (T/rho) d_z rho + mu lap vz
+    V(rho, t) = V0(rho) (-1 + Gamma sin wt)
+
+All differences are centred (2nd order). The mass equation is in flux form with
+zero flux through every wall, so the total mass changes only by rounding. Face
+densities are arithmetic means of the two neighbouring cells.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from .boundaries import with_ghosts, with_wall_faces
+from .grid import Grid
+from .params import Params
+from .state import State
+
+
+def x_mean(a):
+    """Mean of neighbours along x (centres -> interior x-faces, or faces -> centres)."""
+    return 0.5 * (a[1:] + a[:-1])
+
+
+def z_mean(a):
+    return 0.5 * (a[:, 1:] + a[:, :-1])
+
+
+def mass_fluxes(state: State, grid: Grid):
+    """Mass fluxes rho v on every face, walls (zero) included: shapes (nx+1, nz), (nx, nz+1)."""
+    fx = with_wall_faces(x_mean(state.rho) * state.vx, axis=0)
+    fz = with_wall_faces(z_mean(state.rho) * state.vz, axis=1)
+    return fx, fz
+
+
+def continuity(fx, fz, grid: Grid):
+    """-div(rho v) at cell centres, in conservative (finite-volume) form."""
+    return -(fx[1:] - fx[:-1]) / grid.dx - (fz[:, 1:] - fz[:, :-1]) / grid.dz
+
+
+def pressure_x(state: State, params: Params, grid: Grid):
+    """-(T/rho) d_x rho on interior x-faces."""
+    return -params.te / x_mean(state.rho) * (state.rho[1:] - state.rho[:-1]) / grid.dx
+
+
+def pressure_z(state: State, params: Params, grid: Grid):
+    """-(T/rho) d_z rho on interior z-faces."""
+    return -params.te / z_mean(state.rho) * (state.rho[:, 1:] - state.rho[:, :-1]) / grid.dz
+
+
+def relaxation(t, state: State, params: Params):
+    """(V(rho, t) - vz)/tau on interior z-faces, V0 taken at the face density."""
+    v = params.law(z_mean(state.rho)) * params.forcing(t)
+    return (v - state.vz) / params.tau
+
+
+def second_difference(a_padded, h, axis: int):
+    """(a[k+1] - 2 a[k] + a[k-1]) / h^2 along `axis` of an array padded by one on that axis."""
+    if axis == 0:
+        return (a_padded[2:] - 2 * a_padded[1:-1] + a_padded[:-2]) / h**2
+    return (a_padded[:, 2:] - 2 * a_padded[:, 1:-1] + a_padded[:, :-2]) / h**2
+
+
+def centred_difference(a_padded, h, axis: int):
+    """(a[k+1] - a[k-1]) / (2h) along `axis` of an array padded by one on that axis."""
+    if axis == 0:
+        return (a_padded[2:] - a_padded[:-2]) / (2 * h)
+    return (a_padded[:, 2:] - a_padded[:, :-2]) / (2 * h)
+
+
+def rhs(t, state: State, params: Params, grid: Grid) -> State:
+    """Time derivative of the state, d(rho, vx, vz)/dt."""
+    vx_walls = with_wall_faces(state.vx, axis=0)  # (nx+1, nz): zero normal velocity on the side walls
+    vz_walls = with_wall_faces(state.vz, axis=1)  # (nx, nz+1): zero on the plate and the lid
+    vx_ghosts = with_ghosts(state.vx, axis=1, kind=grid.z_boundary)  # tangential at plate and lid
+    vz_ghosts = with_ghosts(state.vz, axis=0, kind=grid.x_boundary)  # tangential at the side walls
+
+    fx, fz = mass_fluxes(state, grid)
+    drho = continuity(fx, fz, grid)
+
+    # vx equation on interior x-faces; vz brought there by a 4-point average.
+    vz_on_x = x_mean(z_mean(vz_walls))
+    dvx = (
+        -state.vx * centred_difference(vx_walls, grid.dx, axis=0)
+        - vz_on_x * centred_difference(vx_ghosts, grid.dz, axis=1)
+        + pressure_x(state, params, grid)
+        + params.mu * (second_difference(vx_walls, grid.dx, 0) + second_difference(vx_ghosts, grid.dz, 1))
+    )
+
+    # vz equation on interior z-faces; vx brought there by a 4-point average.
+    vx_on_z = z_mean(x_mean(vx_walls))
+    dvz = (
+        -vx_on_z * centred_difference(vz_ghosts, grid.dx, axis=0)
+        - state.vz * centred_difference(vz_walls, grid.dz, axis=1)
+        + pressure_z(state, params, grid)
+        + relaxation(t, state, params)
+        + params.mu * (second_difference(vz_ghosts, grid.dx, 0) + second_difference(vz_walls, grid.dz, 1))
+    )
+    return State(rho=drho, vx=dvx, vz=dvz)

@@ -1,0 +1,336 @@
+"""Time integration of model B with diffrax.
+
+`solve` is the pure JAX core (jit-, vmap- and grad-able); `simulate` is the
+user-facing run: it validates the input before any compile, chooses a stable
+step, and checks the result for blow-ups.
+
+Alongside the fields, the integrator carries the time integrals of rho and of
+the mass fluxes rho v (d/dt of each is the integrand). Their differences
+between two saved times give exact period averages: the averaged flux obeys
+the discrete continuity equation to rounding, so its streamfunction is clean.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Sequence
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .boundaries import with_wall_faces
+from .grid import Grid
+from .model import rhs, x_mean, z_mean
+from .params import Params, check_params
+from .state import State, check_state
+from .timestep import describe_limit, stability_limit
+
+METHODS = ("euler", "rk3", "tsit5")
+_SOLVERS = {"euler": diffrax.Euler, "rk3": diffrax.Bosh3, "tsit5": diffrax.Tsit5}
+SAFETY = 0.9
+
+
+class Integrals(eqx.Module):
+    """Time integrals of rho (centres) and of the mass fluxes (interior faces) since the start."""
+
+    rho: jnp.ndarray
+    jx: jnp.ndarray
+    jz: jnp.ndarray
+
+
+class Solution(eqx.Module):
+    """What a solve returns. Leading axis of `state`/`integrals`: the saved times `t`."""
+
+    t: jnp.ndarray
+    period_index: jnp.ndarray
+    state: State
+    integrals: Integrals
+    probe_t: jnp.ndarray
+    probe: dict
+    result: diffrax.RESULTS
+
+
+@dataclasses.dataclass(frozen=True)
+class SolverConfig:
+    """Static choices of a solve (shapes and schemes: changing one recompiles)."""
+
+    method: str = "rk3"
+    periods: int = 200
+    steps_per_period: int = 0  # fixed-step methods; 0 for adaptive
+    save_periods: tuple = (0, 200)
+    probe: tuple | None = None
+    probe_per_period: int = 32
+    rtol: float = 1e-6
+    atol: float = 1e-9
+    max_steps: int = 1_000_000
+    progress: bool = False
+
+
+def _vector_field(t, y, args):
+    state, _ = y
+    params, grid = args
+    d = rhs(t, state, params, grid)
+    flux = Integrals(rho=state.rho, jx=x_mean(state.rho) * state.vx, jz=z_mean(state.rho) * state.vz)
+    return d, flux
+
+
+def cell_values(state: State, i: int, j: int) -> dict:
+    """rho, vx, vz at the centre of cell (i, j) (velocities averaged from its faces)."""
+    vx_c = x_mean(with_wall_faces(state.vx, axis=0))
+    vz_c = z_mean(with_wall_faces(state.vz, axis=1))
+    return {"rho": state.rho[i, j], "vx": vx_c[i, j], "vz": vz_c[i, j]}
+
+
+def solve(state0: State, params: Params, grid: Grid, config: SolverConfig, t0=0.0) -> Solution:
+    """Integrate from t0 over `config.periods` forcing periods (pure JAX; no checks)."""
+    period = params.period
+    t0 = jnp.asarray(t0, dtype=state0.rho.dtype)
+    t1 = t0 + config.periods * period
+    zeros = jax.tree_util.tree_map(jnp.zeros_like, Integrals(state0.rho, state0.vx, state0.vz))
+    y0 = (state0, zeros)
+
+    if config.steps_per_period > 0:
+        n = config.periods * config.steps_per_period
+        step_ts = t0 + period * (np.arange(n + 1) / config.steps_per_period)
+        controller = diffrax.StepTo(ts=step_ts)
+        save_ts = step_ts[np.asarray(config.save_periods) * config.steps_per_period]
+        dt0 = None
+        max_steps = n + 1
+    else:
+        controller = diffrax.PIDController(rtol=config.rtol, atol=config.atol)
+        save_ts = t0 + period * jnp.asarray(config.save_periods, dtype=t0.dtype)
+        dt0 = period / 64
+        max_steps = config.max_steps
+
+    subs = [diffrax.SubSaveAt(ts=save_ts)]
+    if config.probe is not None:
+        i, j = config.probe
+        k = np.arange(1, config.periods * config.probe_per_period + 1) / config.probe_per_period
+        probe_ts = t0 + period * k
+        subs.append(diffrax.SubSaveAt(ts=probe_ts, fn=lambda t, y, args: cell_values(y[0], i, j)))
+    meter = diffrax.TqdmProgressMeter(refresh_steps=200) if config.progress else diffrax.NoProgressMeter()
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(_vector_field),
+        _SOLVERS[config.method](),
+        t0,
+        t1,
+        dt0,
+        y0,
+        args=(params, grid),
+        saveat=diffrax.SaveAt(subs=subs),
+        stepsize_controller=controller,
+        max_steps=max_steps,
+        throw=False,
+        progress_meter=meter,
+    )
+    states, integrals = sol.ys[0]
+    if config.probe is not None:
+        probe_t, probe = sol.ts[1], sol.ys[1]
+    else:
+        probe_t, probe = jnp.zeros((0,)), {}
+    return Solution(
+        t=sol.ts[0],
+        period_index=jnp.asarray(config.save_periods),
+        state=states,
+        integrals=integrals,
+        probe_t=probe_t,
+        probe=probe,
+        result=sol.result,
+    )
+
+
+_solve_jit = eqx.filter_jit(solve)
+
+
+def speed_bound(state0: State, params: Params) -> np.ndarray:
+    """An a-priori bound on |v| for the stability estimate.
+
+    |v0| + max V0 (1 + Gamma / sqrt(1 + w^2 tau^2)): the fall speed plus the
+    amplitude of the drag-driven response to the forcing (eq. 11).
+    """
+    rho_max = float(np.max(np.asarray(state0.rho)))
+    rho = jnp.linspace(0.0, max(1.2 * rho_max, 1e-3), 257)
+    law = params.law
+    v0 = jax.vmap(lambda p: jnp.max(jnp.abs(p(rho))))(law) if _batched(params) else jnp.max(jnp.abs(law(rho)))
+    v_state = max(float(np.max(np.abs(np.asarray(state0.vx)), initial=0.0)), float(np.max(np.abs(np.asarray(state0.vz)), initial=0.0)))
+    response = np.abs(np.asarray(params.gamma)) / np.sqrt(1 + (np.asarray(params.omega) * np.asarray(params.tau)) ** 2)
+    return np.asarray(v0) * (1 + response) + v_state
+
+
+def _batched(params: Params) -> bool:
+    return any(np.ndim(leaf) > 0 for leaf in jax.tree_util.tree_leaves(params))
+
+
+def choose_steps_per_period(method, params: Params, grid: Grid, state0: State, dt=None) -> tuple[int, float]:
+    """Steps per forcing period for a fixed-step method, and the stable limit it respects.
+
+    A given `dt` is checked against the stability limit (a ValueError names the
+    limit) and rounded down so that a whole number of steps fits one period.
+    Batched parameters get the step of their most demanding member.
+    """
+    leaves = np.broadcast_arrays(
+        *(np.asarray(getattr(params, k), dtype=float) for k in ("omega", "tau", "mu", "te")), speed_bound(state0, params)
+    )
+    omega, tau, mu, te, vmax = (np.ravel(a) for a in leaves)
+    spp, limit_min = 1, math.inf
+    for m in range(omega.size):
+        lim = stability_limit(method, float(grid.dx), float(grid.dz), mu[m], tau[m], te[m], vmax[m])
+        period = 2 * math.pi / omega[m]
+        if dt is not None:
+            if not (np.isfinite(dt) and dt > 0):
+                raise ValueError(f"dt = {dt}: the time step must be a positive number")
+            if dt > lim["dt_max"]:
+                which = f" (sweep member {m})" if omega.size > 1 else ""
+                raise ValueError(
+                    f"dt = {dt:g} is unstable{which}: {describe_limit(method, lim)}. "
+                    f"Give a smaller --dt, or none to have one chosen."
+                )
+            spp = max(spp, math.ceil(period / dt - 1e-9))
+        else:
+            spp = max(spp, math.ceil(period / (SAFETY * lim["dt_max"])))
+        limit_min = min(limit_min, lim["dt_max"])
+    return spp, limit_min
+
+
+@dataclasses.dataclass
+class Run:
+    """A finished simulation: the solution plus everything needed to read it."""
+
+    solution: Solution
+    grid: Grid
+    params: Params
+    config: SolverConfig
+    dt: float | None
+    t0: float = 0.0
+
+    @property
+    def final_state(self) -> State:
+        return jax.tree_util.tree_map(lambda a: a[..., -1, :, :], self.solution.state)
+
+
+class BlowUpError(RuntimeError):
+    """The state became non-finite or the density left (0, inf)."""
+
+
+def check_blowup(solution: Solution, grid: Grid, member: str = "") -> None:
+    """Raise BlowUpError naming when and where a solution first went bad (host side)."""
+    rho = np.asarray(solution.state.rho)
+    bad = ~np.isfinite(rho) | (rho <= 0)
+    for v in (solution.state.vx, solution.state.vz):
+        bad_v = ~np.all(np.isfinite(np.asarray(v)), axis=(-2, -1))
+        bad |= bad_v[..., None, None]
+    if not bad.any():
+        return
+    k = int(np.argmax(bad.any(axis=(-2, -1))))
+    i, j = np.argwhere(bad[k])[0]
+    t = float(np.asarray(solution.t)[k])
+    cause = "vacuum: density reached zero (near the lid?)" if np.isfinite(rho[k, i, j]) else "non-finite state"
+    raise BlowUpError(
+        f"run{member} blew up before t = {t:.6g} (period {int(np.asarray(solution.period_index)[k])}), "
+        f"first bad cell (i, j) = ({i}, {j}) at x = {(i + 0.5) * float(grid.dx):g}, z = {(j + 0.5) * float(grid.dz):g}: "
+        f"{cause}. Likely causes: a step too large for these parameters (try a smaller --dt or method tsit5), "
+        f"or a bed too thin near the lid for this T and Gamma."
+    )
+
+
+def save_schedule(periods: int, save_every: int, average_periods: int) -> tuple:
+    """Period indices at which the state is saved: 0, every `save_every`, the averaging window, the end."""
+    marks = set(range(0, periods + 1, save_every)) | {periods, max(periods - average_periods, 0)}
+    return tuple(sorted(marks))
+
+
+def simulate(
+    state0: State,
+    params: Params,
+    grid: Grid,
+    *,
+    periods: int = 200,
+    method: str = "rk3",
+    dt: float | None = None,
+    save_every: int = 1,
+    average_periods: int = 4,
+    probe: Sequence[int] | None = None,
+    probe_per_period: int = 32,
+    rtol: float = 1e-6,
+    atol: float = 1e-9,
+    progress: bool | None = None,
+    t0: float = 0.0,
+    check: bool = True,
+) -> Run:
+    """Run model B from `state0` for a whole number of forcing periods.
+
+    **Arguments:**
+
+    - `state0`, `params`, `grid`: the initial fields, physical parameters and grid.
+    - `periods`: number of forcing periods 2 pi / w to integrate.
+    - `method`: `"euler"` (explicit, 1st order), `"rk3"` (Bogacki-Shampine,
+      3rd order; the paper's two methods) or `"tsit5"` (adaptive, 5th order).
+    - `dt`: fixed step; refused if unstable; rounded down to divide the period.
+      Chosen from the stability estimate (`jgran.timestep`) when None.
+    - `save_every`: keep a snapshot every this many periods (and the last).
+    - `average_periods`: make sure the window for period averages is saved.
+    - `probe`: a cell (i, j) whose rho, vx, vz are sampled `probe_per_period`
+      times per period.
+    - `rtol`, `atol`: tolerances of the adaptive method.
+    - `progress`: show a progress bar (default: for runs over 20000 steps).
+
+    **Returns:** a `Run`. Raises `ValueError` on bad input, before compiling,
+    and `BlowUpError` if the state goes bad.
+    """
+    if method not in METHODS:
+        raise ValueError(f"method = {method!r}: choose one of {', '.join(METHODS)}")
+    for name, v in (("periods", periods), ("save_every", save_every), ("average_periods", average_periods)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            raise ValueError(f"{name} = {v!r}: must be a positive integer")
+    if average_periods > periods:
+        raise ValueError(f"average_periods = {average_periods} exceeds periods = {periods}")
+    check_params(params)
+    check_state(state0, grid)
+    law = params.law
+    cutoff = getattr(law, "cutoff", None)
+    if cutoff is not None and not _batched(params):
+        mean = float(np.mean(np.asarray(state0.rho)))
+        if mean >= float(cutoff):
+            raise ValueError(
+                f"mean density {mean:g} >= rho_c = {float(cutoff):g}: the whole bed is locked (V0 = 0), "
+                "nothing can move; choose a mean density below rho_c"
+            )
+    if probe is not None:
+        i, j = (int(v) for v in probe)
+        if not (0 <= i < grid.nx and 0 <= j < grid.nz):
+            raise ValueError(f"probe cell {probe} is outside the grid ({grid.nx} x {grid.nz} cells)")
+        probe = (i, j)
+
+    if method == "tsit5":
+        if dt is not None:
+            raise ValueError("method tsit5 chooses its own steps; give --dt only with euler or rk3")
+        spp, dt_used = 0, None
+        n_steps_est = periods * 64
+    else:
+        spp, _ = choose_steps_per_period(method, params, grid, state0, dt)
+        dt_used = float(np.min(np.asarray(params.period))) / spp
+        n_steps_est = periods * spp
+    config = SolverConfig(
+        method=method,
+        periods=int(periods),
+        steps_per_period=spp,
+        save_periods=save_schedule(periods, save_every, average_periods),
+        probe=probe,
+        probe_per_period=int(probe_per_period),
+        rtol=float(rtol),
+        atol=float(atol),
+        progress=bool(n_steps_est > 20000 if progress is None else progress),
+    )
+    solution = _solve_jit(state0, params, grid, config, t0)
+    run = Run(solution=solution, grid=grid, params=params, config=config, dt=dt_used, t0=float(t0))
+    if check:
+        res = solution.result
+        if not _batched(params):
+            check_blowup(solution, grid)
+            if not bool(np.asarray(res == diffrax.RESULTS.successful)):
+                raise BlowUpError(f"the solver stopped early: {res}")
+    return run

@@ -1,0 +1,74 @@
+"""The fields of model B as a pytree, and the states a run starts from."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .grid import Grid
+
+
+class State(eqx.Module):
+    """Density at cell centres, velocities on interior faces (see `jgran.grid`)."""
+
+    rho: jnp.ndarray
+    vx: jnp.ndarray
+    vz: jnp.ndarray
+
+    def total_mass(self, grid: Grid):
+        """Integral of rho over the box (conserved to rounding by the scheme)."""
+        return jnp.sum(self.rho, axis=(-2, -1)) * grid.dx * grid.dz
+
+
+def check_state(state: State, grid: Grid) -> None:
+    """Raise ValueError if shapes do not fit the grid or the density is unusable."""
+    for name, shape in grid.shapes.items():
+        got = np.shape(getattr(state, name))
+        if got[-2:] != shape:
+            raise ValueError(
+                f"State.{name} has shape {got}, the grid needs {shape} (for a batch, put the batch axes first and use jax.vmap)"
+            )
+    rho = np.asarray(state.rho)
+    if not np.all(np.isfinite(rho)) or not all(np.all(np.isfinite(np.asarray(v))) for v in (state.vx, state.vz)):
+        raise ValueError("the state holds non-finite values (NaN or inf)")
+    if np.any(rho <= 0):
+        raise ValueError(f"the density must be positive everywhere (min {rho.min():g}); T/rho is singular at rho = 0")
+
+
+def initial_state(grid: Grid, mean_density=0.35, noise=1e-3, seed=0) -> State:
+    """The uniform state rho = mean_density, v = 0, with seeded small noise.
+
+    The noise multiplies rho by (1 + noise * N(0, 1)) cell by cell and is then
+    shifted so that the mean density is exactly `mean_density` (total mass is
+    what the run conserves, so it is set exactly). Breaking the left-right
+    symmetry with noise lets convection choose its own pattern.
+
+    **Arguments:**
+
+    - `grid`: the grid.
+    - `mean_density`: the fill, mean of rho over the box (array leaf).
+    - `noise`: relative amplitude of the perturbation (0 for none).
+    - `seed`: integer seed of the perturbation.
+    """
+    mean_density = jnp.asarray(mean_density, dtype=float)
+    xi = jax.random.normal(jax.random.PRNGKey(seed), (grid.nx, grid.nz), dtype=mean_density.dtype)
+    xi = xi - jnp.mean(xi)
+    rho = mean_density * (1.0 + noise * xi)
+    zeros = jnp.zeros_like(mean_density)
+    return State(
+        rho=rho,
+        vx=jnp.broadcast_to(zeros, grid.shapes["vx"]),
+        vz=jnp.broadcast_to(zeros, grid.shapes["vz"]),
+    )
+
+
+def uniform_fixed_bed(grid: Grid, rho_c) -> State:
+    """SII.A: rho = rho_c everywhere, v = 0, exactly stationary for the cutoff law."""
+    rho_c = jnp.asarray(rho_c, dtype=float)
+    return State(
+        rho=jnp.full(grid.shapes["rho"], rho_c),
+        vx=jnp.zeros(grid.shapes["vx"], rho_c.dtype),
+        vz=jnp.zeros(grid.shapes["vz"], rho_c.dtype),
+    )

@@ -1,0 +1,79 @@
+"""Choice of a stable fixed time step, from the linearised scheme (host side, before any compile).
+
+About a state of density rho0 and speed |v| <= v_max, a Fourier mode of the
+staggered scheme with discrete wavenumber k (k^2 = 4 sin^2(th_x/2)/dx^2 +
+4 sin^2(th_z/2)/dz^2; staggered gradient times divergence and the 5-point
+Laplacian share this symbol) obeys, for (rho_k, v_k),
+
+    lambda^2 + B lambda + T k^2 = 0,    B = mu k^2 + 1/tau,
+
+the shear (divergence-free) modes decay at lambda = -B, and centred advection
+by a speed up to v_max shifts each by i v_max (sin th_x/dx + sin th_z/dz). The step is
+stable when |R(dt lambda)| <= 1 for every such lambda, R being the method's
+stability polynomial (Euler 1 + z, any 3-stage 3rd-order RK 1 + z + z^2/2 + z^3/6).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+STABILITY_POLYNOMIALS = {
+    "euler": lambda z: 1 + z,
+    "rk3": lambda z: 1 + z + z**2 / 2 + z**3 / 6,
+    # tsit5 is adaptive; this is only used for its first step and as a guard
+    "tsit5": lambda z: 1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24 + z**5 / 120,
+}
+
+
+def _eigenvalues(dx, dz, mu, tau, te, v_max, n=48):
+    th = np.linspace(0.0, np.pi, n)
+    tx, tz = np.meshgrid(th, th, indexing="ij")
+    k2 = 4 * np.sin(tx / 2) ** 2 / dx**2 + 4 * np.sin(tz / 2) ** 2 / dz**2
+    adv = v_max * (np.sin(tx) / dx + np.sin(tz) / dz)
+    b = mu * k2 + (1.0 / tau if tau > 0 else 0.0)
+    disc = np.sqrt((b**2 / 4 - te * k2).astype(complex))
+    # compressional pair, and the shear (divergence-free) mode damped by viscosity and drag
+    lam = np.concatenate([(-b / 2 + disc).ravel(), (-b / 2 - disc).ravel(), -b.ravel()])
+    adv = np.concatenate([adv.ravel(), adv.ravel(), adv.ravel()])
+    return np.concatenate([lam + 1j * adv, lam - 1j * adv])
+
+
+def _largest_stable(poly, lam) -> float:
+    def stable(dt):
+        return np.all(np.abs(poly(dt * lam)) <= 1 + 1e-12)
+
+    scale = np.max(np.abs(lam))
+    if scale == 0:
+        return math.inf
+    hi = 10.0 / scale
+    if stable(hi):  # purely decaying far beyond the spectrum: not expected, guard anyway
+        return hi
+    lo = 0.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if stable(mid) else (lo, mid)
+    return lo
+
+
+def stability_limit(method, dx, dz, mu, tau, te, v_max) -> dict:
+    """Largest stable step of `method`, overall and for each mechanism alone.
+
+    **Returns:** a dict with `dt_max` and the limits of `viscous` (mu alone),
+    `sound` (T with the drag 1/tau) and `advection` (v_max with the drag).
+    An infinite entry means that mechanism alone never limits the step.
+    """
+    poly = STABILITY_POLYNOMIALS[method]
+    limits = {
+        "dt_max": _largest_stable(poly, _eigenvalues(dx, dz, mu, tau, te, v_max)),
+        "viscous": _largest_stable(poly, _eigenvalues(dx, dz, mu, 0.0, 0.0, 0.0)),
+        "sound": _largest_stable(poly, _eigenvalues(dx, dz, 0.0, tau, te, 0.0)),
+        "advection": _largest_stable(poly, _eigenvalues(dx, dz, 0.0, tau, 0.0, v_max)),
+    }
+    return limits
+
+
+def describe_limit(method: str, limits: dict) -> str:
+    parts = ", ".join(f"{k} {v:.4g}" for k, v in limits.items() if k != "dt_max" and np.isfinite(v))
+    return f"the stability limit of {method} here is dt <= {limits['dt_max']:.4g} (each mechanism alone: {parts})"
