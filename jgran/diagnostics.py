@@ -1,0 +1,179 @@
+"""Period averages, the streamfunction of the mean mass flux, convection amplitude and rolls.
+
+Over a time-periodic state d_t rho averages to zero, so the period-averaged
+mass flux Jbar = <rho v> is divergence-free and has a streamfunction psi with
+
+    Jbar_x = d_z psi,   Jbar_z = -d_x psi,   psi = 0 on every wall.
+
+On the staggered grid psi lives on cell corners (nx + 1, nz + 1) and is summed
+up the columns of x-face fluxes from the plate; its value at the lid
+measures how far the window is from periodic (it is the net flux that the
+averaging left over).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from .boundaries import with_wall_faces
+from .grid import Grid
+from .model import x_mean, z_mean
+
+
+class MeanFields(eqx.Module):
+    """Time averages over a window: rho at centres, mass fluxes on interior faces."""
+
+    rho: jnp.ndarray
+    jx: jnp.ndarray
+    jz: jnp.ndarray
+    duration: jnp.ndarray
+
+
+def window_mean(solution, k0: int, k1: int) -> MeanFields:
+    """Average between saved times number k0 < k1 (exact: from the carried time integrals)."""
+    integ, t = solution.integrals, solution.t
+    dt = t[..., k1] - t[..., k0]
+
+    def avg(a):
+        return (a[..., k1, :, :] - a[..., k0, :, :]) / dt[..., None, None]
+
+    return MeanFields(rho=avg(integ.rho), jx=avg(integ.jx), jz=avg(integ.jz), duration=dt)
+
+
+def window_indices(save_periods, periods: int, end: int | None = None) -> tuple[int, int]:
+    """Indices into the saved times of the window of the last `periods` periods before `end`."""
+    save_periods = list(save_periods)
+    end = save_periods[-1] if end is None else end
+    start = end - periods
+    if start not in save_periods or end not in save_periods:
+        raise ValueError(
+            f"periods {start}..{end} were not both saved (saved: {save_periods[:5]}...); "
+            "run with save_every=1 or a matching average_periods"
+        )
+    return save_periods.index(start), save_periods.index(end)
+
+
+def mean_fields(run, periods: int = 4, end: int | None = None) -> MeanFields:
+    """Period average of rho and rho v over the last `periods` periods of a `Run`."""
+    k0, k1 = window_indices(run.config.save_periods, periods, end)
+    return window_mean(run.solution, k0, k1)
+
+
+def streamfunction(jx, grid: Grid):
+    """psi on cell corners from the x-face fluxes: psi[i, 0] = 0, d_z psi = Jbar_x."""
+    jx_all = with_wall_faces(jx, axis=-2) if jx.ndim == 2 else jnp.pad(jx, [(0, 0)] * (jx.ndim - 2) + [(1, 1), (0, 0)])
+    zero = jnp.zeros(jx_all.shape[:-1] + (1,), jx_all.dtype)
+    return jnp.concatenate([zero, jnp.cumsum(jx_all, axis=-1) * grid.dz], axis=-1)
+
+
+def convection_amplitude(psi):
+    """max |psi|: the strength of the mean circulation (a mass flux times a length)."""
+    return jnp.max(jnp.abs(psi), axis=(-2, -1))
+
+
+def lid_residual(psi):
+    """max |psi| on the lid relative to max |psi|: zero for an exactly periodic window."""
+    return jnp.max(jnp.abs(psi[..., :, -1]), axis=-1) / jnp.maximum(convection_amplitude(psi), 1e-300)
+
+
+def centred_fluxes(mean: MeanFields):
+    """Mean mass flux at cell centres (for drawing streamlines)."""
+    jx = x_mean(with_wall_faces(mean.jx, axis=0))
+    jz = z_mean(with_wall_faces(mean.jz, axis=1))
+    return jx, jz
+
+
+@dataclasses.dataclass
+class Roll:
+    """One convection roll: a connected region of one sign of psi."""
+
+    sense: str  # "counter-clockwise" (psi > 0) or "clockwise" (psi < 0), x to the right and z up
+    peak: float
+    x: float
+    z: float
+    cells: int
+
+
+def _components(mask):
+    """Connected components (4-neighbour) of a 2-D boolean mask: a label array and the count."""
+    labels = np.zeros(mask.shape, dtype=int)
+    n = 0
+    for start in zip(*np.nonzero(mask)):
+        if labels[start]:
+            continue
+        n += 1
+        stack = [start]
+        labels[start] = n
+        while stack:
+            i, j = stack.pop()
+            for a, b in ((i + 1, j), (i - 1, j), (i, j + 1), (i, j - 1)):
+                if 0 <= a < mask.shape[0] and 0 <= b < mask.shape[1] and mask[a, b] and not labels[a, b]:
+                    labels[a, b] = n
+                    stack.append((a, b))
+    return labels, n
+
+
+def find_rolls(psi, grid: Grid, min_fraction: float = 0.05) -> list[Roll]:
+    """The rolls of a mean flow: connected sign regions of psi whose peak |psi| is at least
+    `min_fraction` of the largest.
+
+    With Jbar = (d_z psi, -d_x psi), a region of psi > 0 circulates
+    counter-clockwise in the (x, z) plane drawn with x to the right and z up
+    (psi falls above its peak, so the flux there runs to -x).
+    """
+    psi = np.asarray(psi)
+    amp = float(np.max(np.abs(psi)))
+    if amp == 0 or not np.isfinite(amp):
+        return []
+    xs, zs = grid.x_faces(), grid.z_faces()
+    rolls = []
+    for sign, sense in ((1, "counter-clockwise"), (-1, "clockwise")):
+        region = sign * psi > 1e-6 * amp
+        labels, n = _components(region)
+        for k in range(1, n + 1):
+            vals = np.where(labels == k, sign * psi, -np.inf)
+            peak = float(vals.max())
+            if peak < min_fraction * amp:
+                continue
+            i, j = np.unravel_index(np.argmax(vals), vals.shape)
+            rolls.append(Roll(sense=sense, peak=sign * peak, x=float(xs[i]), z=float(zs[j]), cells=int((labels == k).sum())))
+    rolls.sort(key=lambda r: r.x)
+    return rolls
+
+
+def count_rolls(psi, grid: Grid, min_fraction: float = 0.05) -> int:
+    """Number of rolls (see `find_rolls`)."""
+    return len(find_rolls(psi, grid, min_fraction))
+
+
+def period_amplitudes(run):
+    """Convection amplitude of each saved interval's mean flow (to watch a mean flow grow or decay)."""
+    sp = run.config.save_periods
+    out_t, out_a = [], []
+    for k in range(1, len(sp)):
+        m = window_mean(run.solution, k - 1, k)
+        out_t.append(float(np.asarray(run.solution.t)[k]))
+        out_a.append(float(convection_amplitude(streamfunction(m.jx, run.grid))))
+    return np.asarray(out_t), np.asarray(out_a)
+
+
+def summary(run, periods: int = 4, min_fraction: float = 0.05) -> dict:
+    """The numbers a user first asks of a run: amplitude, rolls, mass, periodicity."""
+    mean = mean_fields(run, periods)
+    psi = streamfunction(mean.jx, run.grid)
+    rolls = find_rolls(psi, run.grid, min_fraction)
+    rho = np.asarray(run.solution.state.rho)
+    mass = rho.sum(axis=(-2, -1))
+    return {
+        "amplitude": float(convection_amplitude(psi)),
+        "n_rolls": len(rolls),
+        "rolls": [dataclasses.asdict(r) for r in rolls],
+        "lid_residual": float(lid_residual(psi)),
+        "mass_drift": float(np.max(np.abs(mass - mass[0])) / mass[0]),
+        "rho_min": float(rho[-1].min()),
+        "rho_max": float(rho[-1].max()),
+    }
