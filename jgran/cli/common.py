@@ -1,0 +1,121 @@
+"""Flags shared by the commands that build a model (run, sweep, fit), and TOML config files."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import tomllib
+
+from ..grid import Grid
+from ..laws import CutoffLaw, EnskogLaw, LongTailLaw
+from ..params import Params
+from ..state import initial_state
+
+LAW_NAMES = ("cutoff", "longtail", "enskog")
+
+
+def positive_int(text):
+    try:
+        v = int(text)
+    except (TypeError, ValueError):
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{v} must be at least 1")
+    return v
+
+
+def finite_float(text):
+    try:
+        v = float(text)
+    except (TypeError, ValueError):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+    return v
+
+
+def add_model_flags(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("physics (paper defaults; Gamma = 2.25 is Fig. 3)")
+    g.add_argument("--gamma", type=finite_float, default=2.25, help="vibration strength Γ = Aω²/g (default %(default)s)")
+    g.add_argument("--omega", type=finite_float, default=1.0, help="vibration frequency ω (default %(default)s)")
+    g.add_argument("--tau", type=finite_float, default=1.0, help="relaxation time τ (default %(default)s)")
+    g.add_argument("--mu", type=finite_float, default=1.0, help="viscosity μ (default %(default)s)")
+    g.add_argument("--te", type=finite_float, default=2.0, help="T = c0², squared sound speed (default %(default)s)")
+    g.add_argument("--law", choices=LAW_NAMES, default="cutoff", help="mean-speed law V0(ρ) (default %(default)s)")
+    g.add_argument("--rho-c", type=finite_float, default=0.501, help="cutoff law: locking density ρ_c (default %(default)s)")
+    g.add_argument("--beta", type=finite_float, default=None, help="cutoff: exponent β (default 2/3); longtail: β (default 0.5)")
+    g.add_argument("--alpha", type=finite_float, default=0.5, help="longtail law: α (default %(default)s)")
+    g = p.add_argument_group("box and initial state")
+    g.add_argument("--nx", type=positive_int, default=32, help="cells along x (default %(default)s)")
+    g.add_argument("--nz", type=positive_int, default=32, help="cells along z (default %(default)s)")
+    g.add_argument("--dx", type=finite_float, default=1.0, help="grid spacing, both directions (default %(default)s)")
+    g.add_argument("--x-boundary", choices=("no-slip", "free-slip"), default="no-slip", help="side walls (default %(default)s)")
+    g.add_argument("--z-boundary", choices=("no-slip", "free-slip"), default="no-slip", help="plate and lid (default %(default)s)")
+    g.add_argument("--mean-density", type=finite_float, default=0.35, help="fill: mean of ρ over the box (default %(default)s)")
+    g.add_argument("--noise", type=finite_float, default=1e-3, help="relative amplitude of the initial noise (default %(default)s)")
+    g.add_argument("--seed", type=int, default=0, help="seed of the initial noise (default %(default)s)")
+    g = p.add_argument_group("integration")
+    g.add_argument("--periods", type=positive_int, default=200, help="forcing periods to integrate (default %(default)s)")
+    g.add_argument("--average-periods", type=positive_int, default=4, help="periods averaged for the mean flow, at the end (default %(default)s)")
+    g.add_argument("--method", choices=("euler", "rk3", "tsit5"), default="rk3", help="euler (1st order), rk3 (3rd), tsit5 (adaptive) (default %(default)s)")
+    g.add_argument("--dt", type=finite_float, default=None, help="fixed time step (default: from the stability estimate)")
+    g.add_argument("--config", default=None, metavar="FILE.toml", help="read any of these flags from a TOML file (keys as flag names)")
+
+
+def make_law(args):
+    if args.law == "cutoff":
+        return CutoffLaw(rho_c=args.rho_c, beta=2.0 / 3.0 if args.beta is None else args.beta)
+    if args.law == "longtail":
+        return LongTailLaw(alpha=args.alpha, beta=0.5 if args.beta is None else args.beta)
+    return EnskogLaw()
+
+
+def make_model(args):
+    """Grid, Params and initial State from parsed flags (validated before any compile)."""
+    if args.mean_density <= 0:
+        raise ValueError(f"--mean-density {args.mean_density}: must be positive")
+    if args.noise < 0 or args.noise >= 1:
+        raise ValueError(f"--noise {args.noise}: must be in [0, 1)")
+    if args.nx * args.nz > 4096 * 4096:
+        raise ValueError(f"--nx {args.nx} --nz {args.nz}: {args.nx * args.nz} cells is more than this tool will allocate")
+    grid = Grid(args.nx, args.nz, dx=args.dx, x_boundary=args.x_boundary, z_boundary=args.z_boundary)
+    params = Params(gamma=args.gamma, omega=args.omega, tau=args.tau, mu=args.mu, te=args.te, law=make_law(args))
+    state0 = initial_state(grid, args.mean_density, args.noise, args.seed)
+    return grid, params, state0
+
+
+def parse_with_config(parser: argparse.ArgumentParser, argv):
+    """Parse argv; values from --config FILE become defaults that explicit flags override."""
+    args = parser.parse_args(argv)
+    sub = getattr(args, "_parser", parser)
+    if getattr(args, "config", None):
+        try:
+            with open(args.config, "rb") as f:
+                cfg = tomllib.load(f)
+        except FileNotFoundError:
+            parser.error(f"--config {args.config}: no such file")
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+            parser.error(f"--config {args.config}: not valid TOML ({e})")
+        actions = {a.dest: a for a in sub._actions}
+        defaults = {}
+        for key, value in cfg.items():
+            dest = key.replace("-", "_")
+            if dest not in actions or dest in ("help", "config", "_parser", "command"):
+                known = sorted(k.replace("_", "-") for k in actions if k not in ("help", "config", "_parser", "command"))
+                parser.error(f"--config {args.config}: unknown key {key!r} (known keys: {', '.join(known)})")
+            action = actions[dest]
+            if isinstance(value, (dict, list)) and action.nargs is None:
+                parser.error(f"--config {args.config}: key {key!r} must be a single value")
+            try:
+                if action.type is not None and not isinstance(value, bool):
+                    value = action.type(str(value))
+                elif isinstance(action, argparse._StoreTrueAction) and not isinstance(value, bool):
+                    raise argparse.ArgumentTypeError(f"{value!r} is not true/false")
+            except argparse.ArgumentTypeError as e:
+                parser.error(f"--config {args.config}: key {key!r}: {e}")
+            if action.choices is not None and value not in action.choices:
+                parser.error(f"--config {args.config}: key {key!r}: {value!r} is not one of {', '.join(map(str, action.choices))}")
+            defaults[dest] = value
+        sub.set_defaults(**defaults)
+        args = parser.parse_args(argv)
+    return args

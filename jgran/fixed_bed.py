@@ -1,0 +1,87 @@
+"""The non-uniform fixed bed (Gamma = 0, v = 0): eq. 7 read consistently.
+
+The printed eq. 7, V0(rho) = (c0/rho) grad rho, is not the static balance of
+the z equation (SPEC inconsistency 1). With v = 0 and Gamma = 0 that balance is
+
+    0 = -V0(rho)/tau - (T/rho) d_z rho     =>     d_z ln rho = -V0(rho) / (tau T),
+
+which Appendix B's Q(z) = -rho0'/rho0 = V0/(tau T) agrees with. The profile is
+fixed by the mass constraint  int_0^Lz rho dz = mean_density * Lz  (the lid
+holds the grains in). With the cutoff law rho reaches rho_c at a finite depth
+((rho_c - rho)^(1 - beta) is linear in z there) and stays locked below it.
+"""
+
+from __future__ import annotations
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+@eqx.filter_jit
+def _descend(s_top, law, tau, te, lz, z_out):
+    """Integrate (ln rho, mass above) from the lid z = Lz down to the plate."""
+
+    def f(z, y, args):
+        s, _ = y
+        rho = jnp.exp(s)
+        return -law(rho) / (tau * te), -rho  # d/dz; integrated downwards, so mass grows
+
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(f),
+        diffrax.Tsit5(),
+        lz,
+        0.0,
+        -lz / 256,
+        (s_top, jnp.zeros_like(s_top)),
+        saveat=diffrax.SaveAt(ts=z_out, t1=True),
+        stepsize_controller=diffrax.PIDController(rtol=1e-11, atol=1e-13),
+        max_steps=100_000,
+    )
+    s, m = sol.ys
+    return jnp.exp(s[:-1]), m[-1]
+
+
+def fixed_bed_profile(law, tau, te, lz, mean_density, z=None):
+    """rho(z) of the fixed bed with the given mean density, at heights `z`.
+
+    **Arguments:**
+
+    - `law`: the V0 law; `tau`, `te`: relaxation time and T; `lz`: box height.
+    - `mean_density`: the fill; must be below the law's cutoff, if it has one.
+    - `z`: heights (default: 256 points); any order.
+
+    **Returns:** `(z, rho)` as NumPy arrays.
+    """
+    lz = float(lz)
+    mean_density = float(mean_density)
+    z = np.linspace(0.0, lz, 257) if z is None else np.asarray(z, dtype=float)
+    order = np.argsort(-z)  # diffrax saves in the direction of integration: downwards
+    z_desc = jnp.asarray(z[order])
+    target = mean_density * lz
+    cutoff = getattr(law, "cutoff", None)
+    if cutoff is not None and mean_density >= float(cutoff):
+        raise ValueError(f"mean density {mean_density} >= rho_c = {float(cutoff)}: the fixed bed is uniform and locked")
+    tau, te = jnp.asarray(float(tau)), jnp.asarray(float(te))
+
+    def mass(s_top):
+        return float(_descend(jnp.asarray(s_top), law, tau, te, lz, z_desc)[1])
+
+    lo, hi = np.log(mean_density) - 60.0, np.log(mean_density)  # the lid density is below the mean
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if mass(mid) < target else (lo, mid)
+        if hi - lo < 1e-14:
+            break
+    rho_desc, _ = _descend(jnp.asarray(0.5 * (lo + hi)), law, tau, te, lz, z_desc)
+    rho = np.empty_like(z)
+    rho[order] = np.asarray(rho_desc)
+    return z, rho
+
+
+def locked_height(z, rho, rho_c, tol=1e-6):
+    """Height of the locked layer (rho within tol of rho_c) of a profile."""
+    locked = np.asarray(rho) >= float(rho_c) - tol
+    return float(np.max(np.asarray(z)[locked], initial=0.0))

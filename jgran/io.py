@@ -1,0 +1,146 @@
+"""netCDF-4 files of runs (xarray): fields, period averages, probes, every parameter."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+
+import jax
+import numpy as np
+import xarray as xr
+
+from .diagnostics import centred_fluxes, find_rolls, mean_fields, streamfunction, convection_amplitude, lid_residual
+
+
+def law_attrs(law) -> dict:
+    """The law's name and numbers, flat, for file attributes."""
+    name = type(law).__name__
+    out = {"law": name}
+    for k, v in vars(law).items():
+        if isinstance(v, (bool, str)):
+            out[f"law_{k}"] = str(v)
+        elif np.ndim(v) == 0 and not callable(v):
+            try:
+                out[f"law_{k}"] = float(v)
+            except (TypeError, ValueError):
+                pass
+    return out
+
+
+def params_attrs(params) -> dict:
+    out = {k: float(getattr(params, k)) for k in ("gamma", "omega", "tau", "mu", "te")}
+    out.update(law_attrs(params.law))
+    return out
+
+
+def run_dataset(run, average_periods: int = 4, attrs: dict | None = None) -> xr.Dataset:
+    """Everything a run computed, as an xarray Dataset.
+
+    Snapshots `rho`, `vx`, `vz` (velocities averaged to cell centres) on
+    (t, x, z); the staggered velocities exactly as integrated, `vx_face` on
+    (t, x_face, z) and `vz_face` on (t, x, z_face), so a run can be continued;
+    period averages `rho_mean`, `jx_mean`, `jz_mean` on (x, z) and the
+    streamfunction `psi` on cell corners (x_corner, z_corner).
+    """
+    grid, sol = run.grid, run.solution
+    st = jax.tree_util.tree_map(np.asarray, sol.state)
+    vx_c = _centre_vx(st.vx)
+    vz_c = _centre_vz(st.vz)
+    mean = mean_fields(run, average_periods)
+    psi = streamfunction(mean.jx, grid)
+    jx_c, jz_c = centred_fluxes(mean)
+    rolls = find_rolls(psi, grid)
+    coords = {
+        "t": ("t", np.asarray(sol.t)),
+        "x": ("x", grid.x_centres()),
+        "z": ("z", grid.z_centres()),
+        "x_face": ("x_face", grid.x_faces()[1:-1]),
+        "z_face": ("z_face", grid.z_faces()[1:-1]),
+        "x_corner": ("x_corner", grid.x_faces()),
+        "z_corner": ("z_corner", grid.z_faces()),
+        "period": ("t", np.asarray(run.config.save_periods)),
+    }
+    data = {
+        "rho": (("t", "x", "z"), st.rho),
+        "vx": (("t", "x", "z"), vx_c),
+        "vz": (("t", "x", "z"), vz_c),
+        "vx_face": (("t", "x_face", "z"), st.vx),
+        "vz_face": (("t", "x", "z_face"), st.vz),
+        "rho_mean": (("x", "z"), np.asarray(mean.rho)),
+        "jx_mean": (("x", "z"), np.asarray(jx_c)),
+        "jz_mean": (("x", "z"), np.asarray(jz_c)),
+        "psi": (("x_corner", "z_corner"), np.asarray(psi)),
+    }
+    if run.config.probe is not None:
+        coords["probe_t"] = ("probe_t", np.asarray(sol.probe_t))
+        for k, v in sol.probe.items():
+            data[f"probe_{k}"] = (("probe_t",), np.asarray(v))
+    ds = xr.Dataset(data, coords=coords)
+    ds["rho"].attrs = {"long_name": "density", "location": "cell centres"}
+    ds["psi"].attrs = {"long_name": "streamfunction of the period-averaged mass flux", "convention": "Jx = dpsi/dz, Jz = -dpsi/dx"}
+    ds["jx_mean"].attrs = {"long_name": f"x mass flux averaged over the last {average_periods} periods"}
+    ds.attrs.update(params_attrs(run.params))
+    ds.attrs.update(
+        {
+            "nx": grid.nx,
+            "nz": grid.nz,
+            "dx": float(grid.dx),
+            "dz": float(grid.dz),
+            "x_boundary": grid.x_boundary,
+            "z_boundary": grid.z_boundary,
+            "method": run.config.method,
+            "dt": float(run.dt) if run.dt is not None else "adaptive",
+            "periods": run.config.periods,
+            "average_periods": average_periods,
+            "amplitude": float(convection_amplitude(psi)),
+            "n_rolls": len(rolls),
+            "lid_residual": float(lid_residual(psi)),
+            "probe_cell": "none" if run.config.probe is None else f"{run.config.probe[0]},{run.config.probe[1]}",
+            "software": "jgran",
+        }
+    )
+    for k, v in (attrs or {}).items():
+        ds.attrs[k] = v if isinstance(v, (int, float, str)) else str(v)
+    return ds
+
+
+def _centre_vx(vx):
+    pad = [(0, 0)] * (vx.ndim - 2) + [(1, 1), (0, 0)]
+    v = np.pad(vx, pad)
+    return 0.5 * (v[..., 1:, :] + v[..., :-1, :])
+
+
+def _centre_vz(vz):
+    pad = [(0, 0)] * (vz.ndim - 2) + [(0, 0), (1, 1)]
+    v = np.pad(vz, pad)
+    return 0.5 * (v[..., :, 1:] + v[..., :, :-1])
+
+
+def write_dataset(ds: xr.Dataset, path) -> None:
+    """Write atomically: to a temporary file beside `path`, then rename."""
+    path = os.fspath(path)
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(suffix=".nc.part", dir=folder)
+    os.close(fd)
+    try:
+        ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4")
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+
+
+def open_run(path) -> xr.Dataset:
+    """Open a file written by `jgran run` (a clear error if it is not one)."""
+    try:
+        ds = xr.open_dataset(path, engine="netcdf4")
+    except FileNotFoundError:
+        raise
+    except Exception as e:  # corrupt or not netCDF
+        raise ValueError(f"{path}: not a readable netCDF file ({type(e).__name__}: {e})") from None
+    missing = [v for v in ("rho", "rho_mean", "psi") if v not in ds]
+    if missing:
+        raise ValueError(f"{path}: not a jgran run file (missing {', '.join(missing)})")
+    return ds

@@ -1,0 +1,54 @@
+"""Pictures of runs, drawn from the Dataset a run writes (so files can be re-plotted)."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def draw_mean_flow(ax, ds, title=None, contours=True):
+    """Streamlines of the period-averaged mass flux, normalised by its maximum (as the paper draws them)."""
+    x, z = ds["x"].values, ds["z"].values
+    jx, jz = ds["jx_mean"].values.T, ds["jz_mean"].values.T  # (z, x) for matplotlib
+    speed = np.hypot(jx, jz)
+    smax = float(speed.max()) or 1.0
+    if contours:
+        psi = ds["psi"].values.T
+        lim = np.abs(psi).max() or 1.0
+        ax.contourf(ds["x_corner"].values, ds["z_corner"].values, psi / lim, levels=np.linspace(-1, 1, 21), cmap="RdBu_r", alpha=0.35)
+    ax.streamplot(x, z, jx / smax, jz / smax, color=speed / smax, cmap="viridis", density=1.2, linewidth=0.8, arrowsize=0.8)
+    ax.set_xlim(0, float(ds["x_corner"].values[-1]))
+    ax.set_ylim(0, float(ds["z_corner"].values[-1]))
+    ax.set_aspect("equal")
+    ax.set_xlabel("x")
+    ax.set_ylabel("z")
+    ax.set_title(title or f"mean flow, Γ = {ds.attrs.get('gamma', float('nan')):g}: {ds.attrs.get('n_rolls', '?')} rolls, max|ψ| = {ds.attrs.get('amplitude', float('nan')):.3g}", fontsize=9)
+
+
+def draw_profile(ax, ds, column=None, fixed_bed=None):
+    """Density against height in one column: period average (+) and the last snapshot (o)."""
+    z = ds["z"].values
+    i = ds.sizes["x"] // 2 if column is None else column
+    ax.plot(ds["rho_mean"].values[i], z, "+", label="period average")
+    ax.plot(ds["rho"].values[-1, i], z, "o", mfc="none", ms=4, label=f"t = {float(ds['t'].values[-1]):.4g}")
+    if fixed_bed is not None:
+        ax.plot(fixed_bed[1], fixed_bed[0], "k-", lw=0.8, label="fixed bed (eq. 7)")
+    ax.set_xlabel("ρ")
+    ax.set_ylabel("z")
+    ax.set_ylim(0, float(ds["z_corner"].values[-1]))
+    ax.set_title(f"density at x = {float(ds['x'].values[i]):g}", fontsize=9)
+    ax.legend(fontsize=7)
+
+
+def plot_run(ds, path, fixed_bed=None):
+    """The PNG of `jgran run`: mean-flow streamlines beside the density profile."""
+    aspect = ds.sizes["x"] / ds.sizes["z"]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(4.2 * min(max(aspect, 0.6), 3) + 3.2, 4.2), gridspec_kw={"width_ratios": [min(max(aspect, 0.6), 3), 0.8]})
+    draw_mean_flow(a, ds)
+    draw_profile(b, ds, fixed_bed=fixed_bed)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
