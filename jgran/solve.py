@@ -68,6 +68,7 @@ class SolverConfig:
     atol: float = 1e-9
     max_steps: int = 1_000_000
     progress: bool = False
+    checkpoints: int | None = None  # reverse-mode checkpoints (RecursiveCheckpointAdjoint); None: diffrax chooses
 
 
 def _vector_field(t, y, args):
@@ -126,6 +127,7 @@ def solve(state0: State, params: Params, grid: Grid, config: SolverConfig, t0=0.
         max_steps=max_steps,
         throw=False,
         progress_meter=meter,
+        adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=config.checkpoints),
     )
     states, integrals = sol.ys[0]
     if config.probe is not None:
@@ -144,6 +146,35 @@ def solve(state0: State, params: Params, grid: Grid, config: SolverConfig, t0=0.
 
 
 _solve_jit = eqx.filter_jit(solve)
+
+
+def batch_axes(tree):
+    """vmap axes of a pytree: 0 for array leaves with a leading batch axis, None for shared ones.
+
+    Params leaves are scalars, so any leaf with ndim > 0 is batched; State
+    fields are 2-D, so a 3-D field is batched.
+    """
+
+    def axis(x, base):
+        return 0 if eqx.is_array(x) and jnp.ndim(x) > base else None
+
+    if isinstance(tree, State):
+        return State(rho=axis(tree.rho, 2), vx=axis(tree.vx, 2), vz=axis(tree.vz, 2))
+    return jax.tree_util.tree_map(lambda x: axis(x, 0), tree)
+
+
+@eqx.filter_jit
+def solve_batch(state0: State, params: Params, grid: Grid, config: SolverConfig, t0=0.0) -> Solution:
+    """`solve` vmapped over every batched leaf of `params` (and of `state0`, if batched).
+
+    One compiled call runs the whole batch; each member's fields, integrals
+    and `result` come back with a leading batch axis. All batched leaves must
+    share the batch size (broadcast them first, e.g. with `jnp.full`).
+    """
+    fn = eqx.filter_vmap(
+        lambda s, p: solve(s, p, grid, config, t0), in_axes=(batch_axes(state0), batch_axes(params))
+    )
+    return fn(state0, params)
 
 
 def speed_bound(state0: State, params: Params) -> np.ndarray:
