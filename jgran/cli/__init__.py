@@ -6,7 +6,7 @@ import argparse
 import importlib
 import sys
 
-SUBCOMMANDS = ("run", "stability")
+SUBCOMMANDS = ("run", "sweep", "stability", "fit", "reproduce")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -15,8 +15,10 @@ def build_parser() -> argparse.ArgumentParser:
     for name in SUBCOMMANDS:
         try:
             module = importlib.import_module(f".{name}", __name__)
-        except ImportError:
-            continue
+        except ModuleNotFoundError as e:
+            if e.name != f"{__name__}.{name}":
+                raise
+            continue  # a subcommand not built in this checkout
         p = module.add_parser(sub)
         if p is not None:
             p.set_defaults(_parser=p, _main=module.main)
