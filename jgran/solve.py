@@ -94,20 +94,26 @@ def solve(state0: State, params: Params, grid: Grid, config: SolverConfig, t0=0.
     zeros = jax.tree_util.tree_map(jnp.zeros_like, Integrals(state0.rho, state0.vx, state0.vz))
     y0 = (state0, zeros)
 
+    save_periods = np.asarray(config.save_periods)
     if config.steps_per_period > 0:
         n = config.periods * config.steps_per_period
         step_ts = t0 + period * (np.arange(n + 1) / config.steps_per_period)
         controller = diffrax.StepTo(ts=step_ts)
-        save_ts = step_ts[np.asarray(config.save_periods) * config.steps_per_period]
         dt0 = None
-        max_steps = n + 1
+        max_steps = n
+        # Snapshots are the integrator's own states (no interpolation, so bitwise exact):
+        # every K periods, K the gcd of the scheduled periods, then the schedule picked out.
+        every = int(np.gcd.reduce(np.append(save_periods, config.periods)))
+        snapshots = diffrax.SubSaveAt(t0=True, steps=every * config.steps_per_period)
+        pick = save_periods // every
     else:
         controller = diffrax.PIDController(rtol=config.rtol, atol=config.atol)
-        save_ts = t0 + period * jnp.asarray(config.save_periods, dtype=t0.dtype)
         dt0 = period / 64
         max_steps = config.max_steps
+        snapshots = diffrax.SubSaveAt(ts=t0 + period * jnp.asarray(save_periods, dtype=t0.dtype))
+        pick = None
 
-    subs = [diffrax.SubSaveAt(ts=save_ts)]
+    subs = [snapshots]
     if config.probe is not None:
         i, j = config.probe
         k = np.arange(1, config.periods * config.probe_per_period + 1) / config.probe_per_period
@@ -129,13 +135,15 @@ def solve(state0: State, params: Params, grid: Grid, config: SolverConfig, t0=0.
         progress_meter=meter,
         adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=config.checkpoints),
     )
-    states, integrals = sol.ys[0]
+    (states, integrals), ts = sol.ys[0], sol.ts[0]
+    if pick is not None:
+        states, integrals, ts = jax.tree_util.tree_map(lambda a: a[pick], (states, integrals, ts))
     if config.probe is not None:
         probe_t, probe = sol.ts[1], sol.ys[1]
     else:
         probe_t, probe = jnp.zeros((0,)), {}
     return Solution(
-        t=sol.ts[0],
+        t=ts,
         period_index=jnp.asarray(config.save_periods),
         state=states,
         integrals=integrals,
