@@ -1,0 +1,105 @@
+"""`jgran run` end to end on a small box, and every bad input ending in one clear error."""
+
+import subprocess
+import sys
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import xarray as xr
+
+from jgran import CutoffLaw, Grid, Params, State, initial_state
+from jgran.cli import main
+from jgran.solve import simulate
+
+SMALL = ["--nx", "8", "--nz", "8", "--periods", "6", "--average-periods", "2", "--probe", "3,3"]
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "r.nc"
+    assert main(["run", *SMALL, "--gamma", "2.0", "--out", str(out)]) == 0
+    return out
+
+
+def test_run_writes_netcdf_with_fields_means_and_attributes(small_run):
+    ds = xr.open_dataset(small_run)
+    for v in ("rho", "vx", "vz", "rho_mean", "jx_mean", "jz_mean", "psi", "vx_face", "vz_face", "probe_vz"):
+        assert v in ds, v
+    assert ds["rho"].dims == ("t", "x", "z") and ds.sizes["t"] == 7  # period ends 0..6
+    assert ds.attrs["gamma"] == 2.0 and ds.attrs["law"] == "CutoffLaw" and ds.attrs["nx"] == 8
+    assert ds.attrs["law_beta"] == pytest.approx(2 / 3)
+    mass = ds["rho"].sum(("x", "z")).values
+    np.testing.assert_allclose(mass, mass[0], rtol=1e-13)
+    assert np.isfinite(ds["psi"]).all() and float(abs(ds["psi"]).max()) == pytest.approx(ds.attrs["amplitude"])
+    assert small_run.with_suffix(".png").exists()
+
+
+def test_config_file_and_flags_override(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('gamma = 1.5\nmethod = "euler"\nnx = 8\nnz = 8\nperiods = 3\naverage-periods = 1\nprobe = "none"\n')
+    out = tmp_path / "c.nc"
+    assert main(["run", "--config", str(cfg), "--gamma", "1.25", "--out", str(out), "--no-plot"]) == 0
+    ds = xr.open_dataset(out)
+    assert ds.attrs["gamma"] == 1.25 and ds.attrs["method"] == "euler" and ds.attrs["periods"] == 3
+
+
+BAD = [
+    (["--nx", "2"], "at least 3 cells"),
+    (["--mean-density", "-0.1"], "must be positive"),
+    (["--mean-density", "0.6"], "rho_c"),
+    (["--dt", "5.0"], "unstable"),
+    (["--mu", "-1"], "mu"),
+    (["--tau", "0"], "tau"),
+    (["--te", "-2"], "te"),
+    (["--gamma", "nan"], "not a finite number"),
+    (["--probe", "99,1"], "outside"),
+]
+
+
+@pytest.mark.parametrize("flags,message", BAD, ids=[m for _, m in BAD])
+def test_bad_input_is_one_clear_error(flags, message, capsys, tmp_path):
+    try:
+        code = main(["run", *SMALL, *flags, "--out", str(tmp_path / "x.nc")])
+    except SystemExit as e:  # argparse errors
+        code = e.code
+    err = capsys.readouterr().err
+    assert code != 0
+    assert message in err
+    assert "Traceback" not in err
+
+
+def test_unknown_config_key(tmp_path, capsys):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("gama = 2.0\n")
+    with pytest.raises(SystemExit):
+        main(["run", "--config", str(cfg)])
+    assert "unknown key 'gama'" in capsys.readouterr().err
+
+
+def test_library_errors_before_compile():
+    g = Grid(8, 8)
+    s0 = initial_state(g, 0.3)
+    with pytest.raises(ValueError, match="at least 3"):
+        Grid(2, 8)
+    with pytest.raises(ValueError, match="positive everywhere"):
+        simulate(State(rho=s0.rho.at[2, 2].set(0.0), vx=s0.vx, vz=s0.vz), Params(), g, periods=2, average_periods=1)
+    with pytest.raises(ValueError, match="non-finite"):
+        simulate(State(rho=s0.rho.at[2, 2].set(jnp.nan), vx=s0.vx, vz=s0.vz), Params(), g, periods=2, average_periods=1)
+    with pytest.raises(ValueError, match="shape"):
+        simulate(State(rho=s0.rho[:, :-1], vx=s0.vx, vz=s0.vz), Params(), g, periods=2, average_periods=1)
+    with pytest.raises(ValueError, match="rho_c"):
+        simulate(initial_state(g, 0.55), Params(law=CutoffLaw(0.501)), g, periods=2, average_periods=1)
+    with pytest.raises(ValueError, match="stability limit"):
+        simulate(s0, Params(), g, periods=2, average_periods=1, dt=1.0)
+    with pytest.raises(ValueError, match="method"):
+        simulate(s0, Params(), g, periods=2, average_periods=1, method="rk4")
+
+
+def test_help_lists_defaults():
+    out = subprocess.run([sys.executable, "-m", "jgran.cli", "run", "--help"], capture_output=True, text=True, check=True).stdout
+    for flag in ("--gamma", "--omega", "--tau", "--mu", "--te", "--law", "--rho-c", "--beta", "--alpha", "--nx", "--nz", "--dx",
+                 "--mean-density", "--noise", "--seed", "--periods", "--average-periods", "--method", "--dt", "--save-every",
+                 "--out", "--plot", "--config"):
+        assert flag in out, flag
+    assert "default 2.25" in out
