@@ -55,6 +55,7 @@ __all__ = [
     "bouncing_block_table",
     "coefficients",
     "averaged_coefficients",
+    "instantaneous_coefficients",
     "growth_rate_eq26",
     "growth_rates_eq25",
     "sigma_eff",
@@ -496,6 +497,29 @@ def coefficients(q, gamma, method="rederived", p: Fig11Params = FIG11):
     return {"B": B, "C": C, "D": D, "E": E, "L": L, "M": M, "N": N}
 
 
+def instantaneous_coefficients(q, gamma, t, method="rederived", p: Fig11Params = FIG11):
+    """Time-dependent coefficients of the mode equation, without averaging (eq. 20).
+
+        rho_q'' + P1(t) rho_q' + P0(t) rho_q = 0,
+        P1 = B + iC - i L_q(t),  P0 = D + iE - M_q(t) - i N_q(t)
+
+    Arguments: q (array-like), gamma, t (float), method, p.
+    Returns: (P1, P0), complex arrays.
+    """
+    co = coefficients(q, gamma, method, p)
+
+    def val(h):
+        out = 0.0
+        for key, amp in h.items():
+            n = int(key[1:])
+            out = out + amp * (math.cos(n * p.omega * t) if key[0] == "c" else math.sin(n * p.omega * t))
+        return out
+
+    P1 = co["B"] + 1j * co["C"] - 1j * val(co["L"])
+    P0 = co["D"] + 1j * co["E"] - val(co["M"]) - 1j * val(co["N"])
+    return P1, P0
+
+
 def _harmonic_mean(h, t0, t1, omega):
     """Exact mean of sum_n (c_n cos n w t + s_n sin n w t) over [t0, t1]."""
     tf = t1 - t0
@@ -663,37 +687,62 @@ def max_sigma_eff(gamma, method="rederived", p: Fig11Params = FIG11, criterion="
 
 
 def critical_gamma(method="rederived", p: Fig11Params = FIG11, criterion="eq28",
-                   gamma_range=None, q_range=(1e-3, 4.0), dgamma=0.01, tol=0.0):
-    """Gamma_c: first gamma where max_q sigma_eff crosses zero from below.
+                   gamma_range=None, q_range=(1e-3, 4.0), dgamma=0.01, zero_tol=1e-12):
+    """Gamma_c: the first gamma where G = max_q sigma_eff crosses zero from below.
 
-        G(Gamma) = max_q sigma_eff(q; Gamma),  G(Gamma_c) = 0,  G < 0 just below
+        G(Gamma) = max_q sigma_eff(q; Gamma),  G(Gamma_c) = 0,  G <= 0 just below
 
-    A scan in steps of dgamma over gamma_range (default: from the launch
-    threshold of eq. 13 to 10) finds the first bracket with G <= tol < G, then
-    brentq. tol guards against a maximum that only touches zero.
+    Below the launch threshold Gamma_L of eq. 13 there is no flight and G is the
+    fixed-bed value G_L. The scan starts just above Gamma_L and steps by dgamma
+    to the end of gamma_range (default (Gamma_L, 6)); each bracket with a sign
+    change of G is refined by brentq. Two outcomes count as an onset:
 
-    Arguments: method, p, criterion, gamma_range, q_range, dgamma, tol.
-    Returns: dict with gamma_c, q_c (argmax at gamma_c), the bracket and G at
-    its ends; gamma_c = None if no crossing is found.
+    * kind="crossing": G <= 0 at the start of the scan and a bracket
+      G(a) <= 0 < G(b) is found; gamma_c is its brentq root (a genuine sign
+      change, checked by the caller or the tests);
+    * kind="at_launch": G_L <= 0 (|G_L| <= zero_tol counts as 0) but G > 0 at
+      the first point above Gamma_L: the onset is the launch threshold itself,
+      gamma_c = Gamma_L, not a root of a smooth crossing.
+
+    Arguments: method, p, criterion, gamma_range, q_range, dgamma, zero_tol.
+    Returns: dict with kind ("crossing", "at_launch" or "none"), gamma_c, q_c
+    (argmax of sigma_eff at gamma_c, or just above it for "at_launch";
+    q_c_at_range_end flags a maximum sitting at an end of q_range),
+    gamma_launch, G_below_launch, and crossings: every sign change of G found
+    in the scan as [gamma, direction (+1 up, -1 down)].
     """
+    g_launch = launch_threshold(p.omega, p.tau, p.epsilon)
     if gamma_range is None:
-        g_lo = launch_threshold(p.omega, p.tau, p.epsilon) + 1e-6
-        gamma_range = (g_lo, 10.0)
-    G = lambda g: max_sigma_eff(g, method, p, criterion, q_range)[0] - tol  # noqa: E731
-    gs = np.arange(gamma_range[0], gamma_range[1] + 0.5 * dgamma, dgamma)
-    prev_g, prev = gs[0], G(gs[0])
-    for g in gs[1:]:
-        cur = G(g)
-        if prev <= 0.0 < cur:
-            gc = brentq(G, prev_g, g, xtol=1e-12, rtol=1e-13)
-            return {
-                "gamma_c": gc,
-                "q_c": max_sigma_eff(gc, method, p, criterion, q_range)[1],
-                "bracket": [float(prev_g), float(g)],
-                "G_bracket": [float(prev), float(cur)],
-            }
-        prev_g, prev = g, cur
-    return {"gamma_c": None, "q_c": None, "bracket": None, "G_bracket": None}
+        gamma_range = (g_launch, 6.0)
+    G = lambda g: max_sigma_eff(g, method, p, criterion, q_range)[0]  # noqa: E731
+    g_below = G(max(g_launch - 1e-3, 0.0))
+    g_start = max(gamma_range[0], g_launch + 1e-6)
+    gs = np.arange(g_start, gamma_range[1] + 0.5 * dgamma, dgamma)
+    vals = [G(g) for g in gs]
+    crossings = []
+    for a, b, fa, fb in zip(gs[:-1], gs[1:], vals[:-1], vals[1:]):
+        if (fa <= 0.0 < fb) or (fa > 0.0 >= fb):
+            root = brentq(G, a, b, xtol=1e-12, rtol=1e-13)
+            crossings.append([float(root), 1 if fb > fa else -1])
+    out = {
+        "method": method,
+        "criterion": criterion,
+        "gamma_launch": g_launch,
+        "G_below_launch": g_below,
+        "gamma_range": [float(gs[0]), float(gs[-1])],
+        "q_range": list(q_range),
+        "crossings": crossings,
+    }
+    if vals[0] > 0.0 and g_below <= zero_tol and gs[0] - g_launch < 1e-3:
+        out.update(kind="at_launch", gamma_c=g_launch, q_c=max_sigma_eff(gs[0], method, p, criterion, q_range)[1])
+    elif vals[0] <= 0.0 and crossings and crossings[0][1] == 1:
+        gc = crossings[0][0]
+        out.update(kind="crossing", gamma_c=gc, q_c=max_sigma_eff(gc, method, p, criterion, q_range)[1])
+    else:
+        out.update(kind="none", gamma_c=None, q_c=None)
+    qc = out["q_c"]
+    out["q_c_at_range_end"] = bool(qc is not None and min(abs(qc - q_range[0]), abs(qc - q_range[1])) < 1e-6)
+    return out
 
 
 def bouncing_existence(mu=1.0, tau=1.0, te=2.0, L=32.0, m=1):
@@ -743,6 +792,9 @@ def plot_fig10(path, gamma=2.0, *, omega=1.0, tau=1.0, v0=0.5, epsilon=0.0):
     ax.plot(d["t"], d["delta_block"], "C0", label=r"gap of the block")
     ax.plot(d["t"], d["w0"], "C1", label=r"$w_0(t)$, eq. 11")
     ax.axhline(0, color="k", lw=0.5)
+    lo = 1.15 * min(float(d["w0"].min()), 0.0)
+    hi = 1.3 * max(float(d["w0"].max()), float(d["delta_block"].max()))
+    ax.set_ylim(lo, hi)
     for x, lab in ((d["t0"], "$t_0$"), (d["t1"], "$t_1$")):
         ax.axvline(x, color="gray", lw=0.5)
         ax.annotate(lab, (x, ax.get_ylim()[1]), ha="center", va="bottom")
@@ -756,12 +808,12 @@ def plot_fig10(path, gamma=2.0, *, omega=1.0, tau=1.0, v0=0.5, epsilon=0.0):
 
 
 def plot_fig11(path, gammas=(2.2, 2.27, 2.32), q=None, p: Fig11Params = FIG11,
-               methods=("printed", "rederived"), criterion="eq28"):
-    """Fig. 11: sigma_eff(q) (eq. 28) for several gamma and methods, saved to path.
+               methods=("printed", "rederived"), criteria=("eq28",)):
+    """Fig. 11: sigma_eff(q) (eq. 28) for several gamma; one panel per (criterion, method), saved to path.
 
     Arguments: path, gammas, q (array; default linspace(0, 2, 401)), p,
-    methods, criterion.
-    Returns: dict {method: {gamma: sigma_eff array}} and the q array under "q".
+    methods, criteria (rows; "eq28" is the printed eq. 28).
+    Returns: dict {criterion: {method: {gamma: sigma_eff array}}} and "q".
     """
     import matplotlib
 
@@ -772,19 +824,28 @@ def plot_fig11(path, gammas=(2.2, 2.27, 2.32), q=None, p: Fig11Params = FIG11,
         q = np.linspace(0.0, 2.0, 401)
     q = np.asarray(q, dtype=float)
     out = {"q": q}
-    fig, axes = plt.subplots(1, len(methods), figsize=(5 * len(methods), 4), squeeze=False)
-    for ax, meth in zip(axes[0], methods):
-        out[meth] = {}
-        for g in gammas:
-            s = sigma_eff(q, g, meth, p, criterion)
-            out[meth][g] = s
-            ax.plot(q, s, label=rf"$\Gamma$={g}")
-        ax.axhline(0, color="k", lw=0.5)
-        ax.set_xlabel("q")
-        ax.set_ylabel(r"$\sigma_{\rm eff}$")
-        ax.set_title(f"{meth} ({criterion})")
-        ax.legend(fontsize=8)
+    fig, axes = plt.subplots(len(criteria), len(methods), figsize=(5 * len(methods), 3.6 * len(criteria)),
+                             squeeze=False)
+    for row, crit in zip(axes, criteria):
+        out[crit] = {}
+        for ax, meth in zip(row, methods):
+            out[crit][meth] = {}
+            tops = []
+            for g in gammas:
+                s = sigma_eff(q, g, meth, p, crit)
+                out[crit][meth][g] = s
+                tops.append(float(np.nanmax(s)))
+                ax.plot(q, s, label=rf"$\Gamma$={g}")
+            ax.axhline(0, color="k", lw=0.5)
+            top = max(tops)
+            top = top if top > 0 else max(abs(v) for v in tops)
+            if top > 0:  # zoom on the maxima; the large-q fall-off is off scale
+                ax.set_ylim(-2.0 * top, 1.5 * top)
+            ax.set_xlabel("q")
+            ax.set_ylabel(r"$\sigma_{\rm eff}$")
+            ax.set_title(f"{meth}, criterion {crit}", fontsize=10)
+            ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
     return out

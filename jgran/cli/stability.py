@@ -1,0 +1,205 @@
+"""`jgran stability`: the analytic linear stability of section III (eqs. 8-28).
+
+Writes DIR/fig10.png (bouncing block), DIR/fig11.png (sigma_eff(q)) and
+DIR/stability.json (Gamma_c and q_c per method and criterion, the
+bouncing-block table, the existence criterion, the fixed-bed check).
+
+Extension hook: ``build_report(...)`` returns the JSON dict; ``REPORT_HOOKS``
+is a list of callables ``hook(report, args)`` run by ``main`` after it, before
+the file is written, and ``PARSER_HOOKS`` a list of ``hook(parser)`` run by
+``add_parser``. A ``--floquet`` option belongs there: append a parser hook
+adding the flag and a report hook filling ``report["floquet"]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+
+PARSER_HOOKS: list = []
+REPORT_HOOKS: list = []
+
+PAPER = {"gamma_c": 2.27, "q_c": 0.95, "q_c_at_2.32": 1.11, "band_at_2.2": False}
+
+
+def _float_list(text):
+    try:
+        vals = [float(v) for v in str(text).split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give comma-separated numbers, e.g. 2.2,2.27,2.32") from None
+    if not vals or not all(math.isfinite(v) and v > 0 for v in vals):
+        raise argparse.ArgumentTypeError(f"{text!r}: give positive finite numbers")
+    return vals
+
+
+def _q_grid(text):
+    try:
+        a, b, n = str(text).split(":")
+        a, b, n = float(a), float(b), int(n)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give START:STOP:COUNT, e.g. 0:2:401") from None
+    if not (math.isfinite(a) and math.isfinite(b) and 0 <= a < b and n >= 2):
+        raise argparse.ArgumentTypeError(f"{text!r}: need 0 <= START < STOP and COUNT >= 2")
+    return a, b, n
+
+
+def _names(allowed):
+    def parse(text):
+        vals = [v.strip() for v in str(text).split(",") if v.strip()]
+        bad = [v for v in vals if v not in allowed]
+        if not vals or bad:
+            raise argparse.ArgumentTypeError(f"{text!r}: choose from {', '.join(allowed)}")
+        return vals
+
+    return parse
+
+
+def add_parser(subparsers):
+    from ..stability import CRITERIA, FIG11, METHODS
+
+    p = subparsers.add_parser(
+        "stability",
+        help="analytic linear stability of the bouncing bed (paper section III, Figs. 10-11)",
+        description=(
+            "Fixed-bed dispersion relation, bouncing block (t0, t1, T_f), and the flight-averaged growth rate "
+            "sigma_eff(q) of eq. 28 from the printed eqs. 20-21 and from a re-derivation; writes fig10.png, "
+            "fig11.png and stability.json to --out."
+        ),
+    )
+    p.add_argument("--gamma", type=_float_list, default=[2.2, 2.27, 2.32],
+                   help="comma-separated Γ values for Fig. 11 and the argmax table (default 2.2,2.27,2.32)")
+    p.add_argument("--q", type=_q_grid, default=(0.0, 2.0, 401), metavar="START:STOP:COUNT",
+                   help="q grid of the Fig. 11 curves (default 0:2:401)")
+    for name, help_ in (("omega", "frequency ω"), ("tau", "relaxation time τ"), ("mu", "viscosity μ"),
+                        ("te", "T_e, squared sound speed"), ("rho0", "density ρ0 of the block"),
+                        ("v0", "V0(ρ0), a free number (SPEC item 6)"), ("dv0", "V0'(ρ0), a free number"),
+                        ("L", "box size L (pihat = π/L)")):
+        p.add_argument(f"--{name}", type=float, default=getattr(FIG11, name),
+                       help=f"{help_} (default %(default)s, Fig. 11)")
+    p.add_argument("--m", type=int, default=FIG11.m, help="lateral mode number m (default %(default)s)")
+    p.add_argument("--epsilon", type=float, default=FIG11.epsilon,
+                   help="launch offset ε of eq. 12: w0(t0) = ε V0 (default %(default)s: launch at the zero crossing)")
+    p.add_argument("--methods", type=_names(METHODS), default=["printed", "rederived"],
+                   help=f"coefficient sets, comma-separated from {','.join(METHODS)} (default printed,rederived)")
+    p.add_argument("--criteria", type=_names(CRITERIA), default=list(CRITERIA),
+                   help="criteria for Γ_c: eq28 (as printed, the headline), exact (sign of Re σ+), "
+                        "growth (period-mean Re σ+) (default all)")
+    p.add_argument("--gamma-max", type=float, default=6.0, help="end of the Γ scan for Γ_c (default %(default)s)")
+    p.add_argument("--dgamma", type=float, default=0.01, help="step of the Γ scan before brentq (default %(default)s)")
+    p.add_argument("--q-max", type=float, default=4.0, help="max_q sigma_eff is taken over [1e-3, Q_MAX] (default %(default)s)")
+    p.add_argument("--fig10-gamma", type=float, default=2.0, help="Γ of the Fig. 10 bouncing-block plot (default %(default)s)")
+    p.add_argument("--out", default="jgran_stability", help="output directory (default %(default)s)")
+    p.add_argument("--config", default=None, help="TOML file of flag values (explicit flags win)")
+    for hook in PARSER_HOOKS:
+        hook(p)
+    p.set_defaults(_parser=p, _main=main)
+    return p
+
+
+def params_from_args(args):
+    from ..stability import Fig11Params
+
+    return Fig11Params(omega=args.omega, tau=args.tau, mu=args.mu, te=args.te, rho0=args.rho0, v0=args.v0,
+                       dv0=args.dv0, L=args.L, m=args.m, epsilon=args.epsilon)
+
+
+def _clean(o):
+    """JSON-safe copy: numpy scalars to float, nan/inf to None."""
+    import numpy as np
+
+    if isinstance(o, dict):
+        return {str(k): _clean(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_clean(v) for v in o]
+    if isinstance(o, (np.floating, float)):
+        v = float(o)
+        return v if math.isfinite(v) else None
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, np.bool_):
+        return bool(o)
+    return o
+
+
+def build_report(p, *, gammas=(2.2, 2.27, 2.32), methods=("printed", "rederived"),
+                 criteria=("eq28", "exact", "growth"), gamma_max=6.0, dgamma=0.01, q_max=4.0):
+    """The stability.json content for parameters p (a jgran.stability.Fig11Params).
+
+    report["methods"][method] holds the headline Γ_c / q_c (criterion eq28, as
+    printed; or the first of `criteria`), report["methods"][method]["criteria"][c]
+    every criterion, each with max/argmax of sigma_eff at every Γ in `gammas`.
+    """
+    import numpy as np
+
+    from .. import stability as st
+
+    q_range = (1e-3, q_max)
+    report = {
+        "params": p.asdict(),
+        "paper": dict(PAPER),
+        "q_range_for_max": list(q_range),
+        "gammas": list(gammas),
+        "methods": {},
+    }
+    for meth in methods:
+        per = {}
+        for crit in criteria:
+            g_launch = st.launch_threshold(p.omega, p.tau, p.epsilon)
+            r = st.critical_gamma(meth, p, crit, gamma_range=(g_launch, gamma_max), q_range=q_range, dgamma=dgamma)
+            at = {}
+            for g in gammas:
+                mx, qa = st.max_sigma_eff(g, meth, p, crit, q_range)
+                at[f"{g:g}"] = {"max_sigma_eff": mx, "q_argmax": qa, "band": bool(mx > 0)}
+            r["at_gamma"] = at
+            per[crit] = r
+        head = per["eq28"] if "eq28" in per else per[criteria[0]]
+        report["methods"][meth] = {
+            "gamma_c": head["gamma_c"],
+            "q_c": head["q_c"],
+            "kind": head["kind"],
+            "criterion": head["criterion"],
+            "q_c_at_gamma": {k: v["q_argmax"] for k, v in head["at_gamma"].items()},
+            "criteria": per,
+        }
+    report["bouncing_block"] = st.bouncing_block_table(omega=1.0, tau=1.0, v0=0.5, epsilon=p.epsilon)
+    report["bouncing_block_note"] = "paper values at mu = omega = tau = 1, V0 = 0.5 (text after eq. 14)"
+    report["existence"] = st.bouncing_existence(p.mu, p.tau, p.te, p.L, p.m)
+    k2 = (math.pi * np.arange(1, 33) / p.L)[:, None] ** 2 + np.linspace(0, 4, 81)[None, :] ** 2
+    sp_, sm_ = st.fixed_bed_growth_rates(k2, p.mu, p.tau, p.te)
+    report["fixed_bed"] = {"stable": st.fixed_bed_is_stable(k2, p.mu, p.tau, p.te),
+                           "max_re_sigma": float(max(sp_.real.max(), sm_.real.max())),
+                           "modes": "m = 1..32, q in [0, 4]"}
+    return _clean(report)
+
+
+def main(args) -> int:
+    import numpy as np
+
+    from .. import stability as st
+
+    p = params_from_args(args)
+    if not st.launch_exists(args.fig10_gamma, p.omega, p.tau, p.epsilon):
+        raise ValueError(f"--fig10-gamma {args.fig10_gamma}: below the launch threshold "
+                         f"{st.launch_threshold(p.omega, p.tau, p.epsilon):.6g} of eq. 13")
+    os.makedirs(args.out, exist_ok=True)
+    a, b, n = args.q
+    q = np.linspace(a, b, n)
+    st.plot_fig10(os.path.join(args.out, "fig10.png"), args.fig10_gamma, omega=p.omega, tau=p.tau, v0=p.v0,
+                  epsilon=p.epsilon)
+    rows = [c for c in ("eq28", "exact") if c in args.criteria] or [args.criteria[0]]
+    st.plot_fig11(os.path.join(args.out, "fig11.png"), tuple(args.gamma), q, p, tuple(args.methods), tuple(rows))
+    report = build_report(p, gammas=tuple(args.gamma), methods=tuple(args.methods), criteria=tuple(args.criteria),
+                          gamma_max=args.gamma_max, dgamma=args.dgamma, q_max=args.q_max)
+    for hook in REPORT_HOOKS:
+        hook(report, args)
+    path = os.path.join(args.out, "stability.json")
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(report, f, indent=1)
+    os.replace(tmp, path)
+    for meth, r in report["methods"].items():
+        print(f"{meth:10s} Γ_c = {r['gamma_c']}  q_c = {r['q_c']}  ({r['kind']}, criterion {r['criterion']})")
+    print(f"wrote {args.out}/fig10.png, fig11.png, stability.json")
+    return 0
