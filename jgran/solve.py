@@ -42,6 +42,15 @@ class Integrals(eqx.Module):
     jz: jnp.ndarray
 
 
+class Carry(eqx.Module):
+    """What a continued solve needs besides the state: the running integrals and the
+    integrator's own state (e.g. the first-same-as-last stage of rk3), so that a run
+    cut into pieces is bitwise identical to one in a single piece."""
+
+    integrals: Integrals
+    solver_state: object
+
+
 class Solution(eqx.Module):
     """What a solve returns. Leading axis of `state`/`integrals`: the saved times `t`."""
 
@@ -52,6 +61,7 @@ class Solution(eqx.Module):
     probe_t: jnp.ndarray
     probe: dict
     result: diffrax.RESULTS
+    carry: Carry
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,18 +96,32 @@ def cell_values(state: State, i: int, j: int) -> dict:
     return {"rho": state.rho[i, j], "vx": vx_c[i, j], "vz": vz_c[i, j]}
 
 
-def solve(state0: State, params: Params, grid: Grid, config: SolverConfig, t0=0.0) -> Solution:
-    """Integrate from t0 over `config.periods` forcing periods (pure JAX; no checks)."""
+def solve(
+    state0: State, params: Params, grid: Grid, config: SolverConfig, t0=0.0, start_period=0, carry: Carry | None = None
+) -> Solution:
+    """Integrate `config.periods` forcing periods (pure JAX; no checks).
+
+    The run's clock starts at `t0`; this piece starts `start_period` periods
+    later, from `state0` and, when continuing, the `carry` of the previous
+    piece (`solution.carry`). Saved period indices count from `start_period`.
+    """
     period = params.period
     t0 = jnp.asarray(t0, dtype=state0.rho.dtype)
-    t1 = t0 + config.periods * period
-    zeros = jax.tree_util.tree_map(jnp.zeros_like, Integrals(state0.rho, state0.vx, state0.vz))
-    y0 = (state0, zeros)
+    if carry is None:
+        integrals0 = jax.tree_util.tree_map(jnp.zeros_like, Integrals(state0.rho, state0.vx, state0.vz))
+        solver_state = None
+    else:
+        integrals0, solver_state = carry.integrals, carry.solver_state
+    y0 = (state0, integrals0)
+    start = jnp.asarray(start_period)
 
     save_periods = np.asarray(config.save_periods)
     if config.steps_per_period > 0:
         n = config.periods * config.steps_per_period
-        step_ts = t0 + period * (np.arange(n + 1) / config.steps_per_period)
+        # step times from the global step index, so that pieces of a run share them bitwise
+        k = start * config.steps_per_period + jnp.arange(n + 1)
+        step_ts = t0 + period * (k / config.steps_per_period)
+        t_start, t_end = step_ts[0], step_ts[-1]
         controller = diffrax.StepTo(ts=step_ts)
         dt0 = None
         max_steps = n
@@ -110,25 +134,29 @@ def solve(state0: State, params: Params, grid: Grid, config: SolverConfig, t0=0.
         controller = diffrax.PIDController(rtol=config.rtol, atol=config.atol)
         dt0 = period / 64
         max_steps = config.max_steps
-        snapshots = diffrax.SubSaveAt(ts=t0 + period * jnp.asarray(save_periods, dtype=t0.dtype))
+        t_start = t0 + period * start
+        t_end = t0 + period * (start + config.periods)
+        snapshots = diffrax.SubSaveAt(ts=t0 + period * (start + jnp.asarray(save_periods, dtype=t0.dtype)))
         pick = None
 
     subs = [snapshots]
     if config.probe is not None:
         i, j = config.probe
-        k = np.arange(1, config.periods * config.probe_per_period + 1) / config.probe_per_period
-        probe_ts = t0 + period * k
+        k = start * config.probe_per_period + jnp.arange(1, config.periods * config.probe_per_period + 1)
+        probe_ts = t0 + period * (k / config.probe_per_period)
         subs.append(diffrax.SubSaveAt(ts=probe_ts, fn=lambda t, y, args: cell_values(y[0], i, j)))
+    subs.append(diffrax.SubSaveAt(t1=True, fn=lambda t, y, args: y[1]))  # final integrals, exact
     meter = diffrax.TqdmProgressMeter(refresh_steps=200) if config.progress else diffrax.NoProgressMeter()
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(_vector_field),
         _SOLVERS[config.method](),
-        t0,
-        t1,
+        t_start,
+        t_end,
         dt0,
         y0,
         args=(params, grid),
-        saveat=diffrax.SaveAt(subs=subs),
+        saveat=diffrax.SaveAt(subs=subs, solver_state=True),
+        solver_state=solver_state,
         stepsize_controller=controller,
         max_steps=max_steps,
         throw=False,
@@ -144,12 +172,13 @@ def solve(state0: State, params: Params, grid: Grid, config: SolverConfig, t0=0.
         probe_t, probe = jnp.zeros((0,)), {}
     return Solution(
         t=ts,
-        period_index=jnp.asarray(config.save_periods),
+        period_index=start + jnp.asarray(config.save_periods),
         state=states,
         integrals=integrals,
         probe_t=probe_t,
         probe=probe,
         result=sol.result,
+        carry=Carry(integrals=jax.tree_util.tree_map(lambda a: a[0], sol.ys[-1]), solver_state=sol.solver_state),
     )
 
 
@@ -194,7 +223,10 @@ def speed_bound(state0: State, params: Params) -> np.ndarray:
     rho_max = float(np.max(np.asarray(state0.rho)))
     rho = jnp.linspace(0.0, max(1.2 * rho_max, 1e-3), 257)
     law = params.law
-    v0 = jax.vmap(lambda p: jnp.max(jnp.abs(p(rho))))(law) if _batched(params) else jnp.max(jnp.abs(law(rho)))
+    if any(np.ndim(leaf) > 0 for leaf in jax.tree_util.tree_leaves(law)):
+        v0 = eqx.filter_vmap(lambda p: jnp.max(jnp.abs(p(rho))), in_axes=(batch_axes(law),))(law)
+    else:
+        v0 = jnp.max(jnp.abs(law(rho)))
     v_state = max(float(np.max(np.abs(np.asarray(state0.vx)), initial=0.0)), float(np.max(np.abs(np.asarray(state0.vz)), initial=0.0)))
     response = np.abs(np.asarray(params.gamma)) / np.sqrt(1 + (np.asarray(params.omega) * np.asarray(params.tau)) ** 2)
     return np.asarray(v0) * (1 + response) + v_state
