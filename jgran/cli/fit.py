@@ -1,0 +1,160 @@
+"""`jgran fit`: fit Params leaves (beta, rho_c, alpha, gamma, ...) to run files through the full PDE solve."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+import warnings
+
+
+def add_parser(subparsers):
+    from .common import finite_float, positive_int
+
+    p = subparsers.add_parser(
+        "fit",
+        help="fit V0-law parameters (or any Params leaf) to run files by gradient descent through the solve",
+        description=(
+            "Fit parameters to one or more netCDF files written by `jgran run`. The model of each file is "
+            "rebuilt from its attributes (grid, parameters, initial state, method, step, periods); files that "
+            "share a grid and solver configuration are solved in one batched call. Adam (reverse-mode "
+            "gradients through diffrax) then a Levenberg-Marquardt refinement; uncertainties and correlations "
+            "from the Gauss-Newton approximation at the optimum. See docs/fit.md."
+        ),
+    )
+    p.add_argument("--data", nargs="+", required=True, metavar="FILE.nc", help="run files fitted together")
+    p.add_argument("--params", required=True, help="fitted names, comma separated (e.g. beta,rho_c; also alpha, gamma, tau, ...)")
+    p.add_argument("--init", default=None, help="start values, e.g. beta=0.5,rho_c=0.55 (default: the first file's values)")
+    p.add_argument(
+        "--observables", default="profile",
+        help="compared quantities, comma separated: profile, rho_mean, flux, probe_rho, probe_vx, probe_vz (default %(default)s)",
+    )
+    p.add_argument("--weights", default=None, help="observable weights, e.g. profile=1,probe_rho=0.1 (default 1 each)")
+    p.add_argument("--per-file", default=None, help="names fitted with one value per file instead of a shared one (e.g. gamma)")
+    p.add_argument("--transform", default=None, help="name=log|identity overrides (default log for positive physical numbers)")
+    p.add_argument("--probe-periods", type=positive_int, default=None, help="periods of probe series compared, at the end (default: the averaging window)")
+    g = p.add_argument_group("optimiser")
+    g.add_argument("--adam-steps", type=int, default=100, help="at most this many Adam steps (default %(default)s; 0 for none)")
+    g.add_argument("--lr", type=finite_float, default=0.05, help="Adam learning rate in the transformed parameters (default %(default)s)")
+    g.add_argument("--lm-steps", type=int, default=20, help="at most this many Levenberg-Marquardt steps (default %(default)s; 0 for none)")
+    g.add_argument("--jacobian", choices=("fd", "reverse"), default="fd", help="Jacobian of the refinement and covariance (default %(default)s)")
+    g.add_argument("--checkpoints", type=positive_int, default=None, help="reverse-mode checkpoints (default: diffrax's, ~log2 of the steps)")
+    g = p.add_argument_group("synthetic tests and output")
+    g.add_argument("--add-noise", type=finite_float, default=0.0, metavar="REL", help="add Gaussian noise of REL x RMS to each observable (default none)")
+    g.add_argument("--noise-seed", type=int, default=0, help="seed of --add-noise (default %(default)s)")
+    g.add_argument("--profile", action="store_true", help="also time one forward run and one gradient at the optimum")
+    g.add_argument("--quiet", action="store_true", help="no line per iteration")
+    p.add_argument("--out", default="jgran_fit.json", help="JSON file to write (default %(default)s)")
+    p.add_argument("--plot", default=None, help="PNG to write (default: --out with .png)")
+    p.add_argument("--no-plot", action="store_true", help="write no picture")
+    p.set_defaults(_parser=p, _main=main)
+    return p
+
+
+def _names(text, flag):
+    out = [t.strip() for t in str(text).split(",") if t.strip()] if text else []
+    if text is not None and not out:
+        raise ValueError(f"{flag} {text!r}: give comma-separated names")
+    return out
+
+
+def _assignments(text, flag, cast=float):
+    out = {}
+    for item in _names(text, flag):
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"{flag} {text!r}: give name=value pairs separated by commas (e.g. beta=0.5,rho_c=0.55)")
+        try:
+            v = cast(value.strip())
+        except ValueError:
+            raise ValueError(f"{flag}: {value.strip()!r} is not a valid value for {key.strip()}") from None
+        if cast is float and not math.isfinite(v):
+            raise ValueError(f"{flag}: {key.strip()} = {v} is not finite")
+        out[key.strip()] = v
+    return out
+
+
+def main(args) -> int:
+    from ..fit import FitWarning, fit, load_conditions, peak_rss_mb, plot_fit
+
+    observables = tuple(_names(args.observables, "--observables"))
+    names = _names(args.params, "--params")
+    init = _assignments(args.init, "--init")
+    weights = _assignments(args.weights, "--weights") if args.weights else None
+    per_file = _names(args.per_file, "--per-file")
+    transforms = _assignments(args.transform, "--transform", cast=str) if args.transform else None
+    for path in args.data:
+        if not os.path.exists(path):
+            raise ValueError(f"--data {path}: no such file")
+
+    start = time.perf_counter()
+    conditions = load_conditions(args.data, observables, args.probe_periods, args.checkpoints)
+
+    def progress(phase, it, loss, values):
+        if not args.quiet:
+            text = " ".join(f"{k}={v:.6g}" if not isinstance(v, list) else f"{k}=[{', '.join(f'{x:.6g}' for x in v)}]" for k, v in values.items())
+            print(f"{phase:5s} {it:4d}  loss {loss:.6e}  {text}  ({time.perf_counter() - start:.1f} s)", flush=True)
+
+    with warnings.catch_warnings():  # printed below, once
+        warnings.simplefilter("ignore", FitWarning)
+        result = fit(
+            conditions,
+            names,
+            init,
+            observables=observables,
+            weights=weights,
+            per_condition=per_file,
+            transforms=transforms,
+            adam_steps=args.adam_steps,
+            learning_rate=args.lr,
+            lm_steps=args.lm_steps,
+            jacobian=args.jacobian,
+            checkpoints=args.checkpoints,
+            noise=args.add_noise,
+            noise_seed=args.noise_seed,
+            callback=progress,
+        )
+    out = result.to_dict()
+    out["add_noise"] = args.add_noise
+    out["noise_seed"] = args.noise_seed
+    if args.profile:
+        out["cost"] = result.problem.cost(result.u)
+    out["peak_rss_mb"] = peak_rss_mb()
+    out["wall_time_s"] = time.perf_counter() - start
+    folder = os.path.dirname(os.path.abspath(args.out))
+    os.makedirs(folder, exist_ok=True)
+    with open(args.out, "w") as f:
+        json.dump(out, f, indent=2)
+    for lab in result.labels:
+        name = lab.split("[", 1)[0]
+        v = result.values[name]
+        if isinstance(v, list):
+            v = v[[x for x in result.labels if x.startswith(name + "[")].index(lab)]
+        print(f"{lab} = {v:.6g} ± {result.uncertainties[lab]:.2g}")
+    if len(result.labels) > 1:
+        rows = ", ".join(
+            f"{a}/{b} {result.correlation[i, j]:+.3f}"
+            for i, a in enumerate(result.labels) for j, b in enumerate(result.labels) if j > i
+        )
+        print(f"correlation: {rows}")
+    print(
+        f"{result.message}; {result.adam_steps} Adam + {result.lm_steps} LM iterations, "
+        f"{result.n_gradient} gradients, {result.n_forward} forward runs, loss {result.loss:.6e} "
+        f"(at the files' values {result.loss_at_file_values:.6e}); {out['wall_time_s']:.1f} s, peak RSS {out['peak_rss_mb']:.0f} MB"
+    )
+    if args.profile:
+        c = out["cost"]
+        print(
+            f"one forward run {c['forward_s'] * 1e3:.1f} ms, one gradient {c['gradient_s'] * 1e3:.1f} ms "
+            f"(x{c['gradient_over_forward']:.1f} wall, x{c['gradient_over_forward_cpu']:.1f} CPU)"
+        )
+    for w in result.warnings:
+        print(f"warning: {w}")
+    print(f"wrote {args.out}")
+    if not args.no_plot:
+        path = args.plot or os.path.splitext(args.out)[0] + ".png"
+        data_conditions = result.problem.conditions  # the data as fitted (noise included)
+        plot_fit(result, data_conditions, path)
+        print(f"wrote {path}")
+    return 0
