@@ -19,9 +19,8 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from .boundaries import with_wall_faces
+from .boundaries import all_x_faces, centre_vx, centre_vz
 from .grid import Grid
-from .model import x_mean, z_mean
 
 
 class MeanFields(eqx.Module):
@@ -64,8 +63,12 @@ def mean_fields(run, periods: int = 4, end: int | None = None) -> MeanFields:
 
 
 def streamfunction(jx, grid: Grid):
-    """psi on cell corners from the x-face fluxes: psi[i, 0] = 0, d_z psi = Jbar_x."""
-    jx_all = with_wall_faces(jx, axis=-2) if jx.ndim == 2 else jnp.pad(jx, [(0, 0)] * (jx.ndim - 2) + [(1, 1), (0, 0)])
+    """psi on cell corners (nx + 1, nz + 1) from the x-face fluxes: psi = 0 on the plate, d_z psi = Jbar_x.
+
+    With walls psi is also 0 on them; in a periodic box its first and last
+    columns are the same line x = 0 = Lx.
+    """
+    jx_all = all_x_faces(jx, grid)
     zero = jnp.zeros(jx_all.shape[:-1] + (1,), jx_all.dtype)
     return jnp.concatenate([zero, jnp.cumsum(jx_all, axis=-1) * grid.dz], axis=-1)
 
@@ -80,11 +83,9 @@ def lid_residual(psi):
     return jnp.max(jnp.abs(psi[..., :, -1]), axis=-1) / jnp.maximum(convection_amplitude(psi), 1e-300)
 
 
-def centred_fluxes(mean: MeanFields):
+def centred_fluxes(mean: MeanFields, grid: Grid):
     """Mean mass flux at cell centres (for drawing streamlines)."""
-    jx = x_mean(with_wall_faces(mean.jx, axis=0))
-    jz = z_mean(with_wall_faces(mean.jz, axis=1))
-    return jx, jz
+    return centre_vx(mean.jx, grid), centre_vz(mean.jz)
 
 
 @dataclasses.dataclass
@@ -98,7 +99,7 @@ class Roll:
     cells: int
 
 
-def _components(mask):
+def _components(mask, periodic_x=False):
     """Connected components (4-neighbour) of a 2-D boolean mask: a label array and the count."""
     labels = np.zeros(mask.shape, dtype=int)
     n = 0
@@ -111,33 +112,38 @@ def _components(mask):
         while stack:
             i, j = stack.pop()
             for a, b in ((i + 1, j), (i - 1, j), (i, j + 1), (i, j - 1)):
+                if periodic_x:
+                    a %= mask.shape[0]
                 if 0 <= a < mask.shape[0] and 0 <= b < mask.shape[1] and mask[a, b] and not labels[a, b]:
                     labels[a, b] = n
                     stack.append((a, b))
     return labels, n
 
 
-def find_rolls(psi, grid: Grid, min_fraction: float = 0.05) -> list[Roll]:
+def find_rolls(psi, grid: Grid, min_fraction: float = 0.05, min_amplitude: float = 1e-6) -> list[Roll]:
     """The rolls of a mean flow: connected sign regions of psi whose peak |psi| is at least
-    `min_fraction` of the largest.
+    `min_fraction` of the largest, and at least `min_amplitude` (psi is a mass flux times a
+    length; 1e-6 is about 1e-7 of the fall flux of a 32-cell bed: below it there is no mean flow).
 
     With Jbar = (d_z psi, -d_x psi), a region of psi > 0 circulates
     counter-clockwise in the (x, z) plane drawn with x to the right and z up
     (psi falls above its peak, so the flux there runs to -x).
     """
     psi = np.asarray(psi)
+    if grid.periodic:
+        psi = psi[:-1]  # the last column is the first again
     amp = float(np.max(np.abs(psi)))
-    if amp == 0 or not np.isfinite(amp):
+    if amp < min_amplitude or not np.isfinite(amp):
         return []
     xs, zs = grid.x_faces(), grid.z_faces()
     rolls = []
     for sign, sense in ((1, "counter-clockwise"), (-1, "clockwise")):
         region = sign * psi > 1e-6 * amp
-        labels, n = _components(region)
+        labels, n = _components(region, periodic_x=grid.periodic)
         for k in range(1, n + 1):
             vals = np.where(labels == k, sign * psi, -np.inf)
             peak = float(vals.max())
-            if peak < min_fraction * amp:
+            if peak < max(min_fraction * amp, min_amplitude):
                 continue
             i, j = np.unravel_index(np.argmax(vals), vals.shape)
             rolls.append(Roll(sense=sense, peak=sign * peak, x=float(xs[i]), z=float(zs[j]), cells=int((labels == k).sum())))

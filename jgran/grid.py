@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 WALLS = ("no-slip", "free-slip")
+X_BOUNDARIES = WALLS + ("periodic",)
 
 
 class Grid(eqx.Module):
@@ -31,7 +32,8 @@ class Grid(eqx.Module):
 
     - `nx`, `nz`: number of cells along x and z (static; at least 3 each).
     - `dx`, `dz`: grid spacing (array leaves; `dz` defaults to `dx`).
-    - `x_boundary`: the side walls, `"no-slip"` (the paper's) or `"free-slip"`.
+    - `x_boundary`: the side walls, `"no-slip"` (the paper's) or `"free-slip"`;
+      or `"periodic"`: no side walls, x derivatives Fourier pseudo-spectral.
     - `z_boundary`: the plate and the rigid lid, `"no-slip"` or `"free-slip"`.
     """
 
@@ -52,9 +54,9 @@ class Grid(eqx.Module):
         for name, h in (("dx", dx), ("dz", dz)):
             if isinstance(h, (int, float, np.floating, np.integer)) and not (np.isfinite(h) and h > 0):
                 raise ValueError(f"{name} = {h}: the grid spacing must be a positive finite number")
-        for name, b in (("x_boundary", x_boundary), ("z_boundary", z_boundary)):
-            if b not in WALLS:
-                raise ValueError(f"{name} = {b!r}: choose one of {', '.join(WALLS)}")
+        for name, b, allowed in (("x_boundary", x_boundary, X_BOUNDARIES), ("z_boundary", z_boundary, WALLS)):
+            if b not in allowed:
+                raise ValueError(f"{name} = {b!r}: choose one of {', '.join(allowed)}")
         self.nx = int(nx)
         self.nz = int(nz)
         self.dx = jnp.asarray(dx, dtype=float)
@@ -78,9 +80,19 @@ class Grid(eqx.Module):
         return float(self.lx / self.lz)
 
     @property
+    def periodic(self) -> bool:
+        """Laterally periodic (no side walls)?"""
+        return self.x_boundary == "periodic"
+
+    @property
     def shapes(self) -> dict[str, tuple[int, int]]:
-        """Array shapes of the fields rho, vx, vz."""
-        return {"rho": (self.nx, self.nz), "vx": (self.nx - 1, self.nz), "vz": (self.nx, self.nz - 1)}
+        """Array shapes of the fields rho, vx, vz (periodic in x: nx vertical faces, the last at x = Lx = 0)."""
+        nvx = self.nx if self.periodic else self.nx - 1
+        return {"rho": (self.nx, self.nz), "vx": (nvx, self.nz), "vz": (self.nx, self.nz - 1)}
+
+    def x_vx(self):
+        """x of the stored vx faces."""
+        return self.x_faces()[1:] if self.periodic else self.x_faces()[1:-1]
 
     def x_centres(self):
         return (np.arange(self.nx) + 0.5) * float(self.dx)

@@ -9,6 +9,7 @@ import jax
 import numpy as np
 import xarray as xr
 
+from .boundaries import centre_vx, centre_vz
 from .diagnostics import centred_fluxes, find_rolls, mean_fields, streamfunction, convection_amplitude, lid_residual
 
 
@@ -44,17 +45,17 @@ def run_dataset(run, average_periods: int = 4, attrs: dict | None = None) -> xr.
     """
     grid, sol = run.grid, run.solution
     st = jax.tree_util.tree_map(np.asarray, sol.state)
-    vx_c = _centre_vx(st.vx)
-    vz_c = _centre_vz(st.vz)
+    vx_c = np.asarray(centre_vx(st.vx, grid))
+    vz_c = np.asarray(centre_vz(st.vz))
     mean = mean_fields(run, average_periods)
     psi = streamfunction(mean.jx, grid)
-    jx_c, jz_c = centred_fluxes(mean)
+    jx_c, jz_c = centred_fluxes(mean, grid)
     rolls = find_rolls(psi, grid)
     coords = {
         "t": ("t", np.asarray(sol.t)),
         "x": ("x", grid.x_centres()),
         "z": ("z", grid.z_centres()),
-        "x_face": ("x_face", grid.x_faces()[1:-1]),
+        "x_face": ("x_face", grid.x_vx()),
         "z_face": ("z_face", grid.z_faces()[1:-1]),
         "x_corner": ("x_corner", grid.x_faces()),
         "z_corner": ("z_corner", grid.z_faces()),
@@ -102,18 +103,6 @@ def run_dataset(run, average_periods: int = 4, attrs: dict | None = None) -> xr.
     for k, v in (attrs or {}).items():
         ds.attrs[k] = v if isinstance(v, (int, float, str)) else str(v)
     return ds
-
-
-def _centre_vx(vx):
-    pad = [(0, 0)] * (vx.ndim - 2) + [(1, 1), (0, 0)]
-    v = np.pad(vx, pad)
-    return 0.5 * (v[..., 1:, :] + v[..., :-1, :])
-
-
-def _centre_vz(vz):
-    pad = [(0, 0)] * (vz.ndim - 2) + [(0, 0), (1, 1)]
-    v = np.pad(vz, pad)
-    return 0.5 * (v[..., :, 1:] + v[..., :, :-1])
 
 
 def write_dataset(ds: xr.Dataset, path) -> None:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from . import spectral
 from .boundaries import with_ghosts, with_wall_faces
 from .grid import Grid
 from .params import Params
@@ -29,11 +30,23 @@ def z_mean(a):
     return 0.5 * (a[:, 1:] + a[:, :-1])
 
 
+def face_fluxes(state: State, grid: Grid):
+    """Mass fluxes rho v on the stored vx and vz faces, as the scheme computes them.
+
+    Walls: face density the mean of its two cells. Periodic in x: the spectral
+    half-cell shift of rho, and the product dealiased.
+    """
+    if grid.periodic:
+        fx = spectral.dealias(spectral.shift(state.rho, 0.5, grid.dx) * state.vx)
+    else:
+        fx = x_mean(state.rho) * state.vx
+    return fx, z_mean(state.rho) * state.vz
+
+
 def mass_fluxes(state: State, grid: Grid):
     """Mass fluxes rho v on every face, walls (zero) included: shapes (nx+1, nz), (nx, nz+1)."""
-    fx = with_wall_faces(x_mean(state.rho) * state.vx, axis=0)
-    fz = with_wall_faces(z_mean(state.rho) * state.vz, axis=1)
-    return fx, fz
+    fx, fz = face_fluxes(state, grid)
+    return with_wall_faces(fx, axis=0), with_wall_faces(fz, axis=1)
 
 
 def continuity(fx, fz, grid: Grid):
@@ -73,6 +86,8 @@ def centred_difference(a_padded, h, axis: int):
 
 def rhs(t, state: State, params: Params, grid: Grid) -> State:
     """Time derivative of the state, d(rho, vx, vz)/dt."""
+    if grid.periodic:
+        return rhs_periodic(t, state, params, grid)
     vx_walls = with_wall_faces(state.vx, axis=0)  # (nx+1, nz): zero normal velocity on the side walls
     vz_walls = with_wall_faces(state.vz, axis=1)  # (nx, nz+1): zero on the plate and the lid
     vx_ghosts = with_ghosts(state.vx, axis=1, kind=grid.z_boundary)  # tangential at plate and lid
@@ -100,3 +115,43 @@ def rhs(t, state: State, params: Params, grid: Grid) -> State:
         + params.mu * (second_difference(vz_ghosts, grid.dx, 0) + second_difference(vz_walls, grid.dz, 1))
     )
     return State(rho=drho, vx=dvx, vz=dvz)
+
+
+def rhs_periodic(t, state: State, params: Params, grid: Grid) -> State:
+    """The right-hand side in a laterally periodic box: Fourier pseudo-spectral in x,
+    the same staggered finite volumes in z (plate and lid walls).
+
+    Centre <-> face moves along x are exact spectral half-cell shifts
+    (`jgran.spectral`). The state lives in the 2/3-rule band: every derivative
+    is projected onto it (the nonlinear terms are thereby dealiased, and no mode
+    above the band is left frozen), and `solve` projects the initial state. The
+    mass flux's x divergence has no k = 0 part, so mass is conserved to rounding.
+    """
+    dx, dz = grid.dx, grid.dz
+    rho, vx, vz = state.rho, state.vx, state.vz
+    vz_walls = with_wall_faces(vz, axis=1)
+    vx_ghosts = with_ghosts(vx, axis=1, kind=grid.z_boundary)
+
+    rho_xf = spectral.shift(rho, 0.5, dx)  # rho on the vx faces
+    fx, fz = face_fluxes(state, grid)
+    fz = with_wall_faces(fz, axis=1)
+    drho = -spectral.ddx(fx, dx, -0.5) - (fz[:, 1:] - fz[:, :-1]) / dz
+
+    vz_on_x = spectral.shift(z_mean(vz_walls), 0.5, dx)
+    nonlinear_x = (
+        -vx * spectral.ddx(vx, dx)
+        - vz_on_x * centred_difference(vx_ghosts, dz, axis=1)
+        - params.te / rho_xf * spectral.ddx(rho, dx, 0.5)
+    )
+    dvx = spectral.dealias(nonlinear_x + params.mu * (spectral.d2dx2(vx, dx) + second_difference(vx_ghosts, dz, 1)))
+
+    vx_on_z = z_mean(spectral.shift(vx, -0.5, dx))
+    nonlinear_z = (
+        -vx_on_z * spectral.ddx(vz, dx)
+        - vz * centred_difference(vz_walls, dz, axis=1)
+        + pressure_z(state, params, grid)
+        + params.law(z_mean(rho)) * params.forcing(t) / params.tau
+    )
+    linear_z = -vz / params.tau + params.mu * (spectral.d2dx2(vz, dx) + second_difference(vz_walls, dz, 1))
+    dvz = spectral.dealias(nonlinear_z + linear_z)
+    return State(rho=spectral.dealias(drho), vx=dvx, vz=dvz)

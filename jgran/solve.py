@@ -22,9 +22,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .boundaries import with_wall_faces
+from . import spectral
+from .boundaries import centre_vx, centre_vz
 from .grid import Grid
-from .model import rhs, x_mean, z_mean
+from .model import face_fluxes, rhs
 from .params import Params, check_params
 from .state import State, check_state
 from .timestep import describe_limit, stability_limit
@@ -85,15 +86,14 @@ def _vector_field(t, y, args):
     state, _ = y
     params, grid = args
     d = rhs(t, state, params, grid)
-    flux = Integrals(rho=state.rho, jx=x_mean(state.rho) * state.vx, jz=z_mean(state.rho) * state.vz)
+    jx, jz = face_fluxes(state, grid)
+    flux = Integrals(rho=state.rho, jx=jx, jz=jz)
     return d, flux
 
 
-def cell_values(state: State, i: int, j: int) -> dict:
+def cell_values(state: State, grid: Grid, i: int, j: int) -> dict:
     """rho, vx, vz at the centre of cell (i, j) (velocities averaged from its faces)."""
-    vx_c = x_mean(with_wall_faces(state.vx, axis=0))
-    vz_c = z_mean(with_wall_faces(state.vz, axis=1))
-    return {"rho": state.rho[i, j], "vx": vx_c[i, j], "vz": vz_c[i, j]}
+    return {"rho": state.rho[i, j], "vx": centre_vx(state.vx, grid)[i, j], "vz": centre_vz(state.vz)[i, j]}
 
 
 def solve(
@@ -108,6 +108,8 @@ def solve(
     period = params.period
     t0 = jnp.asarray(t0, dtype=state0.rho.dtype)
     if carry is None:
+        if grid.periodic:  # the periodic scheme evolves the dealiased band only
+            state0 = spectral.project(state0)
         integrals0 = jax.tree_util.tree_map(jnp.zeros_like, Integrals(state0.rho, state0.vx, state0.vz))
         solver_state = None
     else:
@@ -144,7 +146,7 @@ def solve(
         i, j = config.probe
         k = start * config.probe_per_period + jnp.arange(1, config.periods * config.probe_per_period + 1)
         probe_ts = t0 + period * (k / config.probe_per_period)
-        subs.append(diffrax.SubSaveAt(ts=probe_ts, fn=lambda t, y, args: cell_values(y[0], i, j)))
+        subs.append(diffrax.SubSaveAt(ts=probe_ts, fn=lambda t, y, args: cell_values(y[0], grid, i, j)))
     subs.append(diffrax.SubSaveAt(t1=True, fn=lambda t, y, args: y[1]))  # final integrals, exact
     meter = diffrax.TqdmProgressMeter(refresh_steps=200) if config.progress else diffrax.NoProgressMeter()
     sol = diffrax.diffeqsolve(
@@ -249,7 +251,7 @@ def choose_steps_per_period(method, params: Params, grid: Grid, state0: State, d
     omega, tau, mu, te, vmax = (np.ravel(a) for a in leaves)
     spp, limit_min = 1, math.inf
     for m in range(omega.size):
-        lim = stability_limit(method, float(grid.dx), float(grid.dz), mu[m], tau[m], te[m], vmax[m])
+        lim = stability_limit(method, float(grid.dx), float(grid.dz), mu[m], tau[m], te[m], vmax[m], spectral_x=grid.periodic)
         period = 2 * math.pi / omega[m]
         if dt is not None:
             if not (np.isfinite(dt) and dt > 0):

@@ -27,11 +27,15 @@ STABILITY_POLYNOMIALS = {
 }
 
 
-def _eigenvalues(dx, dz, mu, tau, te, v_max, n=48):
+def _eigenvalues(dx, dz, mu, tau, te, v_max, n=48, spectral_x=False):
     th = np.linspace(0.0, np.pi, n)
     tx, tz = np.meshgrid(th, th, indexing="ij")
-    k2 = 4 * np.sin(tx / 2) ** 2 / dx**2 + 4 * np.sin(tz / 2) ** 2 / dz**2
-    adv = v_max * (np.sin(tx) / dx + np.sin(tz) / dz)
+    if spectral_x:  # Fourier in x: the exact symbols k = th / dx up to Nyquist
+        k2x, advx = (tx / dx) ** 2, tx / dx
+    else:
+        k2x, advx = 4 * np.sin(tx / 2) ** 2 / dx**2, np.sin(tx) / dx
+    k2 = k2x + 4 * np.sin(tz / 2) ** 2 / dz**2
+    adv = v_max * (advx + np.sin(tz) / dz)
     b = mu * k2 + (1.0 / tau if tau > 0 else 0.0)
     disc = np.sqrt((b**2 / 4 - te * k2).astype(complex))
     # compressional pair, and the shear (divergence-free) mode damped by viscosity and drag
@@ -57,7 +61,7 @@ def _largest_stable(poly, lam) -> float:
     return lo
 
 
-def stability_limit(method, dx, dz, mu, tau, te, v_max) -> dict:
+def stability_limit(method, dx, dz, mu, tau, te, v_max, spectral_x=False) -> dict:
     """Largest stable step of `method`, overall and for each mechanism alone.
 
     **Returns:** a dict with `dt_max` and the limits of `viscous` (mu alone),
@@ -65,11 +69,12 @@ def stability_limit(method, dx, dz, mu, tau, te, v_max) -> dict:
     An infinite entry means that mechanism alone never limits the step.
     """
     poly = STABILITY_POLYNOMIALS[method]
+    sx = {"spectral_x": spectral_x}
     limits = {
-        "dt_max": _largest_stable(poly, _eigenvalues(dx, dz, mu, tau, te, v_max)),
-        "viscous": _largest_stable(poly, _eigenvalues(dx, dz, mu, 0.0, 0.0, 0.0)),
-        "sound": _largest_stable(poly, _eigenvalues(dx, dz, 0.0, tau, te, 0.0)),
-        "advection": _largest_stable(poly, _eigenvalues(dx, dz, 0.0, tau, 0.0, v_max)),
+        "dt_max": _largest_stable(poly, _eigenvalues(dx, dz, mu, tau, te, v_max, **sx)),
+        "viscous": _largest_stable(poly, _eigenvalues(dx, dz, mu, 0.0, 0.0, 0.0, **sx)),
+        "sound": _largest_stable(poly, _eigenvalues(dx, dz, 0.0, tau, te, 0.0, **sx)),
+        "advection": _largest_stable(poly, _eigenvalues(dx, dz, 0.0, tau, 0.0, v_max, **sx)),
     }
     return limits
 
