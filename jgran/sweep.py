@@ -79,9 +79,10 @@ class SweepResult:
     - `lid_residual`: periodicity of the averaging window (0 if exactly periodic).
     - `history`: (members, segments) amplitude of each segment's last window;
       `history_periods` the period at which each segment ends.
-    - `rho_mean` (members, nx, nz), `jx_mean` (members, nx-1, nz), `jz_mean`
+    - `rho_mean` (members, nx, nz), `jx_mean` (members,) + grid.shapes["vx"], `jz_mean`
       (members, nx, nz-1) on the staggered grid, `psi` (members, nx+1, nz+1).
-    - `final_state`: the State at the end, batched.
+    - `final_state`: the State at the end, batched (NaN for failed members; their fields and
+      amplitude too, while `history` keeps the segments before the failure).
     - `grid`, `params` (every leaf batched), `config` (the segment's), `dt`
       (members,), `periods`, `average_periods`, `wall_time`, `devices`.
     """
@@ -323,14 +324,25 @@ def segment_config(method, length, steps_per_period, average_periods, rtol, atol
 # --------------------------------------------------------------------------------------------------
 
 
-def bad_cells(state: State):
-    """Cells whose density is not finite and positive, or next to a face with a non-finite velocity."""
+def _periodic(grid) -> bool:
+    return bool(getattr(grid, "periodic", False))
+
+
+def bad_cells(state: State, periodic: bool = False):
+    """Cells whose density is not finite and positive, or next to a face with a non-finite velocity.
+
+    vx face i lies between cells i and i + 1 (with walls: interior faces only;
+    periodic in x: face nx - 1 joins the last cell to the first).
+    """
     bad = ~jnp.isfinite(state.rho) | (state.rho <= 0)
     bvx = ~jnp.isfinite(state.vx)
     bvz = ~jnp.isfinite(state.vz)
-    zx = jnp.zeros_like(bvx[:1])
+    if periodic:
+        bad = bad | bvx | jnp.roll(bvx, 1, axis=0)
+    else:
+        zx = jnp.zeros_like(bvx[:1])
+        bad = bad | jnp.concatenate([bvx, zx], axis=0) | jnp.concatenate([zx, bvx], axis=0)
     zz = jnp.zeros_like(bvz[:, :1])
-    bad = bad | jnp.concatenate([bvx, zx], axis=0) | jnp.concatenate([zx, bvx], axis=0)
     bad = bad | jnp.concatenate([bvz, zz], axis=1) | jnp.concatenate([zz, bvz], axis=1)
     return bad
 
@@ -345,7 +357,7 @@ def _member_segment(state, params, t0, grid, config, k0, k1):
     mean = window_mean(sol, k0, k1)
     psi = streamfunction(mean.jx, grid)
     final = jax.tree_util.tree_map(lambda a: a[-1], sol.state)
-    bad = bad_cells(final)
+    bad = bad_cells(final, _periodic(grid))
     return {
         "state": final,
         "rho_mean": mean.rho,
@@ -386,10 +398,12 @@ def device_mesh(devices=None) -> Mesh | None:
     return Mesh(np.asarray(devs), (AXIS,))
 
 
-def _place(tree, mesh, spec):
-    """Host arrays -> device arrays: split along the member axis over `mesh` (or replicated), multi-host safe."""
+def _place(tree, mesh, spec, device=None):
+    """Host arrays -> device arrays: split along the member axis over `mesh` (or replicated), multi-host safe;
+    without a mesh, on `device` (None: the default device)."""
     if mesh is None:
-        return jax.tree_util.tree_map(lambda a: jnp.asarray(a) if eqx.is_array(a) else a, tree)
+        put = (lambda a: jax.device_put(a, device)) if device is not None else jnp.asarray
+        return jax.tree_util.tree_map(lambda a: put(a) if eqx.is_array(a) else a, tree)
     sharding = NamedSharding(mesh, spec)
 
     def place(a):
@@ -415,9 +429,9 @@ def to_host(x) -> np.ndarray:
 # --------------------------------------------------------------------------------------------------
 
 
-def _health(t, y, args):
+def _health(t, y, periodic):
     # floats, not bools/ints: diffrax fills the unused save slots with inf
-    bad = bad_cells(y)
+    bad = bad_cells(y, periodic)
     as_float = functools.partial(jnp.asarray, dtype=y.rho.dtype)
     return {"bad": as_float(jnp.any(bad)), "nonfinite": as_float(_nonfinite(y)), "cell": as_float(jnp.argmax(bad.ravel()))}
 
@@ -428,6 +442,10 @@ def _health_run(state, params, t0, grid, config):
     or 64 times a period (adaptive): the same solver and step times as `jgran.solve.solve`."""
     period = params.period
     t1 = t0 + config.periods * period
+    if _periodic(grid):  # as `solve` does: the periodic scheme evolves the dealiased band only
+        from . import spectral
+
+        state = spectral.project(state)
     term = diffrax.ODETerm(lambda t, y, args: rhs(t, y, params, grid))
     if config.steps_per_period > 0:
         n = config.periods * config.steps_per_period
@@ -438,7 +456,7 @@ def _health_run(state, params, t0, grid, config):
         ts = t0 + period * (np.arange(1, config.periods * 64 + 1) / 64)
         saveat, dt0, max_steps = diffrax.SaveAt(ts=ts, fn=_health), period / 64, config.max_steps
     sol = diffrax.diffeqsolve(
-        term, _SOLVERS[config.method](), t0, t1, dt0, state, saveat=saveat,
+        term, _SOLVERS[config.method](), t0, t1, dt0, state, args=_periodic(grid), saveat=saveat,
         stepsize_controller=controller, max_steps=max_steps, throw=False,
     )
     return sol.ts, sol.ys, sol.result._value
@@ -475,14 +493,14 @@ def locate_failure(state, params, t0, grid, config, t_end):
 # --------------------------------------------------------------------------------------------------
 
 
-def _progress_bar(total, enabled, desc):
+def _progress_bar(total, enabled, desc, unit="segment"):
     if not enabled or total < 1:
         return None
     try:
         from tqdm.auto import tqdm
     except ImportError:  # pragma: no cover - tqdm is a dependency
         return None
-    return tqdm(total=total, desc=desc, unit="segment", file=sys.stderr, leave=True, dynamic_ncols=True)
+    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, leave=True, dynamic_ncols=True)
 
 
 def _default_chunk(size, n_dev, grid, config, memory_limit):
@@ -591,8 +609,11 @@ def sweep(
         k0 = config.save_periods.index(length - average_periods)
 
     devs = list(jax.devices() if devices is None else devices)
+    if not devs:
+        raise ValueError("devices is empty: give at least one device, or None for all")
     mesh = device_mesh(devs)
     n_dev = len(devs) if mesh is not None else 1
+    one = devs[0] if mesh is None else None  # no mesh: everything committed to this one device
     if chunk_size is None:
         chunk = _default_chunk(size, n_dev, grid, config, memory_limit)
     else:
@@ -601,13 +622,13 @@ def sweep(
         chunk = -(-int(chunk_size) // n_dev) * n_dev
     n_chunks = -(-size // chunk)
     batch_spec, shared_spec = PartitionSpec(AXIS), PartitionSpec()
-    grid_dev = _place(grid, mesh, shared_spec)
+    grid_dev = _place(grid, mesh, shared_spec, one)
 
     nx, nz = grid.nx, grid.nz
     out = {
         "rho_mean": np.full((size, nx, nz), np.nan),
-        "jx_mean": np.full((size, nx - 1, nz), np.nan),
-        "jz_mean": np.full((size, nx, nz - 1), np.nan),
+        "jx_mean": np.full((size,) + grid.shapes["vx"], np.nan),
+        "jz_mean": np.full((size,) + grid.shapes["vz"], np.nan),
         "psi": np.full((size, nx + 1, nz + 1), np.nan),
         "amplitude": np.full(size, np.nan),
         "lid_residual": np.full(size, np.nan),
@@ -630,11 +651,11 @@ def sweep(
             p_host = _pad(_take(bparams, slice(lo, hi)), chunk)
             s_host = _pad(_take(bstate, slice(lo, hi)), chunk)
             per_host = _pad(period[lo:hi], chunk)
-            p_dev = _place(p_host, mesh, batch_spec)
-            s_dev = _place(s_host, mesh, batch_spec)
+            p_dev = _place(p_host, mesh, batch_spec, one)
+            s_dev = _place(s_host, mesh, batch_spec, one)
             dead = np.zeros(chunk, dtype=bool)
             for k in range(n_seg):
-                t0 = _place(k * length * per_host, mesh, batch_spec)
+                t0 = _place(k * length * per_host, mesh, batch_spec, one)
                 res = _run_segment(s_dev, p_dev, t0, grid_dev, config, k0, k1, mesh)
                 bad = to_host(res["bad"]) | (to_host(res["result"]) != 0)
                 amp = to_host(res["amplitude"])
@@ -648,7 +669,13 @@ def sweep(
                         for m in rows:
                             failed_segment[lo + m] = (k, _take(s_start, m), int(codes[m]), int(cells[m]))
                     dead[new] = True
-                s_dev = res["state"]
+                    # a dead member restarts from its initial state: it is discarded anyway, and a NaN
+                    # state would keep an adaptive solver rejecting steps up to max_steps
+                    s_next = jax.tree_util.tree_map(to_host, res["state"])
+                    s_next = jax.tree_util.tree_map(lambda a, b: np.where(dead.reshape((-1,) + (1,) * (a.ndim - 1)), b, a), s_next, s_host)
+                    s_dev = _place(s_next, mesh, batch_spec, one)
+                else:
+                    s_dev = res["state"]
                 if bar is not None:
                     bar.update(1)
                     ok_amp = history[:hi, k][np.isfinite(history[:hi, k])]
@@ -674,7 +701,11 @@ def sweep(
             failed_time[m], failed_after[m] = t_end, t_start
             failed_cell[m] = (cell // nz, cell % nz)
             reason[m] = _result_message(code) if code else "bad state at the end of the segment"
-        out["amplitude"][m] = np.nan
+        for key in out:
+            out[key][m] = np.nan
+        for f in final:
+            final[f][m] = np.nan
+        history[m, k:] = np.nan
     n_rolls = np.array(
         [count_rolls(out["psi"][m], grid, min_fraction) if status[m] == FINISHED else -1 for m in range(size)], dtype=int
     )
@@ -835,7 +866,7 @@ def continuation(
     devices = [jax.local_devices()[0] if device is None else device]
     order = list(g) + (list(g[::-1]) if down else [])
     show = (sys.stderr.isatty() if progress is None else bool(progress)) and jax.process_index() == 0
-    bar = _progress_bar(len(order), show, "continuation")
+    bar = _progress_bar(len(order), show, "continuation", unit="member")
     rows = []
     state = fresh
     try:
@@ -891,6 +922,7 @@ def onset_analysis(
     small: float | None = None,
     min_points: int = 4,
     floor_factor: float = 10.0,
+    local_window: int = 7,
 ) -> dict:
     """Sharp threshold or smooth growth? Decide from a sweep's amplitudes A(Gamma).
 
@@ -914,7 +946,8 @@ def onset_analysis(
     law (`exponent`, `exponent_err`, `prefactor`, `power_rms` of its log
     residuals), the threshold fit (`gamma_c`, `gamma_c_err`, `slope`,
     `threshold_rms` of its relative residuals in A), the fit ranges, local
-    exponents d ln A / d ln Gamma, and a sentence `summary`.
+    exponents d ln A / d ln Gamma (least-squares slopes over `local_window`
+    neighbouring members), and a sentence `summary`.
     """
     gamma = np.asarray(gamma, dtype=float)
     amp = np.asarray(amplitude, dtype=float)
@@ -958,10 +991,12 @@ def onset_analysis(
     out.update(gamma_c=float(gc), gamma_c_err=gc_err, slope=float(k),
                threshold_rms=float(np.sqrt(np.mean(((aw - model) / aw) ** 2))))
 
-    # local exponents over the whole range
+    # local exponents over the whole range: slope of ln A against ln Gamma over `local_window` neighbours
     lg, la = np.log(g[resolved]), np.log(a[resolved])
     if lg.size >= 3:
-        out["local_exponent"] = {"gamma": [float(x) for x in np.exp(lg)], "exponent": [float(x) for x in np.gradient(la, lg)]}
+        h = max(1, min(local_window, lg.size) // 2)
+        slopes = [np.polyfit(lg[max(0, i - h): i + h + 1], la[max(0, i - h): i + h + 1], 1)[0] for i in range(lg.size)]
+        out["local_exponent"] = {"gamma": [float(x) for x in np.exp(lg)], "exponent": [float(x) for x in slopes], "window": 2 * h + 1}
 
     if threshold_inside:
         out["verdict"] = "sharp"
@@ -992,8 +1027,11 @@ def onset_analysis(
 # --------------------------------------------------------------------------------------------------
 
 
-def _centre_x(j):
-    v = np.pad(j, [(0, 0)] * (j.ndim - 2) + [(1, 1), (0, 0)])
+def _centre_x(j, periodic=False):
+    if periodic:  # the face at x = 0 is the one at Lx
+        v = np.concatenate([j[..., -1:, :], j], axis=-2)
+    else:  # zero normal flux on the side walls
+        v = np.pad(j, [(0, 0)] * (j.ndim - 2) + [(1, 1), (0, 0)])
     return 0.5 * (v[..., 1:, :] + v[..., :-1, :])
 
 
@@ -1073,7 +1111,7 @@ def sweep_dataset(result: SweepResult, onset: dict | None = None, cont: Continua
         "dt": var(np.asarray(result.dt, dtype=float)),
         "amplitude_history": var(result.history, ("segment",)),
         "rho_mean": var(result.rho_mean, ("x", "z")),
-        "jx_mean": var(_centre_x(result.jx_mean), ("x", "z")),
+        "jx_mean": var(_centre_x(result.jx_mean, _periodic(grid)), ("x", "z")),
         "jz_mean": var(_centre_z(result.jz_mean), ("x", "z")),
         "psi": var(result.psi, ("x_corner", "z_corner")),
     }
@@ -1135,6 +1173,7 @@ def plot_bifurcation(ds, path, insets: int = 4, onset: dict | None = None, paper
     `onset_analysis`.
     """
     import matplotlib
+    import matplotlib.ticker
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -1153,7 +1192,9 @@ def plot_bifurcation(ds, path, insets: int = 4, onset: dict | None = None, paper
     fig = plt.figure(figsize=(11, 7.6))
     n_in = max(1, min(insets, int(ok.sum()) or 1))
     top = fig.add_gridspec(1, n_in, left=0.05, right=0.98, top=0.95, bottom=0.60, wspace=0.25)
-    bottom = fig.add_gridspec(1, 2, left=0.07, right=0.98, top=0.50, bottom=0.08, width_ratios=[1.6, 1], wspace=0.22)
+    local = (onset or {}).get("local_exponent")
+    ratios = [1.6, 1, 0.75] if local else [1.6, 1]
+    bottom = fig.add_gridspec(1, len(ratios), left=0.07, right=0.98, top=0.50, bottom=0.08, width_ratios=ratios, wspace=0.3)
     candidates = np.nonzero(ok)[0]
     picks = candidates[np.unique(np.round(np.linspace(0, candidates.size - 1, n_in)).astype(int))] if candidates.size else []
     for n, k in enumerate(picks):
@@ -1172,8 +1213,8 @@ def plot_bifurcation(ds, path, insets: int = 4, onset: dict | None = None, paper
     if (~ok).any():
         ax.plot(g[~ok], np.zeros((~ok).sum()), "rx", ms=7, label="failed")
     if "amplitude_up" in ds and "gamma" in ds["amplitude_up"].dims:
-        ax.plot(g, ds["amplitude_up"].values, "^-", color="tab:orange", ms=3, lw=0.8, label="continuation, Γ up")
-        ax.plot(g, ds["amplitude_down"].values, "v--", color="tab:red", ms=3, lw=0.8, label="continuation, Γ down")
+        ax.plot(g, ds["amplitude_up"].values, "-", color="tab:orange", lw=2.2, zorder=4, alpha=0.8, label="continuation, Γ up")
+        ax.plot(g, ds["amplitude_down"].values, "--", color="tab:red", lw=1.0, zorder=5, label="continuation, Γ down")
     for d in other:
         for i in range(1, ds.sizes[d]):
             sub = ds.isel({d: i})
@@ -1184,7 +1225,8 @@ def plot_bifurcation(ds, path, insets: int = 4, onset: dict | None = None, paper
                 label=f"A² ∝ Γ − Γc, Γc = {onset['gamma_c']:.3f} ± {onset['gamma_c_err']:.3f}")
     if paper_gamma_c is not None:
         ax.axvline(paper_gamma_c, color="0.5", ls=":", lw=1)
-        ax.text(paper_gamma_c, ax.get_ylim()[1] * 0.95, " paper's Γc ≈ 1.5", fontsize=7, color="0.4", va="top")
+        ax.text(paper_gamma_c, 0.03, f" paper's Γc ≈ {paper_gamma_c:g}", fontsize=7, color="0.4", va="bottom",
+                transform=ax.get_xaxis_transform())
     ax.set_xlabel("Γ")
     ax.set_ylabel("max |ψ| (mean mass-flux streamfunction)")
     title = f"bifurcation diagram: {ds.attrs.get('nx')}×{ds.attrs.get('nz')}, {ds.attrs.get('periods')} periods, mean over last {ds.attrs.get('average_periods')}"
@@ -1204,11 +1246,23 @@ def plot_bifurcation(ds, path, insets: int = 4, onset: dict | None = None, paper
         ax.axvspan(lo, hi, color="0.9", zorder=0)
     if onset and onset.get("floor"):
         ax.axhline(onset["floor"], color="0.6", ls=":", lw=1, label="Γ = 0 floor")
+    ticks = [t for t in (0.01, 0.02, 0.05, 0.1, 0.25, 0.5, 1, 2, 3, 5, 10) if g[pos].size and g[pos].min() * 0.9 <= t <= g[pos].max() * 1.1]
+    if ticks:
+        ax.set_xticks(ticks)
+        ax.set_xticklabels([f"{t:g}" for t in ticks])
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     ax.set_xlabel("Γ")
     ax.set_ylabel("max |ψ|")
     verdict = (onset or {}).get("verdict")
     ax.set_title(f"onset: {verdict}" if verdict else "log-log", fontsize=9)
     ax.legend(fontsize=7)
+    if local:
+        ax = fig.add_subplot(bottom[0, 2])
+        ax.plot(local["gamma"], local["exponent"], ".-", ms=3, lw=0.8)
+        ax.axhline(2, color="0.5", ls=":", lw=1)
+        ax.set_xlabel("Γ")
+        ax.set_ylabel("d ln A / d ln Γ")
+        ax.set_title(f"local exponent ({local.get('window', '?')}-point fits)", fontsize=9)
     _save_small_png(fig, path, dpi)
     plt.close(fig)
 

@@ -159,7 +159,7 @@ def test_cli_writes_netcdf_json_and_plot(tmp_path, gamma_sweep):
 
     out, png, js = tmp_path / "s.nc", tmp_path / "b.png", tmp_path / "s.json"
     argv = ["sweep", "--gamma", "0.5:2.5:3", "--nx", "12", "--nz", "12", "--periods", "4", "--average-periods", "2",
-            "--segments", "2", "--dt", repr(DT), "--chunk-size", "4", "--no-progress",
+            "--segments", "2", "--dt", repr(DT), "--chunk-size", "4", "--no-progress", "--insets", "2",
             "--out", str(out), "--plot", str(png), "--json", str(js)]
     assert main(argv) == 0
     with xr.open_dataset(out) as ds:
