@@ -1,0 +1,37 @@
+"""`jgran reproduce`: regenerate the paper's Figs. 1-9 and a claim-by-claim report."""
+
+from __future__ import annotations
+
+
+def add_parser(subparsers):
+    p = subparsers.add_parser(
+        "reproduce",
+        help="regenerate Figs. 1-9 of the paper as PNGs plus report.md (claims table)",
+        description=(
+            "Run every simulation of the paper's section II (Figs. 1-9) and write the figures, report.md (the paper's "
+            "claims against this run's numbers: agree / differ and why) and numbers.json into --out. The full run takes "
+            "several minutes on a laptop CPU; --fast (coarse grids, short runs) a minute or so, for checking."
+        ),
+    )
+    p.add_argument("--out", required=True, metavar="DIR", help="folder to write into (created if missing)")
+    p.add_argument("--fast", action="store_true", help="16x16 cells and short runs: checks that everything runs, numbers not for comparison")
+    p.add_argument("--quiet", action="store_true", help="print only the final line")
+    p.set_defaults(_parser=p, _main=main)
+    return p
+
+
+def main(args) -> int:
+    import os
+
+    from ..reproduce import reproduce
+
+    if os.path.exists(args.out) and not os.path.isdir(args.out):
+        raise ValueError(f"--out {args.out}: exists and is not a folder; give a folder to write the figures into")
+    log = (lambda *a, **k: None) if args.quiet else (lambda *a, **k: print(*a, flush=True, **k))
+    res = reproduce(args.out, fast=args.fast, log=log)
+    tally = {}
+    for r in res["rows"]:
+        tally[r["verdict"]] = tally.get(r["verdict"], 0) + 1
+    print(f"jgran reproduce: {len(res['files'])} figures and report.md in {args.out} ({res['wall_s']:.0f} s); claims: "
+          + ", ".join(f"{v} {k}" for k, v in tally.items()))
+    return 0

@@ -1,0 +1,186 @@
+"""`jgran reproduce`: the fast run end to end (every figure, the report, the numbers), and its measuring helpers."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import re
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+import jgran  # noqa: F401  (float64)
+from jgran import diagnostics
+from jgran import reproduce as R
+from jgran.grid import Grid
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+FIGURES = (
+    "fig01_mean_speed_fixed_bed.png",
+    "fig02_bouncing.png",
+    "fig02_onset.png",
+    "fig03_mean_flow.png",
+    "fig03_density.png",
+    "fig04_aspect_0.5.png",
+    "fig05_aspect_2_4.png",
+    "fig06_longtail_alpha_0.1.png",
+    "fig07_longtail_alpha_0.5.png",
+    "fig08_longtail_alpha_5.1.png",
+    "fig09_high_frequency.png",
+)
+VERDICTS = {"agree", "differ", "partly", "not reproduced"}
+
+
+# ----------------------------------------------------------------------------- helpers (no solves)
+
+
+def two_rolls(nx=16, nz=16):
+    """psi of two rolls: clockwise (psi < 0) on the left, counter-clockwise on the right; zero on walls."""
+    x = np.linspace(0, 1, nx + 1)[:, None]
+    z = np.linspace(0, 1, nz + 1)[None, :]
+    return -np.sin(2 * np.pi * x) * np.sin(np.pi * z)
+
+
+def test_wall_flow_reads_up_at_the_walls_for_two_rolls_that_rise_there():
+    grid = Grid(16, 16, dx=2.0)
+    w = R.wall_flow(two_rolls(), grid)
+    # clockwise on the left: up along the left wall; counter-clockwise on the right: up along the right wall
+    assert (w["left"], w["right"], w["centre"]) == ("up", "up", "down")
+    w = R.wall_flow(-two_rolls(), grid)
+    assert (w["left"], w["right"], w["centre"]) == ("down", "down", "up")
+
+
+def test_roll_table_positions_and_senses():
+    grid = Grid(16, 16, dx=2.0)
+    rolls = R.roll_table(two_rolls(), grid)
+    assert [r["sense"] for r in rolls] == ["cw", "ccw"]
+    assert rolls[0]["x"] == pytest.approx(0.25) and rolls[1]["x"] == pytest.approx(0.75)
+    assert all(r["z"] == pytest.approx(0.5) and r["strength"] == pytest.approx(1.0) for r in rolls)
+    assert R.describe_rolls(rolls, True) == "cw (0.25, 0.50), ccw (0.75, 0.50)"
+
+
+def test_corner_rolls_counts_small_counter_rotating_rolls_in_the_top_corners():
+    main = [{"sense": "cw", "x": 0.2, "z": 0.5, "strength": 1.0}, {"sense": "ccw", "x": 0.8, "z": 0.5, "strength": 1.0}]
+    small = [{"sense": "ccw", "x": 0.05, "z": 0.85, "strength": 0.1}, {"sense": "cw", "x": 0.95, "z": 0.85, "strength": 0.1},
+             {"sense": "cw", "x": 0.5, "z": 0.9, "strength": 0.1}]  # the last is not in a corner
+    c = R._corner_rolls(main + small)
+    assert (c["n"], c["counter_rotating"]) == (2, 2)
+
+
+def test_numpy_helpers_equal_the_library_diagnostics():
+    rng = np.random.default_rng(0)
+    grid = Grid(7, 5, dx=0.5)
+    jx, jz = rng.normal(size=grid.shapes["vx"]), rng.normal(size=grid.shapes["vz"])
+    np.testing.assert_allclose(R.np_streamfunction(jx, grid.dz), np.asarray(diagnostics.streamfunction(jx, grid)), rtol=0, atol=1e-15)
+    mean = diagnostics.MeanFields(rho=np.ones(grid.shapes["rho"]), jx=jx, jz=jz, duration=1.0)
+    try:
+        ref = diagnostics.centred_fluxes(mean, grid)
+    except TypeError:  # older signature
+        ref = diagnostics.centred_fluxes(mean)
+    for a, b in zip(R._centred(mean, grid), ref):
+        np.testing.assert_allclose(a, np.asarray(b), rtol=0, atol=1e-15)
+    # interval amplitudes against diagnostics.period_amplitudes, on made-up integrals
+    k = 5
+    t = np.cumsum(rng.uniform(1, 2, size=k))
+    integ = SimpleNamespace(rho=rng.normal(size=(k, *grid.shapes["rho"])), jx=rng.normal(size=(k, *grid.shapes["vx"])),
+                            jz=rng.normal(size=(k, *grid.shapes["vz"])))
+    run = SimpleNamespace(solution=SimpleNamespace(t=t, integrals=integ), grid=grid, config=SimpleNamespace(save_periods=tuple(range(k))))
+    t1, a1 = R.interval_amplitudes(run)
+    t2, a2 = diagnostics.period_amplitudes(run)
+    np.testing.assert_allclose(t1, t2)
+    np.testing.assert_allclose(a1, a2, rtol=1e-13)
+
+
+def test_harmonic_numbers_find_omega_and_its_harmonics():
+    ppp, periods = 32, 8
+    t = np.arange(1, ppp * periods + 1) / ppp * 2 * np.pi
+    sig = 0.3 + np.sin(t) + 0.1 * np.cos(2 * t) + 0.01 * np.sin(3 * t + 0.4)
+    h = R.harmonic_numbers(sig, ppp, periods)
+    np.testing.assert_allclose(h["relative"][:3], [1.0, 0.1, 0.01], rtol=1e-10)
+    assert h["all_harmonics_power"] == pytest.approx(1.0, abs=1e-12)
+
+
+def test_save_periods_holds_the_average_window_and_the_end():
+    sp = R.save_periods(300, 40, 4, tail=0, average=4)
+    assert sp[0] == 0 and sp[-1] == 300 and 296 in sp and all(p in sp for p in range(41))
+    assert diagnostics.window_indices(sp, 4) == (sp.index(296), sp.index(300))
+
+
+def test_mach_number_of_the_paper_cases():
+    from jgran import LongTailLaw, Params
+
+    assert R.mach_number(Params(gamma=2.0, law=LongTailLaw(5.1, 0.5)), 0.35) > 5
+    assert R.mach_number(Params(gamma=2.0, law=LongTailLaw(0.5, 0.5)), 0.35) < 1
+    assert R.mach_number(Params(gamma=2.25), 0.35) < 1
+
+
+# ----------------------------------------------------------------------------- the fast run, end to end
+
+
+@pytest.fixture(scope="module")
+def fast_run(tmp_path_factory):
+    from jgran.cli import main
+
+    out = tmp_path_factory.mktemp("reproduce")
+    rc = main(["reproduce", "--out", str(out), "--fast", "--quiet"])
+    assert rc == 0
+    return out
+
+
+def test_fast_run_writes_every_figure_small(fast_run):
+    for name in FIGURES:
+        p = fast_run / name
+        assert p.is_file(), name
+        assert 5_000 < p.stat().st_size < 200_000, (name, p.stat().st_size)
+
+
+def test_fast_report_has_a_verdict_for_every_claim_and_a_section_per_figure(fast_run):
+    text = (fast_run / "report.md").read_text()
+    for heading in ("## Claims", "## Fig. 1", "## Fig. 2", "## Fig. 3", "## Fig. 4", "## Fig. 5", "## Figs. 6–9",
+                    "## Printed inconsistencies"):
+        assert heading in text, heading
+    rows = [line for line in text.splitlines() if re.match(r"\| \d+ \|", line)]
+    numbers = json.loads((fast_run / "numbers.json").read_text())
+    assert len(rows) == len(numbers["claims"]) >= 20
+    assert {c["verdict"] for c in numbers["claims"]} <= VERDICTS
+    items = {c["item"] for c in numbers["claims"]}
+    for item in ("Fig. 1b, eq. 7", "Fig. 2", "§II.B(a) onset", "Fig. 3a rolls", "Fig. 4a", "Fig. 5a", "Fig. 5b", "Fig. 6a",
+                 "Fig. 7a", "Fig. 8a", "Fig. 9b"):
+        assert item in items, item
+    for name in FIGURES:
+        assert f"]({name})" in text, name
+    for k in range(1, 8):  # SPEC's printed inconsistencies, each with how it is handled
+        assert re.search(rf"^\| {k} \|", text, re.M), k
+
+
+def test_fast_run_numbers_that_hold_at_any_resolution(fast_run):
+    num = json.loads((fast_run / "numbers.json").read_text())
+    assert num["fig1b"]["max_diff"] < 0.02  # the PDE at rest relaxes onto eq. 7
+    assert max(num["uniform_bed"].values()) == 0.0  # rho = rho_c, v = 0 is exactly stationary
+    assert num["fig2"]["vz"]["all_harmonics_power"] > 0.99  # locked to the forcing
+    assert num["fig3"]["rk3_n"]["mass_drift"] < 1e-12
+    # alpha = 5.1 blows up; that is recorded, not fatal
+    f = num["longtail"]["5.1_1"]
+    assert f["ok"] is False and f["blowup"]["t_bad"] > 0 and f["mach"] > 1
+
+
+def test_reproduce_refuses_a_file_as_out(tmp_path, capsys):
+    from jgran.cli import main
+
+    f = tmp_path / "x.txt"
+    f.write_text("")
+    assert main(["reproduce", "--out", str(f)]) == 2
+    assert "not a folder" in capsys.readouterr().err
+
+
+def test_committed_figures_are_small_and_linked():
+    folder = ROOT / "docs" / "figures" / "reproduce"
+    if not folder.is_dir():
+        pytest.skip("no committed full-run figures in this checkout")
+    pngs = sorted(folder.glob("*.png"))
+    assert {p.name for p in pngs} >= set(FIGURES)
+    assert all(p.stat().st_size < 200_000 for p in pngs)
+    doc = (ROOT / "REPRODUCTION.md").read_text()
+    for name in FIGURES:
+        assert f"docs/figures/reproduce/{name}" in doc, name
