@@ -124,7 +124,7 @@ def law_from_attrs(attrs, name="file"):
 def condition_from_dataset(
     ds,
     name: str = "file",
-    observables: Sequence[str] = ("profile",),
+    observables: Sequence[str] = ("rho_mean",),
     probe_periods: int | None = None,
     checkpoints: int | None = None,
     law=None,
@@ -221,7 +221,7 @@ def _initial_state_of(ds, grid, name):
     return initial_state(grid, _attr(a, "mean_density", name), _attr(a, "noise", name), _attr(a, "seed", name, int)), 0.0
 
 
-def load_conditions(paths: Sequence, observables=("profile",), probe_periods=None, checkpoints=None, law=None) -> list[Condition]:
+def load_conditions(paths: Sequence, observables=("rho_mean",), probe_periods=None, checkpoints=None, law=None) -> list[Condition]:
     """One `Condition` per run file (see `condition_from_dataset`)."""
     from .io import open_run
 
@@ -347,6 +347,9 @@ def _residuals(params_b, state0_b, grid, config, t0, spec, data, fac):
 def _forward(params_b, state0_b, grid, config, t0, spec, data, fac):
     r, (ok, obs) = _residuals(params_b, state0_b, grid, config, t0, spec, data, fac)
     return r, ok, obs
+
+
+_ONE, _ZERO = np.float64(1.0), np.float64(0.0)  # arrays, not Python floats: filter_jit keeps those static
 
 
 @eqx.filter_jit
@@ -595,7 +598,7 @@ class FitProblem:
         total, grad, oks = 0.0, np.zeros(len(self._slots)), True
         for g in self.groups:
             cot = jnp.zeros(g.n_res)
-            r, ok, gp = _pullback(*self._args(g, theta), cot, 1.0)
+            r, ok, gp = _pullback(*self._args(g, theta), cot, _ONE)
             r = np.asarray(r)
             total += float(r @ r)
             grad += self._to_u_grad(g, gp, u)
@@ -611,7 +614,7 @@ class FitProblem:
         cot = np.asarray(cot, dtype=float)
         out, rs, at = np.zeros(len(self._slots)), [], 0
         for g in self.groups:
-            r, _, gp = _pullback(*self._args(g, theta), jnp.asarray(cot[at:at + g.n_res]), 0.0)
+            r, _, gp = _pullback(*self._args(g, theta), jnp.asarray(cot[at:at + g.n_res]), _ZERO)
             out += self._to_u_grad(g, gp, u)
             rs.append(np.asarray(r))
             at += g.n_res
@@ -631,7 +634,7 @@ class FitProblem:
             args = self._args(g, theta)
             for i in range(g.n_res):
                 cot = jnp.zeros(g.n_res).at[i].set(1.0)
-                r, ok, gp = _pullback(*args, cot, 0.0)
+                r, ok, gp = _pullback(*args, cot, _ZERO)
                 rows.append(self._to_u_grad(g, gp, u))
                 oks = oks and bool(ok)
             rs.append(np.asarray(r))
@@ -660,7 +663,7 @@ class FitProblem:
         for g in self.groups:
             args = self._args(g, theta)
             cot = jnp.zeros(g.n_res)
-            for key, fn, extra in (("forward", _forward, ()), ("gradient", _pullback, (cot, 1.0))):
+            for key, fn, extra in (("forward", _forward, ()), ("gradient", _pullback, (cot, _ONE))):
                 jax.block_until_ready(fn(*args, *extra))  # compile
                 walls, cpus = [], []
                 for _ in range(repeats):
@@ -787,7 +790,7 @@ def fit(
     params: Sequence[str],
     init: Mapping | None = None,
     *,
-    observables: Sequence[str] = ("profile",),
+    observables: Sequence[str] = ("rho_mean",),
     weights: Mapping | None = None,
     per_condition: Sequence[str] = (),
     transforms: Mapping | None = None,
@@ -797,7 +800,7 @@ def fit(
     adam_patience: int = 5,
     adam_rtol: float = 1e-2,
     lm_steps: int = 20,
-    lm_tol: float = 1e-3,
+    lm_tol: float = 1e-2,
     jacobian: str = "fd",
     checkpoints: int | None = None,
     probe_periods: int | None = None,
@@ -1024,26 +1027,31 @@ def plot_fit(result: FitResult, conditions: Sequence[Condition], path) -> None:
     ncol = min(nc, 4) + 1
     fig, axes = plt.subplots(1, ncol, figsize=(3.6 * ncol, 3.6), squeeze=False)
     axes = axes[0]
-    k = "profile" if "profile" in result.observables else result.observables[0]
+    obs = result.observables
+    k = next((o for o in ("profile", "rho_mean") if o in obs), obs[0])
     for ax, c, m, m0 in zip(axes[:-1], conditions, result.model, result.model_initial):
-        d = c.data[k]
-        if k == "profile":
+        if k in ("profile", "rho_mean"):  # the field is drawn as its x-mean profile
+            prof = (lambda a: a) if k == "profile" else (lambda a: np.mean(a, axis=0))
             z = c.grid.z_centres()
-            ax.plot(d, z, "o", ms=3, label="data")
-            ax.plot(m0[k], z, ":", label="initial model")
-            ax.plot(m[k], z, "-", label="fitted model")
-            ax.set_xlabel(r"$\bar\rho(z)$")
+            ax.plot(prof(c.data[k]), z, "o", ms=3, label="data")
+            ax.plot(prof(m0[k]), z, ":", label="initial model")
+            ax.plot(prof(m[k]), z, "-", label="fitted model")
+            ax.set_xlabel(r"$\bar\rho(z)$" + (" (x-mean of rho_mean)" if k == "rho_mean" else ""))
             ax.set_ylabel("z")
         else:
-            ax.plot(np.ravel(d), ".", ms=3, label="data")
+            ax.plot(np.ravel(c.data[k]), ".", ms=3, label="data")
             ax.plot(np.ravel(m0[k]), ":", label="initial model")
             ax.plot(np.ravel(m[k]), "-", label="fitted model")
-            ax.set_xlabel(f"{k} (flattened)")
+            ax.set_xlabel(f"{k} (sample)")
         title = str(c.name).rsplit("/", 1)[-1]
         ax.set_title(f"{title}\nGamma = {float(c.params.gamma):g}", fontsize=9)
         ax.legend(fontsize=7)
     ax = axes[-1]
     ax.semilogy(np.arange(len(result.loss_history)), result.loss_history, ".-")
+    n_adam = sum(ph == "adam" for ph in result.phase_history)
+    if 0 < n_adam < len(result.loss_history):
+        ax.axvline(n_adam - 0.5, color="0.6", lw=0.8, ls="--")
+        ax.text(n_adam - 0.4, max(result.loss_history), "LM", fontsize=7, va="top")
     ax.set_xlabel("iteration (Adam, then LM)")
     ax.set_ylabel("loss")
     ax.set_title("\n".join(f"{lab}: {_fmt(result, lab)}" for lab in result.labels), fontsize=8)

@@ -27,7 +27,7 @@ def add_parser(subparsers):
     p.add_argument("--params", required=True, help="fitted names, comma separated (e.g. beta,rho_c; also alpha, gamma, tau, ...)")
     p.add_argument("--init", default=None, help="start values, e.g. beta=0.5,rho_c=0.55 (default: the first file's values)")
     p.add_argument(
-        "--observables", default="profile",
+        "--observables", default="rho_mean",
         help="compared quantities, comma separated: profile, rho_mean, flux, probe_rho, probe_vx, probe_vz (default %(default)s)",
     )
     p.add_argument("--weights", default=None, help="observable weights, e.g. profile=1,probe_rho=0.1 (default 1 each)")

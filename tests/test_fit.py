@@ -1,0 +1,243 @@
+"""Fits through the PDE solve: gradients against finite differences, synthetic recovery, the CLI.
+
+The data are files written by `jgran run` on an 8 x 16 box over 20 periods,
+at Gamma = 2.25 and 1.5 (same step, so both are solved in one batched call).
+Every cutoff-law test uses the same group shape and observable (rho_mean),
+so they share one compiled gradient: compiling it dominates the run time.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jgran  # noqa: F401  (float64 on)
+from jgran.cli import main as cli_main
+from jgran.fit import FitProblem, add_noise, fit, fittable, load_conditions
+from jgran.laws import LongTailLaw
+
+TRUTH = {"beta": 2.0 / 3.0, "rho_c": 0.501}
+START = {"beta": 0.5, "rho_c": 0.55}
+GAMMAS = (2.25, 1.5)
+SMALL = ["--nx", "8", "--nz", "16", "--periods", "20", "--probe", "4,4", "--no-plot"]
+
+
+@pytest.fixture(scope="module")
+def run_files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("fit")
+    paths = []
+    for g in GAMMAS:
+        p = str(d / f"gamma{g}.nc")
+        assert cli_main(["run", *SMALL, "--gamma", str(g), "--out", p]) == 0
+        paths.append(p)
+    return paths
+
+
+@pytest.fixture(scope="module")
+def conditions(run_files):
+    return load_conditions(run_files, ("rho_mean",))
+
+
+@pytest.fixture(scope="module")
+def problem(conditions):
+    """beta, rho_c shared; gamma one per file (two slots): four entries of u."""
+    return FitProblem(conditions, ("beta", "rho_c", "gamma"), per_condition=("gamma",))
+
+
+def _fd_grad(loss, u, h=1e-5):
+    g = np.zeros(len(u))
+    for s in range(len(u)):
+        e = np.zeros(len(u))
+        e[s] = h
+        g[s] = (loss(u + e) - loss(u - e)) / (2 * h)
+    return g
+
+
+def test_files_rebuild_exactly(run_files):
+    """At the stored parameters the rebuilt model reproduces every observable of the files."""
+    obs = ("profile", "rho_mean", "flux", "probe_rho", "probe_vx", "probe_vz")
+    conds = load_conditions(run_files, obs)
+    pr = FitProblem(conds, ("beta",))
+    assert len(pr.groups) == 1 and pr.groups[0].members == [0, 1]  # one batched solve
+    r, ok, _ = pr.residuals(pr.to_u(pr.initial_values()))
+    assert ok and r.size == 2 * (16 + 128 + 256 + 3 * 4 * 32)
+    assert np.max(np.abs(r)) < 1e-12
+
+
+def test_gradient_matches_finite_differences(problem):
+    """jax reverse-mode gradient of the loss against central differences (beta, rho_c, gamma x 2)."""
+    u = problem.to_u({"beta": 0.5, "rho_c": 0.55, "gamma": [2.25, 1.5]})
+    loss, g, ok = problem.value_and_grad(u)
+    assert ok and loss > 0
+    fd = _fd_grad(problem.loss, u)
+    rel = np.abs(g - fd) / np.abs(fd)
+    assert np.all(rel <= 1e-4), dict(zip(problem.labels, rel))
+    # a shared gamma gets the sum of the per-file derivatives
+    shared = FitProblem(problem.conditions, ("beta", "rho_c", "gamma"))
+    _, gs, _ = shared.value_and_grad(shared.to_u({"beta": 0.5, "rho_c": 0.55, "gamma": 2.25}))
+    two = problem.to_u({"beta": 0.5, "rho_c": 0.55, "gamma": [2.25, 2.25]})
+    _, g2, _ = problem.value_and_grad(two)
+    np.testing.assert_allclose(gs, [g2[0], g2[1], g2[2] + g2[3]], rtol=1e-12)
+
+
+def test_vjp_matches_fd_jacobian(problem):
+    """One reverse pass c^T J against the finite-difference Jacobian (the refinement's default)."""
+    u = problem.to_u({"beta": 0.6, "rho_c": 0.52, "gamma": [2.25, 1.5]})
+    r, J, ok = problem.jacobian(u, "fd")
+    c = np.random.default_rng(0).standard_normal(len(r))
+    r2, jtc = problem.vjp(u, c)
+    np.testing.assert_array_equal(r, r2)
+    np.testing.assert_allclose(jtc, J.T @ c, rtol=1e-4)
+
+
+@pytest.fixture(scope="module")
+def longtail_problem(run_files):
+    """alpha and beta of the long-tail law (eq. 5): a file's model with the law replaced."""
+    conds = load_conditions(run_files[:1], ("rho_mean",), law=LongTailLaw(alpha=0.5, beta=0.5))
+    return FitProblem(conds, ("alpha", "beta"))
+
+
+def test_longtail_gradient_matches_finite_differences(longtail_problem):
+    pr = longtail_problem
+    u = pr.to_u({"alpha": 0.3, "beta": 0.8})
+    loss, g, ok = pr.value_and_grad(u)
+    assert ok and loss > 0
+    fd = _fd_grad(lambda v: pr.value_and_grad(v)[0], u)  # no separate forward compile
+    assert np.all(np.abs(g - fd) / np.abs(fd) <= 1e-4), (g, fd)
+
+
+def test_gradients_finite_at_and_above_rho_c(problem):
+    """Cells at exactly rho_c (faces at rho_c: V0' infinite for beta < 1) and above it."""
+    rho_c = 0.501
+    conds = []
+    for c in problem.conditions:
+        rho = np.array(c.state0.rho)
+        rho[:, 0:2] = rho_c  # the face between rows 0 and 1 sits at rho_c exactly
+        rho[:, 2] = 0.6  # locked, above rho_c
+        conds.append(dataclasses.replace(c, state0=dataclasses.replace(c.state0, rho=jnp.asarray(rho))))
+    pr = FitProblem(conds, ("beta", "rho_c", "gamma"), per_condition=("gamma",))
+    for values in ({"beta": 2 / 3, "rho_c": rho_c, "gamma": [2.25, 1.5]}, {"beta": 0.5, "rho_c": rho_c, "gamma": [2.25, 1.5]}):
+        loss, g, ok = pr.value_and_grad(pr.to_u(values))
+        assert ok and np.isfinite(loss)
+        assert np.all(np.isfinite(g)) and np.all(g != 0), g
+
+
+def test_synthetic_recovery(conditions):
+    """beta = 2/3, rho_c = 0.501 plus 1% noise, from beta = 0.5, rho_c = 0.55: both Gamma files at once.
+
+    With this seed the result is beta 1.2 sigma and rho_c 0.5 sigma from the truth (see docs/fit.md for
+    the calibration of sigma over many noise draws); asserted: within 3 sigma and within 2%.
+    """
+    res = fit(conditions, ("beta", "rho_c"), START, noise=0.01, noise_seed=0)
+    assert res.converged, res.message
+    for k, true in TRUTH.items():
+        err = res.values[k] - true
+        assert abs(err) <= 3 * res.uncertainties[k], (k, res.values[k], res.uncertainties[k])
+        assert abs(err) <= 0.02 * true, (k, res.values[k])
+    assert 0.3 < res.correlation[0, 1] < 1  # beta and rho_c trade off
+    assert res.loss <= res.loss_at_file_values  # the optimum beats the truth on noisy data
+    assert res.loss_history[-1] < 0.05 * res.loss_history[0]
+
+
+def test_cli_fit(run_files, tmp_path, capsys):
+    out = tmp_path / "fit.json"
+    png = tmp_path / "fit.png"
+    argv = [
+        "fit", "--data", *run_files, "--params", "beta,rho_c", "--init", "beta=0.55,rho_c=0.52",
+        "--observables", "rho_mean", "--adam-steps", "2", "--lm-steps", "3", "--add-noise", "0.01",
+        "--out", str(out), "--plot", str(png), "--quiet",
+    ]
+    assert cli_main(argv) == 0
+    d = json.loads(out.read_text())
+    for key in ("values", "uncertainties", "correlation", "loss_history", "iterations", "peak_rss_mb", "wall_time_s"):
+        assert key in d
+    assert set(d["values"]) == {"beta", "rho_c"} and len(d["correlation"]) == 2
+    assert png.stat().st_size > 0
+    assert "beta = " in capsys.readouterr().out
+
+
+def test_errors(run_files, conditions, capsys):
+    with pytest.raises(ValueError, match="not a leaf"):
+        FitProblem(conditions, ("alpha",))
+    with pytest.raises(ValueError, match="choose from"):
+        load_conditions(run_files, ("density",))
+    with pytest.raises(ValueError, match="positive"):
+        FitProblem(conditions, ("beta",)).to_u({"beta": -1.0})
+    assert cli_main(["fit", "--data", *run_files, "--params", "beta", "--init", "beta:0.5", "--no-plot"]) == 2
+    assert "name=value" in capsys.readouterr().err
+    assert "smoothing" in fittable(conditions[0].params) and "law.rho_c" in fittable(conditions[0].params)
+
+
+def test_layout_round_trip(conditions):
+    pr = FitProblem(conditions, ("beta", "rho_c", "gamma"), per_condition=("gamma",), transforms={"rho_c": "identity"})
+    values = {"beta": 0.6, "rho_c": 0.52, "gamma": [2.0, 1.2]}
+    u = pr.to_u(values)
+    assert pr.labels == ["beta", "rho_c", f"gamma[{conditions[0].name}]", f"gamma[{conditions[1].name}]"]
+    np.testing.assert_allclose(u[1], 0.52)  # identity
+    out = pr.values(u)
+    assert out["gamma"] == pytest.approx([2.0, 1.2]) and out["beta"] == pytest.approx(0.6)
+    p = pr._params_b(pr.groups[0], pr.physical(u))
+    np.testing.assert_allclose(np.asarray(p.gamma), [2.0, 1.2])
+    np.testing.assert_allclose(np.asarray(p.law.beta), [0.6, 0.6])
+
+
+def test_noise_is_relative_to_rms(conditions):
+    noisy = add_noise(conditions, 0.01, seed=3)
+    for c, n in zip(conditions, noisy):
+        d = n.data["rho_mean"] - c.data["rho_mean"]
+        rms = np.sqrt(np.mean(c.data["rho_mean"] ** 2))
+        assert 0.007 * rms < d.std() < 0.013 * rms
+
+
+@pytest.mark.slow
+def test_checkpoint_counts_give_the_same_gradient(conditions):
+    """The adjoint's checkpoint count changes cost, not the gradient."""
+    u = None
+    grads = []
+    for k in (None, 16, 20 * 26 + 1):
+        conds = [dataclasses.replace(c, config=dataclasses.replace(c.config, checkpoints=k)) for c in conditions]
+        pr = FitProblem(conds, ("beta", "rho_c"))
+        u = pr.to_u(START)
+        grads.append(pr.value_and_grad(u)[1])
+    np.testing.assert_allclose(grads[1], grads[0], rtol=1e-12)
+    np.testing.assert_allclose(grads[2], grads[0], rtol=1e-12)
+
+
+@pytest.mark.slow
+def test_reverse_jacobian_equals_fd(conditions):
+    pr = FitProblem(conditions, ("beta", "rho_c"))
+    u = pr.to_u(START)
+    _, Jr, _ = pr.jacobian(u, "reverse")
+    _, Jf, _ = pr.jacobian(u, "fd")
+    np.testing.assert_allclose(Jr, Jf, rtol=1e-4, atol=1e-6 * np.abs(Jr).max())
+
+
+@pytest.mark.slow
+def test_noise_free_recovery_is_exact(conditions):
+    res = fit(conditions, ("beta", "rho_c"), START)
+    for k, true in TRUTH.items():
+        assert abs(res.values[k] - true) < 1e-6 * true
+
+
+@pytest.mark.slow
+def test_uncertainty_is_calibrated(conditions):
+    """Spread of the (linearised) estimator over 2000 noise draws against the reported sigma."""
+    pr = FitProblem(conditions, ("beta", "rho_c"))
+    u0 = pr.to_u(TRUTH)
+    _, J, _ = pr.jacobian(u0, "fd")
+    fac = np.concatenate([np.repeat(np.asarray(g.fac["rho_mean"]), 128) for g in pr.groups])
+    sd = np.concatenate([np.full(128, 0.01 * np.sqrt(np.mean(c.data["rho_mean"] ** 2))) for c in conditions])
+    A_inv = np.linalg.inv(J.T @ J)
+    rng = np.random.default_rng(1)
+    est, sig = [], []
+    for _ in range(2000):
+        r = -fac * sd * rng.standard_normal(len(sd))
+        du = -A_inv @ J.T @ r
+        s2 = np.sum((r + J @ du) ** 2) / (len(r) - 2)
+        est.append(du)
+        sig.append(np.sqrt(np.diag(s2 * A_inv)))
+    np.testing.assert_allclose(np.std(est, axis=0), np.mean(sig, axis=0), rtol=0.08)
