@@ -39,7 +39,7 @@ import numpy as np
 
 import equinox as eqx
 
-from .diagnostics import find_rolls, mean_fields
+from .diagnostics import mean_fields
 from .fixed_bed import fixed_bed_profile, locked_height
 from .grid import Grid
 from .laws import CutoffLaw, LongTailLaw
@@ -100,6 +100,8 @@ class Settings:
     spectrum_periods: int = 32
     probe_per_period: int = 32
     fine_euler: bool = True  # Fig. 3: Euler also on the finer grid
+    tall_box: bool = True  # Fig. 4 also as Nx = n, Nz = 2n (the paper's "x = 16" is then the centre)
+    dt_check: tuple = (2, 4)  # Fig. 3 again with the step divided by these factors (time convergence of both methods)
     hf_resolved: bool = True  # Figs. 9: the omega = 15 case again with `hf_resolved_steps`
     alpha_fine_periods: int = 10  # Fig. 8: alpha = 5.1, omega = 1 on the finer grid for this many periods (0: skip)
 
@@ -120,12 +122,15 @@ FAST = Settings(
     spectrum_periods=16,
     fine_euler=False,
     hf_resolved=False,
+    dt_check=(),
     alpha_fine_periods=0,
 )
 
 MAIN_FRACTION = 0.5  # a roll is "main" if its peak |psi| is at least this fraction of max |psi|
+SIGNIFICANT = 0.2  # a roll is "significant" from this fraction on (the verdicts' second count)
 WALL_BAND = 4.0  # width (box units) of the band along each side wall used for the wall-flow direction
 QUIET = 0.05  # |mean flux| below this fraction of its maximum counts as no convection
+DIED = 1e-3  # a mean flow below this fraction of its start-up peak has died out
 
 # ----------------------------------------------------------------------------- running cases
 
@@ -256,12 +261,37 @@ def wall_flow(psi, grid: Grid, band: float = WALL_BAND) -> dict:
 
 
 def roll_table(psi, grid: Grid, min_fraction: float = 0.05) -> list[dict]:
-    """Rolls (sign regions of psi, `find_rolls`) as dicts with positions in box fractions."""
-    amp = float(np.max(np.abs(np.asarray(psi))))
+    """Rolls as the local extrema of psi: one closed family of streamlines around each.
+
+    A positive local maximum is a counter-clockwise roll, a negative local minimum a clockwise
+    one (8 neighbours, interior corners; on a plateau the first corner counts). Unlike the sign
+    regions of `jgran.diagnostics.find_rolls`, this separates two rolls of the same sense that a
+    thin band of that sign joins (e.g. a corner roll joined along the lid to the main roll of the
+    other side). Kept if |psi| at the extremum is at least `min_fraction` of max |psi|.
+    Positions are box fractions (x/Lx, z/Lz); sorted by x.
+    """
+    psi = np.asarray(psi, dtype=float)
+    amp = float(np.max(np.abs(psi)))
+    if not (amp > 0 and np.isfinite(amp)):
+        return []
+    nx1, nz1 = psi.shape
+    pad = np.pad(psi, 1, constant_values=0.0)
     out = []
-    for r in find_rolls(psi, grid, min_fraction):
-        out.append({"sense": "ccw" if r.sense == "counter-clockwise" else "cw", "x": r.x / float(grid.lx),
-                    "z": r.z / float(grid.lz), "strength": abs(r.peak) / amp if amp > 0 else 0.0, "cells": r.cells})
+    for sign, sense in ((1.0, "ccw"), (-1.0, "cw")):
+        v = sign * pad
+        c = v[1:-1, 1:-1]
+        ok = c >= min_fraction * amp
+        for di in (-1, 0, 1):
+            for dj in (-1, 0, 1):
+                if di == 0 and dj == 0:
+                    continue
+                nb = v[1 + di : 1 + di + nx1, 1 + dj : 1 + dj + nz1]
+                # strict against neighbours that come earlier, >= against later ones: one corner per plateau
+                ok &= (c > nb) if (di, dj) < (0, 0) else (c >= nb)
+        for i, j in zip(*np.nonzero(ok)):
+            out.append({"sense": sense, "x": float(grid.x_faces()[i]) / float(grid.lx), "z": float(grid.z_faces()[j]) / float(grid.lz),
+                        "strength": float(abs(psi[i, j]) / amp)})
+    out.sort(key=lambda r: (r["x"], r["z"]))
     return out
 
 
@@ -382,6 +412,7 @@ def _flow_numbers(case: Case, settings: Settings) -> dict:
         amplitude=amp,
         n_rolls=len(rolls),
         n_main=sum(r["strength"] >= MAIN_FRACTION for r in rolls),
+        n_sig=sum(r["strength"] >= SIGNIFICANT for r in rolls),
         rolls=rolls,
         walls=wall_flow(psi, grid),
         history=history_numbers(t, a),
@@ -479,6 +510,14 @@ def run_all(settings: Settings, log: Callable = print) -> dict:
                                                      method=method, periods=settings.periods, schedule=sched,
                                                      min_steps=settings.min_steps_per_period, log=log)
 
+    base = {m: _first(results, "fig3_euler").steps_per_period if m == "euler" else results["sweep"][0].steps_per_period
+            for m in ("rk3", "euler")}
+    for k in settings.dt_check:
+        for method in ("rk3", "euler"):
+            results[f"fig3_dt_{method}_{k}"] = run_members(
+                f"fig3-{method}-dt/{k}", [f"{method} {n}x{n} dt/{k}"], grid, s0, [p3], method=method, periods=settings.periods,
+                schedule=sched, steps=k * base[method], log=log)
+
     log("Figs. 4-5: aspect ratios")
     for ar in settings.aspects:
         if ar == 1.0:
@@ -488,6 +527,13 @@ def run_all(settings: Settings, log: Callable = print) -> dict:
         results[f"aspect_{ar:g}"] = run_members(f"aspect-{ar:g}", [f"Nx/Nz={ar:g}"], g, s, [p3], method="rk3",
                                                 periods=settings.periods, schedule=sched,
                                                 min_steps=settings.min_steps_per_period, log=log)
+
+    if settings.tall_box:
+        g = Grid(n, 2 * n, dx=dx)
+        s = initial_state(g, settings.mean_density, settings.noise, settings.seed)
+        results["aspect_0.5_tall"] = run_members("aspect-0.5-tall", ["Nx/Nz=0.5 tall"], g, s, [p3], method="rk3",
+                                                 periods=settings.periods, schedule=sched,
+                                                 min_steps=settings.min_steps_per_period, log=log)
 
     log("Figs. 6-9: long-tail law")
     for w in settings.omegas:
@@ -625,6 +671,15 @@ def analyse(results: dict, settings: Settings) -> dict:
           "rk3_2n": flow_numbers(_first(results, "fig3_fine_rk3"), settings),
           "euler_2n": flow_numbers(_first(results, "fig3_fine_euler"), settings)}
     num["fig3"] = f3
+    dtc = [{"method": m, "factor": 1, **_public({k: v for k, v in f3[f"{m}_n"].items() if k in ("amplitude", "dt", "steps_per_period", "n_main")})}
+           for m in ("rk3", "euler") if f3[f"{m}_n"].get("ok")]
+    for k in settings.dt_check:
+        for m in ("rk3", "euler"):
+            f = flow_numbers(_first(results, f"fig3_dt_{m}_{k}"), settings)
+            if f.get("ok"):
+                dtc.append({"method": m, "factor": k, "amplitude": f["amplitude"], "dt": f["dt"], "steps_per_period": f["steps_per_period"],
+                            "n_main": f["n_main"]})
+    num["fig3_dt"] = dtc
 
     # Figs. 4-5: aspect ratios
     num["aspect"] = {}
@@ -634,6 +689,9 @@ def analyse(results: dict, settings: Settings) -> dict:
         if f.get("ok"):
             f["corner_rolls"] = _corner_rolls(f["rolls"])
         num["aspect"][f"{ar:g}"] = f
+    ct = _first(results, "aspect_0.5_tall")
+    if ct is not None:
+        num["aspect"]["0.5 tall"] = flow_numbers(ct, settings)
 
     # Figs. 6-9: long-tail law
     lt = {}
@@ -650,6 +708,8 @@ def analyse(results: dict, settings: Settings) -> dict:
         f9["one_period"] = _one_period_spread(c9.run, settings.tail_hf)
     lt["0.5_resolved"] = f9
     num["longtail"] = lt
+    # eq. 13 with epsilon = 0: a block on the plate is launched only if Gamma > sqrt(1 + w^2 tau^2)
+    num["launch_threshold"] = {f"{w:g}": math.sqrt(1 + w**2) for w in settings.omegas}
     c8 = _first(results, "fig8_fine")
     if c8 is not None:
         num["fig8_fine"] = {"nx": c8.grid.nx, "periods": c8.periods, "steps_per_period": c8.steps_per_period,
@@ -755,10 +815,22 @@ def _flow_panel(ax, case, f, title, density=1.0):
 
 
 def _save(fig, path, dpi=90):
-    fig.savefig(path, dpi=dpi)
+    """Write a PNG, quantised to a 256-colour palette (a third of the size, same look)."""
+    import io
+
     import matplotlib.pyplot as plt
 
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=dpi, format="png")
     plt.close(fig)
+    try:
+        from PIL import Image
+
+        buf.seek(0)
+        Image.open(buf).convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT).save(path, optimize=True)
+    except ImportError:  # pillow comes with matplotlib; keep the plain PNG if not
+        with open(path, "wb") as f:
+            f.write(buf.getvalue())
     return os.path.basename(path)
 
 
@@ -876,11 +948,26 @@ def draw_figures(results: dict, num: dict, settings: Settings, out: str) -> list
     # Fig. 4
     c4 = results["aspect_0.5"][0]
     f4 = num["aspect"]["0.5"]
-    fig, (a, b) = plt.subplots(1, 2, figsize=(6.5, 5), gridspec_kw={"width_ratios": [0.8, 1]})
-    panel(a, c4, f4, "(a) Nx/Nz = 0.5")
-    if f4.get("ok"):
-        draw_profile(b, _dataset(c4, f4), fixed_bed=num["fig1b"]["_ode"])
-        b.set_title("(b) " + b.get_title(), fontsize=8)
+    c4t = _first(results, "aspect_0.5_tall")
+    f4t = num["aspect"].get("0.5 tall", {"ok": False, "skipped": True})
+    fig, ax = plt.subplots(1, 3, figsize=(9.5, 5.2), gridspec_kw={"width_ratios": [0.55, 1, 1.1]})
+    panel(ax[0], c4, f4, f"(a) {c4.grid.nx}×{c4.grid.nz}")
+    if c4t is not None:
+        panel(ax[1], c4t, f4t, f"(b) {c4t.grid.nx}×{c4t.grid.nz}")
+    else:
+        ax[1].axis("off")
+    for c, f, mark in ((c4, f4, "+"), (c4t, f4t, "x")):
+        if c is not None and f.get("ok"):
+            i = c.grid.nx // 2
+            z = c.grid.z_centres()
+            ax[2].plot(f["_mean"].rho[i], z, mark, ms=4, label=f"{c.grid.nx}×{c.grid.nz}: period mean")
+            ax[2].plot(np.asarray(c.run.final_state.rho)[i], z, "o", mfc="none", ms=3, label=f"{c.grid.nx}×{c.grid.nz}: t = {float(np.asarray(c.run.solution.t)[-1]):.0f}")
+            zf, rf = _fixed_bed(CutoffLaw(), 1.0, 2.0, float(c.grid.lz), settings.mean_density)
+            ax[2].plot(rf, zf, "k-", lw=0.7)
+    ax[2].set_xlabel("ρ")
+    ax[2].set_ylabel("z")
+    ax[2].set_title("(c) density in the centre column\n(lines: eq. 7)", fontsize=8)
+    ax[2].legend(fontsize=6)
     fig.tight_layout()
     files.append(_save(fig, os.path.join(out, "fig04_aspect_0.5.png")))
 
@@ -976,16 +1063,42 @@ def _lt_claim(f, want_rolls, paper, fig, extra=None, wall_more=None):
         ours += f"; lid residual of ψ {_fmt(f['lid_residual'], 2)} (window not periodic)"
     if extra:
         ours += "; " + extra
-    if h["end_over_peak"] < 1e-2:
+    if h["end_over_peak"] < DIED:
         return "differ", ours, f"the mean flow has died down to {_fmt(h['end_over_peak'])} of its start-up peak: no lasting {want_rolls}-roll pattern"
     if h["end_over_mid"] < 0.5:
         return "differ", ours, f"the mean flow is still dying out (×{_fmt(h['end_over_mid'], 2)} over the second half): no lasting pattern"
-    rolls_ok = f["n_main"] == want_rolls
+    count = _count_verdict(f, want_rolls)
+    why = "" if count == "agree" else _count_why(f, want_rolls)
     if wall_more is None:
-        return ("agree" if rolls_ok else "differ"), ours, ""
-    verdict = "agree" if rolls_ok and wall_more else ("partly" if rolls_ok or wall_more else "differ")
-    why = "" if wall_more else "the share of the mean flux near the side walls is not higher than at ω = 1"
+        return count, ours, why
+    verdict = "agree" if count == "agree" and wall_more else ("differ" if count == "differ" and not wall_more else "partly")
+    if not wall_more:
+        why = (why + "; " if why else "") + "the share of the mean flux near the side walls is not higher than at ω = 1"
     return verdict, ours, why
+
+
+def _dt_summary(dtc) -> str:
+    """"; with dt/4: rk3 ..., euler ..." from the time-step check, if it was run."""
+    finest = {}
+    for d in dtc:
+        if d["factor"] > finest.get(d["method"], {"factor": 1})["factor"]:
+            finest[d["method"]] = d
+    if not finest:
+        return ""
+    return "; with the step divided by " + ", ".join(f"{d['factor']}: {m} {_fmt(d['amplitude'], 4)}" for m, d in sorted(finest.items()))
+
+
+def _count_verdict(f, want) -> str:
+    """agree: as many main rolls as the paper; partly: as many significant ones; else differ."""
+    if f["n_main"] == want:
+        return "agree"
+    return "partly" if f["n_sig"] == want else "differ"
+
+
+def _count_why(f, want) -> str:
+    if f["n_sig"] == want:
+        return f"{f['n_main']} main rolls, but {f['n_sig']} with at least {SIGNIFICANT:.0%} of max|ψ|"
+    return f"{f['n_main']} main and {f['n_sig']} significant (≥{SIGNIFICANT:.0%}) rolls, not {want}"
 
 
 def claims(num: dict, settings: Settings) -> list[dict]:
@@ -1020,9 +1133,12 @@ def claims(num: dict, settings: Settings) -> list[dict]:
         same = a["n_main"] == b["n_main"] and a["walls"]["left"] == b["walls"]["left"] and a["walls"]["right"] == b["walls"]["right"]
         add("§II.B methods", "centre differences (1st order in time) and Runge–Kutta (3rd order) give consistent conclusions",
             f"{settings.n}² cells, Γ = {settings.gamma_convection:g}: Euler {b['n_main']} main rolls, max|ψ| = {_fmt(b['amplitude'], 4)}; "
-            f"rk3 {a['n_main']} main rolls, max|ψ| = {_fmt(a['amplitude'], 4)}; relative difference {_fmt(rel)}",
-            "agree" if same and rel < 0.05 else "differ", "both are stable steps of the same spatial scheme; the time error is small at "
-            "the stability-limited step", "fig03")
+            f"rk3 {a['n_main']} main rolls, max|ψ| = {_fmt(a['amplitude'], 4)}; relative difference {_fmt(rel)}"
+            + _dt_summary(num.get("fig3_dt", [])),
+            ("agree" if rel < 0.05 else "partly") if same else "differ",
+            "same rolls and wall directions; the amplitude of the (second-order, streaming-like) mean flow carries the time "
+            "error of each method at its stability-limited step (see the time-step check in the Fig. 3 section)"
+            if same and rel >= 0.05 else "", "fig03")
     c, d = f3["rk3_n"], f3["rk3_2n"]
     if c.get("ok") and d.get("ok"):
         rel = abs(c["amplitude"] - d["amplitude"]) / d["amplitude"]
@@ -1063,7 +1179,7 @@ def claims(num: dict, settings: Settings) -> list[dict]:
     if a.get("ok"):
         add("Fig. 3a rolls", f"Γ = {settings.gamma_convection:g}: two convection rolls",
             f"{a['n_main']} main rolls: {describe_rolls(a['rolls'], True)}; all ≥5%: {describe_rolls(a['rolls'])}; max|ψ| = {_fmt(a['amplitude'], 4)}",
-            "agree" if a["n_main"] == 2 else "differ", "positions as (x/Lx, z/Lz) of the |ψ| peaks; small rolls listed with their share",
+            _count_verdict(a, 2), "positions as (x/Lx, z/Lz) of the ψ extrema; small rolls listed with their share",
             "fig03")
         up = a["walls"]["left"] == "up" and a["walls"]["right"] == "up"
         add("Fig. 3a direction", "flow close to the walls is upward (the text also says the centre moves up, which mass "
@@ -1075,15 +1191,20 @@ def claims(num: dict, settings: Settings) -> list[dict]:
             "agree" if a["profile_dev"] < 0.05 else "differ", "", "fig03_density")
 
     asp = num["aspect"]
-    f4, f1_ = asp.get("0.5", {}), asp.get("1", {})
-    if f4.get("ok") and f1_.get("ok"):
+    f1_ = asp.get("1", {})
+    for key, label in (("0.5", "Fig. 4a"), ("0.5 tall", "Fig. 4a, tall box")):
+        f4 = asp.get(key, {})
+        if not (f4.get("ok") and f1_.get("ok")):
+            continue
         higher = f4["main_z"] > f1_["main_z"] + 0.05
-        add("Fig. 4a", "Nx/Nz = 0.5: the two rolls move to the top of the container",
-            f"main rolls {describe_rolls(f4['rolls'], True)} (mean height z/Lz = {_fmt(f4['main_z'], 2)}; Nx/Nz = 1: {_fmt(f1_['main_z'], 2)}); "
-            f"max|ψ| = {_fmt(f4['amplitude'])}",
-            "agree" if higher and f4["n_main"] == 2 else ("partly" if higher else "differ"), "", "fig04")
-        add("Fig. 4b", "particles near the bottom almost locked; density varies less at the bottom than at the top",
-            f"locked layer (ρ̄ ≥ ρ_c − 0.01) up to z/Lz = {_fmt(f4['locked_top'], 2)}, with |J̄| < {QUIET:.0%} of max in "
+        box = f"{f4['nx']}×{f4['nz']} cells"
+        add(label, "Nx/Nz = 0.5: the two rolls move to the top of the container",
+            f"{box}: main rolls {describe_rolls(f4['rolls'], True)} (mean height z/Lz = {_fmt(f4['main_z'], 2)}; Nx/Nz = 1: "
+            f"{_fmt(f1_['main_z'], 2)}); max|ψ| = {_fmt(f4['amplitude'])}",
+            "agree" if higher and f4["n_main"] == 2 else ("partly" if higher else "differ"),
+            "" if key == "0.5" else "the paper's profile \"at x = 16\" is the centre of this 32-wide box", "fig04")
+        add(label.replace("4a", "4b"), "particles near the bottom almost locked; density varies less at the bottom than at the top",
+            f"{box}: locked layer (ρ̄ ≥ ρ_c − 0.01) up to z/Lz = {_fmt(f4['locked_top'], 2)}, with |J̄| < {QUIET:.0%} of max in "
             f"{_fmt(100 * f4['quiet_bottom'], 3)}% of it; max |ρ̄ − ρ_eq.7| = {_fmt(f4['profile_dev'])}",
             "agree" if f4["quiet_bottom"] > 0.5 else "differ", "", "fig04")
     f5 = asp.get("2", {})
@@ -1107,8 +1228,10 @@ def claims(num: dict, settings: Settings) -> list[dict]:
     if lt05.get("ok") and ref.get("ok"):
         diff_dir = lt05["walls"]["left"] != ref["walls"]["left"] or lt05["walls"]["right"] != ref["walls"]["right"]
         add("§II.C direction", "with the long-tail law \"the direction of the convection rolls is quite different\" from the cutoff law",
-            f"long tail α = 0.5, ω = 1: {_walls(lt05)}; cutoff Γ = {settings.gamma_convection:g}: {_walls(ref)}",
-            "agree" if diff_dir else "differ", "", "fig07")
+            f"long tail α = 0.5, ω = 1: {_walls(lt05)}, main rolls {describe_rolls(lt05['rolls'], True)}; cutoff Γ = "
+            f"{settings.gamma_convection:g}: {_walls(ref)}, main rolls {describe_rolls(ref['rolls'], True)}",
+            "agree" if diff_dir else "differ",
+            "" if diff_dir else "the same sense at the walls (up); what changes is where the rolls sit", "fig07")
     specs = [("Fig. 6a", 0.1, 1.0, 2, "α = 0.1, ω = 1: two rolls"),
              ("Fig. 6b", 0.1, w_hi, 2, f"α = 0.1, ω = {w_hi:g}: two rolls, higher flow rate close to the boundaries"),
              ("Fig. 7a", 0.5, 1.0, 4, "α = 0.5, ω = 1: four rolls"),
@@ -1144,13 +1267,15 @@ def claims(num: dict, settings: Settings) -> list[dict]:
                              f"{_fmt(100 * op.get('cv', float('nan')), 2)}% (coefficient of variation)")
             else:
                 parts.append(f"{lab}: blew up")
-        decays = all(g_.get("ok") and g_["history"]["end_over_peak"] < 1e-2 for _, g_ in pair)
+        decays = all(g_.get("ok") and g_["history"]["end_over_peak"] < DIED for _, g_ in pair)
         random_ = all(g_.get("ok") and g_.get("one_period", {}).get("cv", 0) > 0.1 for _, g_ in pair)
         add("Fig. 9b", f"α = 0.5, ω = {w_hi:g}: the four-roll pattern disappears; one-period means look random and the convection "
             "decays with the periods", "; ".join(parts),
             "agree" if decays and random_ else ("partly" if decays else "differ"),
-            "the mean flow decays by orders of magnitude to a small floor whose level depends on the time step (time-discretisation "
-            "streaming), and the one-period means repeat: periodic, not random" if decays and not random_ else "", "fig09")
+            ("the mean flow decays by orders of magnitude to a small floor whose level depends on the time step (time-discretisation "
+             "streaming), and the one-period means repeat: periodic, not random" if decays and not random_ else "")
+            + f"; at ω = {w_hi:g} the launch threshold of eq. 13 is Γ = √(1 + ω²τ²) = {num['launch_threshold'][f'{w_hi:g}']:.2f} "
+            f"(at ω = 1: {num['launch_threshold']['1']:.2f}), so Γ = {settings.gamma_longtail:g} never lifts the bed", "fig09")
     return rows
 
 
@@ -1170,8 +1295,9 @@ INCONSISTENCIES = [
      "(two rolls near the boundaries vs. a random, decaying mean flow).", "One run serves both rows; at most one of them can agree."),
     ("10 (found here)", "Fig. 3's text: flow near the wall is upward \"and at the center ... the particles try to move up\".",
      "A period-averaged mass flux has zero net vertical flux across any height, so both cannot be up; the wall direction is compared."),
-    ("11 (found here)", "Fig. 4b: the profile is taken \"at a fixed point x = 16\", which is the side wall of a box 16 cells wide.",
-     "The centre column is used."),
+    ("11 (found here)", "Fig. 4 (Nx/Nz = 0.5) gives neither Nx nor Nz; its profile is taken \"at a fixed point x = 16\", the side "
+     "wall of a box 16 cells wide but the centre of one 32 wide.", "Both readings are run: 16 × 32 cells (Nz = 32, as for the "
+     "other aspect ratios) and 32 × 64; the profile is the centre column."),
     ("12 (found here)", "Figs. 6–9 write the vibration strength as \"A = 2.0\" (A is the amplitude elsewhere).", "Read as Γ = 2, as SPEC does."),
     ("— (not given)", "The fill (mean density) is not printed; nor the fill of the long-tail runs.",
      f"Mean density 0.35 for every case (SPEC's suggestion for Fig. 1b), seeded noise 1e-3."),
@@ -1191,10 +1317,14 @@ def render_report(num: dict, rows: list[dict], settings: Settings, files: list[s
     if settings.label == "fast":
         L.append("**Fast run: coarse grids and short runs, for checking that everything works. Its numbers are not the "
                  "reproduction; see REPRODUCTION.md for the full run.**\n")
-    L.append("Rolls are sign regions of ψ (`jgran.diagnostics.find_rolls`); *main* rolls have a peak |ψ| of at least "
-             f"{MAIN_FRACTION:.0%} of max|ψ|, and rolls are listed as sense (x/Lx, z/Lz) of their peak, with their share of "
-             f"max|ψ| when below {MAIN_FRACTION:.0%}. The flow direction at a wall is the sign of the mean vertical flux in a band "
-             f"{WALL_BAND:g} wide along it (\"none\" below {QUIET:.0%} of max|ψ|).\n")
+    L.append("**How the numbers are read.** A roll is a local extremum of ψ (ccw where ψ > 0, cw where ψ < 0) with |ψ| at "
+             f"least 5% of max|ψ|; *main* rolls reach {MAIN_FRACTION:.0%} of max|ψ|, *significant* ones {SIGNIFICANT:.0%}. Rolls are "
+             f"listed as sense (x/Lx, z/Lz) of the extremum, with their share of max|ψ| when below {MAIN_FRACTION:.0%}. A roll-count "
+             "claim *agrees* when the number of main rolls is the paper's, is *partly* reproduced when only the number of "
+             f"significant rolls is. The flow direction at a wall is the sign of the mean vertical flux in a band {WALL_BAND:g} wide "
+             f"along it (\"none\" below {QUIET:.0%} of max|ψ|). A mean flow that falls below {DIED:g} of its start-up peak has "
+             "*died out*; one still falling to less than half over the second half of the run is *dying out*; neither has a "
+             "pattern.\n")
     L.append("## Claims\n")
     L.append("| # | paper item | the paper says | our result | verdict | why / notes |")
     L.append("|---|---|---|---|---|---|")
@@ -1270,6 +1400,15 @@ def render_report(num: dict, rows: list[dict], settings: Settings, files: list[s
         else:
             L.append(f"| {k} | {runinfo(f)} | blew up | | | | |")
     L.append("")
+    dtc = num.get("fig3_dt", [])
+    if any(d["factor"] > 1 for d in dtc):
+        L.append(f"Time-step check ({settings.n}² cells, Γ = {settings.gamma_convection:g}, {settings.periods} periods): max|ψ| with "
+                 "the automatic step and with it divided by 2 and 4.\n")
+        L.append("| method | steps/period | dt | max\\|ψ\\| | main rolls |")
+        L.append("|---|---|---|---|---|")
+        for d in sorted(dtc, key=lambda d: (d["method"], d["factor"])):
+            L.append(f"| {d['method']} | {d['steps_per_period']} | {_fmt(d['dt'], 4)} | {_fmt(d['amplitude'], 5)} | {d['n_main']} |")
+        L.append("")
 
     L.append("## Fig. 4 — Nx/Nz = 0.5\n")
     img("fig04")
