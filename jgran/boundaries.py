@@ -19,7 +19,7 @@ _SIGN = {"no-slip": -1.0, "free-slip": 1.0}
 
 def with_wall_faces(v, axis: int):
     """Pad an interior-face velocity with its zero normal velocity on both walls of `axis`."""
-    pad = [(0, 0), (0, 0)]
+    pad = [(0, 0)] * v.ndim  # trailing batch axes, if any, are left alone
     pad[axis] = (1, 1)
     return jnp.pad(v, pad)
 

@@ -23,15 +23,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import spectral
-from .boundaries import centre_vx, centre_vz
 from .grid import Grid
 from .model import face_fluxes, rhs
 from .params import Params, check_params
 from .state import State, check_state
+from .stepper import LoopedBosh3
 from .timestep import describe_limit, stability_limit
 
 METHODS = ("euler", "rk3", "tsit5")
-_SOLVERS = {"euler": diffrax.Euler, "rk3": diffrax.Bosh3, "tsit5": diffrax.Tsit5}
+# rk3 is Bogacki-Shampine with its stages in a loop (jgran.stepper): the same method as
+# diffrax.Bosh3 to rounding, about 1.5x faster on the CPU for fixed steps.
+_SOLVERS = {"euler": diffrax.Euler, "rk3": LoopedBosh3, "tsit5": diffrax.Tsit5}
 SAFETY = 0.9
 
 
@@ -92,8 +94,19 @@ def _vector_field(t, y, args):
 
 
 def cell_values(state: State, grid: Grid, i: int, j: int) -> dict:
-    """rho, vx, vz at the centre of cell (i, j) (velocities averaged from its faces)."""
-    return {"rho": state.rho[i, j], "vx": centre_vx(state.vx, grid)[i, j], "vz": centre_vz(state.vz)[i, j]}
+    """rho, vx, vz at the centre of cell (i, j) (velocities averaged from its two faces).
+
+    Indexes the x, z axes first, so trailing batch axes are carried along.
+    """
+    zero = jnp.zeros_like(state.rho[i, j])
+    if grid.periodic:
+        left, right = state.vx[i - 1, j], state.vx[i, j]  # face i - 1 = -1 is the face at x = Lx
+    else:
+        left = state.vx[i - 1, j] if i > 0 else zero
+        right = state.vx[i, j] if i < grid.nx - 1 else zero
+    below = state.vz[i, j - 1] if j > 0 else zero
+    above = state.vz[i, j] if j < grid.nz - 1 else zero
+    return {"rho": state.rho[i, j], "vx": 0.5 * (left + right), "vz": 0.5 * (below + above)}
 
 
 def solve(
@@ -202,18 +215,50 @@ def batch_axes(tree):
     return jax.tree_util.tree_map(lambda x: axis(x, 0), tree)
 
 
-@eqx.filter_jit
-def solve_batch(state0: State, params: Params, grid: Grid, config: SolverConfig, t0=0.0) -> Solution:
-    """`solve` vmapped over every batched leaf of `params` (and of `state0`, if batched).
+def _batch_size(params, state0):
+    sizes = {int(np.shape(x)[0]) for x, ax in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(batch_axes(params))) if ax == 0}
+    sizes |= {int(np.shape(x)[0]) for x, ax in zip(jax.tree_util.tree_leaves(state0), jax.tree_util.tree_leaves(batch_axes(state0), is_leaf=lambda v: v is None)) if ax == 0}
+    if len(sizes) != 1:
+        raise ValueError(f"batched leaves have different sizes {sorted(sizes)}: broadcast them to one batch size")
+    return sizes.pop()
 
-    One compiled call runs the whole batch; each member's fields, integrals
-    and `result` come back with a leading batch axis. All batched leaves must
-    share the batch size (broadcast them first, e.g. with `jnp.full`).
+
+@eqx.filter_jit
+def solve_batch(state0: State, params: Params, grid: Grid, config: SolverConfig, t0=0.0, lanes: bool | None = None) -> Solution:
+    """`solve` over every batched leaf of `params` (and of `state0`, if batched), in one compiled call.
+
+    Each member's fields, integrals and `result` come back with a leading batch
+    axis. All batched leaves must share the batch size (broadcast them first,
+    e.g. with `jnp.full`).
+
+    Two layouts, the same numbers (to rounding): `lanes=True` carries the batch
+    as the innermost (fastest) array axis and lets the right-hand side
+    broadcast over it (about 1.3x faster on the CPU); it needs one clock for
+    all members, so it is used when w is shared. Otherwise `jax.vmap`.
     """
-    fn = eqx.filter_vmap(
-        lambda s, p: solve(s, p, grid, config, t0), in_axes=(batch_axes(state0), batch_axes(params))
+    p_axes, s_axes = batch_axes(params), batch_axes(state0)
+    if lanes is None:
+        lanes = np.ndim(params.omega) == 0 and config.steps_per_period > 0
+    if not lanes:
+        fn = eqx.filter_vmap(lambda s, p: solve(s, p, grid, config, t0), in_axes=(s_axes, p_axes))
+        return fn(state0, params)
+    n = _batch_size(params, state0)
+    s_in = jax.tree_util.tree_map(
+        lambda a, ax: jnp.moveaxis(a, 0, -1) if ax == 0 else jnp.broadcast_to(a[..., None], a.shape + (n,)), state0, s_axes
     )
-    return fn(state0, params)
+    sol = solve(s_in, params, grid, config, t0)
+    # fields: (saves, nx, nz, n) -> (n, saves, nx, nz); per-save scalars -> (n, saves)
+    move = lambda a: jnp.moveaxis(a, -1, 0) if jnp.ndim(a) else jnp.broadcast_to(a, (n,))  # noqa: E731
+    return Solution(
+        t=jnp.broadcast_to(sol.t, (n,) + sol.t.shape),
+        period_index=jnp.broadcast_to(sol.period_index, (n,) + sol.period_index.shape),
+        state=jax.tree_util.tree_map(move, sol.state),
+        integrals=jax.tree_util.tree_map(move, sol.integrals),
+        probe_t=jnp.broadcast_to(sol.probe_t, (n,) + sol.probe_t.shape),
+        probe=jax.tree_util.tree_map(move, sol.probe),
+        result=jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (n,) + jnp.shape(a)), sol.result),
+        carry=jax.tree_util.tree_map(move, sol.carry),
+    )
 
 
 def speed_bound(state0: State, params: Params) -> np.ndarray:

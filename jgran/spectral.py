@@ -31,7 +31,8 @@ def _odd_mask(n):
 
 def _apply(a, factor):
     n = a.shape[0]
-    return jnp.fft.irfft(jnp.fft.rfft(a, axis=0) * factor[:, None], n=n, axis=0)
+    factor = factor.reshape(factor.shape + (1,) * (a.ndim - 1))  # any trailing (z, batch) axes
+    return jnp.fft.irfft(jnp.fft.rfft(a, axis=0) * factor, n=n, axis=0)
 
 
 def shift(a, s, dx):

@@ -1,0 +1,68 @@
+"""The 3rd-order Runge-Kutta method of the paper, as a diffrax solver whose stages run in a loop.
+
+diffrax's `Bosh3` writes its stages out one after another; XLA on the CPU then
+compiles the right-hand side once per stage and fuses the stage combinations
+poorly (a step measured here at 7.5 Euler steps, not 3). This solver is the
+same Bogacki-Shampine method,
+
+    c = (0, 1/2, 3/4, 1),   k2 = f(y + dt/2 k1),   k3 = f(y + 3dt/4 k2),
+    y1 = y + dt (2/9 k1 + 1/3 k2 + 4/9 k3),   k4 = f(t1, y1)  (first same as last),
+
+with the three new stages in a `lax.fori_loop` whose body holds one
+right-hand side. It runs with fixed steps only (no error estimate is formed);
+its dense output is the same cubic Hermite interpolant as `Bosh3`. The
+vector field of model B has no jumps, so `made_jump` is not needed.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import diffrax
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+_C = np.array([0.5, 0.75, 1.0])  # times of the three new stages
+# Stage i's input is y0 + dt (ALPHA[i] k_prev + BETA[i] acc), acc the running sum of b_j k_j;
+# after it, acc += W[i] k_i. This is exactly Bosh3 with three state-sized buffers and no
+# stage stack: (y0 + dt/2 k1, y0 + 3dt/4 k2, y1 = y0 + dt (2/9 k1 + 1/3 k2 + 4/9 k3)).
+_ALPHA = np.array([0.5, 0.75, 0.0])
+_BETA = np.array([0.0, 0.0, 1.0])
+_W = np.array([1.0 / 3.0, 4.0 / 9.0, 0.0])
+_B1 = 2.0 / 9.0
+
+
+class LoopedBosh3(diffrax.AbstractSolver):
+    """Bogacki-Shampine 3(2), fixed steps, stages in a loop (see the module docstring)."""
+
+    term_structure: ClassVar = diffrax.AbstractTerm
+    interpolation_cls: ClassVar = diffrax.ThirdOrderHermitePolynomialInterpolation
+
+    def order(self, terms):
+        return 3
+
+    def init(self, terms, t0, t1, y0, args):
+        return terms.vf(t0, y0, args)  # k1 of the first step
+
+    def func(self, terms, t0, y0, args):
+        return terms.vf(t0, y0, args)
+
+    def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+        del made_jump
+        dt = t1 - t0
+        k1 = solver_state
+        dtype = jnp.result_type(dt)
+        alpha, beta, w, c = (jnp.asarray(v, dtype=dtype) for v in (_ALPHA, _BETA, _W, _C))
+        tmap = jax.tree_util.tree_map
+
+        def body(i, carry):
+            acc, kp, _ = carry
+            yi = tmap(lambda y, k, s: y + dt * (alpha[i] * k + beta[i] * s), y0, kp, acc)
+            ki = terms.vf(t0 + c[i] * dt, yi, args)
+            return tmap(lambda s, k: s + w[i] * k, acc, ki), ki, yi
+
+        acc0 = tmap(lambda k: _B1 * k, k1)
+        _, k4, y1 = jax.lax.fori_loop(0, 3, body, (acc0, k1, y0))
+        dense_info = dict(y0=y0, y1=y1, k0=tmap(lambda k: dt * k, k1), k1=tmap(lambda k: dt * k, k4))
+        return y1, None, dense_info, k4, diffrax.RESULTS.successful
