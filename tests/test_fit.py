@@ -129,8 +129,9 @@ def test_gradients_finite_at_and_above_rho_c(problem):
 def test_synthetic_recovery(conditions):
     """beta = 2/3, rho_c = 0.501 plus 1% noise, from beta = 0.5, rho_c = 0.55: both Gamma files at once.
 
-    With this seed the result is beta 1.2 sigma and rho_c 0.5 sigma from the truth (see docs/fit.md for
-    the calibration of sigma over many noise draws); asserted: within 3 sigma and within 2%.
+    With this seed the result is beta = 0.66156 +- 0.0023 (-2.2 sigma, -0.77%) and rho_c = 0.50067 +-
+    0.00044 (-0.76 sigma, -0.07%); over other seeds the errors scatter as sigma says (docs/fit.md,
+    `test_uncertainty_is_calibrated`), so asserted: within 3 sigma and within 2%.
     """
     res = fit(conditions, ("beta", "rho_c"), START, noise=0.01, noise_seed=0)
     assert res.converged, res.message
