@@ -47,11 +47,10 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from .boundaries import with_wall_faces
+from .boundaries import centre_vx, centre_vz
 from .diagnostics import window_mean
 from .grid import Grid
 from .laws import CutoffLaw, EnskogLaw, LongTailLaw
-from .model import x_mean, z_mean
 from .params import Params
 from .solve import SolverConfig, choose_steps_per_period, solve_batch
 from .state import State, initial_state
@@ -311,11 +310,7 @@ class _Spec:
     n_probe: int
 
 
-def _centred(jx, jz):
-    return x_mean(with_wall_faces(jx, axis=0)), z_mean(with_wall_faces(jz, axis=1))
-
-
-def _observe(sol, spec: _Spec) -> dict:
+def _observe(sol, grid, spec: _Spec) -> dict:
     mean = window_mean(sol, 0, 1)
     out = {}
     for k in spec.observables:
@@ -324,8 +319,7 @@ def _observe(sol, spec: _Spec) -> dict:
         elif k == "rho_mean":
             out[k] = mean.rho
         elif k == "flux":
-            jx, jz = jax.vmap(_centred)(mean.jx, mean.jz)
-            out[k] = jnp.stack([jx, jz], axis=1)
+            out[k] = jnp.stack([centre_vx(mean.jx, grid), centre_vz(mean.jz)], axis=1)  # as `jgran run` stores them
         else:
             out[k] = sol.probe[k[len("probe_"):]][:, -spec.n_probe:]
     return out
@@ -333,7 +327,7 @@ def _observe(sol, spec: _Spec) -> dict:
 
 def _residuals(params_b, state0_b, grid, config, t0, spec, data, fac):
     sol = solve_batch(state0_b, params_b, grid, config, t0)
-    obs = _observe(sol, spec)
+    obs = _observe(sol, grid, spec)
     parts = []
     for k in spec.observables:
         d = obs[k] - data[k]
@@ -384,8 +378,19 @@ class _Group:
     n_res: int
 
 
-def _stack(trees):
-    return jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
+def _stack(trees, keep=()):
+    """Stack scalar leaves along a new batch axis; a leaf equal in every tree stays a shared scalar
+    unless its getter is in `keep` (`solve_batch` then broadcasts it, and can carry the batch as
+    the innermost array axis when omega is shared)."""
+    stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
+    forced = {id(x) for x in (get(stacked) for get in keep)}
+
+    def shrink(x):
+        if id(x) not in forced and x.ndim == 1 and bool(jnp.all(x == x[0])):
+            return x[0]
+        return x
+
+    return jax.tree_util.tree_map(shrink, stacked)
 
 
 class FitProblem:
@@ -476,6 +481,7 @@ class FitProblem:
             )
             keyed.setdefault(key, []).append(ci)
         groups = []
+        per_getters = [get for n, get in zip(self.names, self.getters) if n in self.per_condition]
         for members in keyed.values():
             cs = [self.conditions[i] for i in members]
             c0 = cs[0]
@@ -493,7 +499,7 @@ class FitProblem:
                     config=c0.config,
                     t0=c0.t0,
                     spec=_Spec(self.observables, c0.probe_periods),
-                    params_b=_stack([c.params for c in cs]),
+                    params_b=_stack([c.params for c in cs], keep=per_getters),
                     state0_b=_stack([c.state0 for c in cs]),
                     data=data,
                     fac=fac,
@@ -553,7 +559,7 @@ class FitProblem:
                 if jj != j:
                     continue
                 if ci is None:
-                    col[:] = x
+                    col[...] = x
                 elif ci in group.members:
                     col[group.members.index(ci)] = x
             p = eqx.tree_at(get, p, jnp.asarray(col))
@@ -691,7 +697,7 @@ class FitProblem:
                 continue
             p = self._params_b(g, theta)
             for b, ci in enumerate(g.members):
-                pb = jax.tree_util.tree_map(lambda x: x[b], p)
+                pb = jax.tree_util.tree_map(lambda x: x[b] if jnp.ndim(x) else x, p)
                 c = self.conditions[ci]
                 try:
                     need, _ = choose_steps_per_period(g.config.method, pb, g.grid, c.state0)
