@@ -121,6 +121,7 @@ FAST = Settings(
     min_steps_per_period=4,
     spectrum_periods=16,
     fine_euler=False,
+    tall_box=False,
     hf_resolved=False,
     dt_check=(),
     alpha_fine_periods=0,
@@ -1085,7 +1086,7 @@ def _dt_summary(dtc) -> str:
             finest[d["method"]] = d
     if not finest:
         return ""
-    return "; with the step divided by " + ", ".join(f"{d['factor']}: {m} {_fmt(d['amplitude'], 4)}" for m, d in sorted(finest.items()))
+    return "; with the step divided by " + ", ".join(f"{d['factor']}, {m} gives {_fmt(d['amplitude'], 4)}" for m, d in sorted(finest.items()))
 
 
 def _count_verdict(f, want) -> str:
@@ -1248,6 +1249,9 @@ def claims(num: dict, settings: Settings) -> list[dict]:
             extra = f"share of ∫|J̄| within Lx/8 of the side walls {_fmt(f['wall_share'], 2)} (ω = 1: {_fmt(lo.get('wall_share'), 2)})"
             wall_more = bool(lo.get("ok")) and f["wall_share"] > lo["wall_share"]
         verdict, ours, why = _lt_claim(f, want, paper, item, extra, wall_more)
+        thr = num.get("launch_threshold", {}).get(f"{w:g}")
+        if w > 1 and thr and f.get("ok"):
+            why += f"; Γ = {settings.gamma_longtail:g} is far below the launch threshold √(1 + ω²τ²) = {thr:.2f} of eq. 13 at this ω"
         f8 = num.get("fig8_fine")
         if al == max(settings.alphas) and w == 1.0 and f8 and not f.get("ok"):
             ours += (f"; on {f8['nx']}² cells (dx halved, {f8['steps_per_period']} steps/period) it "

@@ -153,7 +153,8 @@ def test_fast_report_has_a_verdict_for_every_claim_and_a_section_per_figure(fast
     for heading in ("## Claims", "## Fig. 1", "## Fig. 2", "## Fig. 3", "## Fig. 4", "## Fig. 5", "## Figs. 6–9",
                     "## Printed inconsistencies"):
         assert heading in text, heading
-    rows = [line for line in text.splitlines() if re.match(r"\| \d+ \|", line)]
+    claims_part = text.split("## Claims", 1)[1].split("Tally:", 1)[0]
+    rows = [line for line in claims_part.splitlines() if re.match(r"\| \d+ \|", line)]
     numbers = json.loads((fast_run / "numbers.json").read_text())
     assert len(rows) == len(numbers["claims"]) >= 20
     assert {c["verdict"] for c in numbers["claims"]} <= VERDICTS
