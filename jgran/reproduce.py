@@ -804,7 +804,9 @@ def draw_flow(ax, grid, jx, jz, psi, title, density=1.0):
 
 def _flow_panel(ax, case, f, title, density=1.0):
     if not f.get("ok"):
-        text = "not run in this mode" if f.get("skipped") else "blew up\n" + describe_blowup(f.get("blowup")).replace(": ", ":\n")
+        text = "not run in this mode" if f.get("skipped") else (
+            "blew up\n" + describe_blowup(f.get("blowup")).replace(": ", ":\n")
+            + f"\n\nMach number of the forced motion (eq. 11): {_fmt(f.get('mach'), 2)}")
         ax.text(0.5, 0.5, text, ha="center", va="center", fontsize=7, transform=ax.transAxes)
         ax.set_title(title, fontsize=8)
         ax.set_xticks([])
@@ -1308,6 +1310,13 @@ INCONSISTENCIES = [
 ]
 
 
+def _lt_label(key, settings):
+    a, w = key.split("_")
+    if w == "resolved":
+        return f"{a}, ω = {max(settings.omegas):g}, {settings.hf_resolved_steps} steps/period"
+    return f"{a}, ω = {w}"
+
+
 def render_report(num: dict, rows: list[dict], settings: Settings, files: list[str], wall_s: float, image_prefix: str = "") -> str:
     """The Markdown report: claims table, then one section per figure, then the printed inconsistencies."""
     L = []
@@ -1416,6 +1425,14 @@ def render_report(num: dict, rows: list[dict], settings: Settings, files: list[s
 
     L.append("## Fig. 4 — Nx/Nz = 0.5\n")
     img("fig04")
+    f1_ = num["aspect"].get("1", {})
+    for key in ("0.5", "0.5 tall"):
+        f = num["aspect"].get(key, {})
+        if f.get("ok") and f1_.get("ok"):
+            L.append(f"- {f['nx']}×{f['nz']} cells: main rolls {describe_rolls(f['rolls'], True)}, mean height z/Lz = "
+                     f"{_fmt(f['main_z'], 2)} (Nx/Nz = 1: {_fmt(f1_['main_z'], 2)}); locked layer up to z/Lz = {_fmt(f['locked_top'], 2)}, "
+                     f"quiet (|J̄| < {QUIET:.0%} of max) in {_fmt(100 * f['quiet_bottom'], 3)}% of it; max|ψ| = {_fmt(f['amplitude'])}.")
+    L.append("")
     L.append("## Fig. 5 — Nx/Nz = 2 and 4\n")
     img("fig05")
     L.append("| Nx/Nz | run | main rolls | all rolls ≥5% | max\\|ψ\\| | walls | quiet width | locked top z/Lz |")
@@ -1437,11 +1454,12 @@ def render_report(num: dict, rows: list[dict], settings: Settings, files: list[s
     for k, f in num["longtail"].items():
         if f.get("ok"):
             h = f["history"]
-            L.append(f"| {k.replace('_', ', ω = ')} | {runinfo(f)} | {f['n_main']}: {describe_rolls(f['rolls'], True)} | "
+            L.append(f"| {_lt_label(k, settings)} | {runinfo(f)} | {f['n_main']}: {describe_rolls(f['rolls'], True)} | "
                      f"{describe_rolls(f['rolls'])} | {_fmt(f['amplitude'])} | {_fmt(h['end_over_peak'])}, {h['trend']} | "
                      f"{f['walls']['left']}/{f['walls']['right']} | {_fmt(f['wall_share'], 2)} | {_fmt(f['rho_min'])}–{_fmt(f['rho_max'])} |")
         else:
-            L.append(f"| {k.replace('_', ', ω = ')} | {runinfo(f)} | blew up {describe_blowup(f.get('blowup'))} | | | | | | |")
+            L.append(f"| {_lt_label(k, settings)} | {runinfo(f)} | blew up {describe_blowup(f.get('blowup'))}; Mach number "
+                     f"{_fmt(f.get('mach'), 2)} | | | | | | |")
     L.append("\n*Wall share*: the part of ∫|J̄| carried within Lx/8 of the side walls.\n")
 
     L.append("## Printed inconsistencies and how each is handled\n")
