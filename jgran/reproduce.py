@@ -1080,6 +1080,20 @@ def _lt_claim(f, want_rolls, paper, fig, extra=None, wall_more=None):
     return verdict, ours, why
 
 
+def _fig5a_verdict(f, cr):
+    """Two main rolls "at the centre" (read as: in the middle half of the width) and two counter-rotating corner rolls."""
+    main_x = f["main_x"]
+    central = bool(main_x) and all(0.25 < x < 0.75 for x in main_x)
+    counts = f["n_main"] == 2 and cr["counter_rotating"] >= 2
+    if counts and central:
+        return "agree", ""
+    if counts:
+        return "partly", ("roll count and corner rolls agree, but the main rolls sit at mid-height next to the side walls "
+                          f"(x/Lx = {', '.join(_fmt(x, 2) for x in main_x)}), not in the middle of the box; \"at the center\" "
+                          "agrees only if it means mid-height")
+    return ("partly" if f["n_main"] == 2 else "differ"), ""
+
+
 def _dt_summary(dtc) -> str:
     """"; with dt/4: rk3 ..., euler ..." from the time-step check, if it was run."""
     finest = {}
@@ -1216,7 +1230,7 @@ def claims(num: dict, settings: Settings) -> list[dict]:
         add("Fig. 5a", "Nx/Nz = 2: two main rolls at the centre plus two small counter-rotating rolls at the top corners",
             f"{f5['n_main']} main rolls {describe_rolls(f5['rolls'], True)}; top-corner small rolls: {cr['n']} "
             f"({cr['counter_rotating']} counter-rotating): {describe_rolls(cr['list'])}; max|ψ| = {_fmt(f5['amplitude'])}",
-            "agree" if f5["n_main"] == 2 and cr["counter_rotating"] >= 2 else ("partly" if f5["n_main"] == 2 else "differ"), "", "fig05")
+            *_fig5a_verdict(f5, cr), "fig05")
     f6 = asp.get("4", {})
     if f6.get("ok"):
         add("Fig. 5b", "Nx/Nz = 4: two rolls only near the side walls, a wide middle with zero convection",
