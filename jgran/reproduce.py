@@ -1102,7 +1102,8 @@ def _dt_summary(dtc) -> str:
             finest[d["method"]] = d
     if not finest:
         return ""
-    return "; with the step divided by " + ", ".join(f"{d['factor']}, {m} gives {_fmt(d['amplitude'], 4)}" for m, d in sorted(finest.items()))
+    k = max(d["factor"] for d in finest.values())
+    return f"; with the step divided by {k}: " + ", ".join(f"{m} {_fmt(d['amplitude'], 4)}" for m, d in sorted(finest.items()))
 
 
 def _count_verdict(f, want) -> str:
