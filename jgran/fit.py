@@ -5,9 +5,11 @@ Each observed run (a *condition*: one file written by `jgran run`) is rebuilt
 from its attributes: grid, parameters, initial state, method, step and
 periods, so that the model is integrated exactly as the data were. The
 conditions that share a grid and a solver configuration are solved together
-in one batched call of `jgran.solve.solve_batch` (the vmapped solve that the
-sweep uses); every `Params` leaf carries the batch axis, so one compiled
-function serves any choice of fitted names.
+in one batched call of `jgran.solve.solve_batch` (the batched solve that the
+sweep uses). Leaves that differ between the files, or are fitted one per
+file, carry the batch axis; the others stay shared scalars. The fitted names
+only decide where the host puts the values, so one compiled function serves
+any choice of them.
 
 The loss is a weighted sum of squares,
 
