@@ -34,7 +34,23 @@ def finite_float(text):
     return v
 
 
+def one_line_errors(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Make `parser.error` print one line, '<prog>: error: <message> (see <prog> --help)', and exit 2.
+
+    argparse prints its usage before the message; jgran's errors are one line
+    on stderr, so that scripts and logs can read them.
+    """
+
+    def error(message):
+        message = " ".join(str(message).split())
+        parser.exit(2, f"{parser.prog}: error: {message} (see {parser.prog} --help)\n")
+
+    parser.error = error
+    return parser
+
+
 def add_model_flags(p: argparse.ArgumentParser) -> None:
+    one_line_errors(p)
     g = p.add_argument_group("physics (paper defaults; Gamma = 2.25 is Fig. 3)")
     g.add_argument("--gamma", type=finite_float, default=2.25, help="vibration strength Γ = Aω²/g (default %(default)s)")
     g.add_argument("--omega", type=finite_float, default=1.0, help="vibration frequency ω (default %(default)s)")
@@ -74,8 +90,12 @@ def make_model(args):
     """Grid, Params and initial State from parsed flags (validated before any compile)."""
     if args.mean_density <= 0:
         raise ValueError(f"--mean-density {args.mean_density}: must be positive")
+    if args.law == "enskog" and args.mean_density >= 1:
+        raise ValueError(f"--mean-density {args.mean_density}: the Enskog law is singular at rho = 1; give a fill below 1")
     if args.noise < 0 or args.noise >= 1:
         raise ValueError(f"--noise {args.noise}: must be in [0, 1)")
+    if isinstance(args.seed, bool) or not isinstance(args.seed, int) or not -(2**63) <= args.seed < 2**63:
+        raise ValueError(f"--seed {args.seed!r}: must be an integer between -2**63 and 2**63 - 1")
     if args.nx * args.nz > 4096 * 4096:
         raise ValueError(f"--nx {args.nx} --nz {args.nz}: {args.nx * args.nz} cells is more than this tool will allocate")
     grid = Grid(args.nx, args.nz, dx=args.dx, x_boundary=args.x_boundary, z_boundary=args.z_boundary)
@@ -86,35 +106,47 @@ def make_model(args):
 
 def parse_with_config(parser: argparse.ArgumentParser, argv):
     """Parse argv; values from --config FILE become defaults that explicit flags override."""
+    one_line_errors(parser)
     args = parser.parse_args(argv)
     sub = getattr(args, "_parser", parser)
     if getattr(args, "config", None):
+        fail = sub.error  # errors in the file are the subcommand's: 'jgran run: error: --config ...'
         try:
             with open(args.config, "rb") as f:
                 cfg = tomllib.load(f)
         except FileNotFoundError:
-            parser.error(f"--config {args.config}: no such file")
+            fail(f"--config {args.config}: no such file")
+        except IsADirectoryError:
+            fail(f"--config {args.config}: is a directory, not a TOML file")
+        except OSError as e:
+            fail(f"--config {args.config}: cannot be read ({e.strerror or e})")
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-            parser.error(f"--config {args.config}: not valid TOML ({e})")
+            fail(f"--config {args.config}: not valid TOML ({e})")
         actions = {a.dest: a for a in sub._actions}
         defaults = {}
         for key, value in cfg.items():
             dest = key.replace("-", "_")
             if dest not in actions or dest in ("help", "config", "_parser", "command"):
                 known = sorted(k.replace("_", "-") for k in actions if k not in ("help", "config", "_parser", "command"))
-                parser.error(f"--config {args.config}: unknown key {key!r} (known keys: {', '.join(known)})")
+                fail(f"--config {args.config}: unknown key {key!r} (known keys: {', '.join(known)})")
             action = actions[dest]
             if isinstance(value, (dict, list)) and action.nargs is None:
-                parser.error(f"--config {args.config}: key {key!r} must be a single value")
+                fail(f"--config {args.config}: key {key!r} must be a single value")
+            flag = isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction))
             try:
-                if action.type is not None and not isinstance(value, bool):
+                if flag:
+                    if not isinstance(value, bool):
+                        raise argparse.ArgumentTypeError(f"{value!r} is not true/false")
+                elif isinstance(value, bool):
+                    raise argparse.ArgumentTypeError(f"{str(value).lower()} is not a {'string' if action.type is None else 'number'}")
+                elif action.type is not None:
                     value = action.type(str(value))
-                elif isinstance(action, argparse._StoreTrueAction) and not isinstance(value, bool):
-                    raise argparse.ArgumentTypeError(f"{value!r} is not true/false")
-            except argparse.ArgumentTypeError as e:
-                parser.error(f"--config {args.config}: key {key!r}: {e}")
+                elif action.choices is None and not isinstance(value, str):
+                    raise argparse.ArgumentTypeError(f"{value!r} is not a string (quote it)")
+            except (argparse.ArgumentTypeError, ValueError, TypeError, OverflowError) as e:
+                fail(f"--config {args.config}: key {key!r}: {e}")
             if action.choices is not None and value not in action.choices:
-                parser.error(f"--config {args.config}: key {key!r}: {value!r} is not one of {', '.join(map(str, action.choices))}")
+                fail(f"--config {args.config}: key {key!r}: {value!r} is not one of {', '.join(map(str, action.choices))}")
             defaults[dest] = value
         sub.set_defaults(**defaults)
         args = parser.parse_args(argv)

@@ -1,10 +1,23 @@
-"""`jgran run`: one simulation, written to a netCDF file and a picture."""
+"""`jgran run`: one simulation, written to a netCDF file and a picture.
+
+With `--checkpoint-every N` the run is integrated in pieces of N periods and
+after each piece a checkpoint (`OUT.ckpt.nc`, beside the output) is written
+atomically; `--resume FILE` continues a run from its checkpoint and writes the
+same outputs as an uninterrupted run (bitwise in the fields for euler and rk3).
+`--dry-run` checks the flags, the config file and the checkpoint, prints the
+plan, and exits without compiling anything.
+"""
 
 from __future__ import annotations
 
 import json
 import os
+import sys
 import time
+
+# flags that a resumed run may change; every other flag is the checkpoint's
+RESUME_OVERRIDES = ("out", "plot", "no_plot", "checkpoint_every", "dry_run")
+NOT_STORED = ("_parser", "_main", "command", "config", "resume", "dry_run")
 
 
 def add_parser(subparsers):
@@ -21,6 +34,17 @@ def add_parser(subparsers):
     p.add_argument("--out", default="jgran_run.nc", help="netCDF file to write (default %(default)s)")
     p.add_argument("--plot", default=None, help="PNG to write (default: --out with .png)")
     p.add_argument("--no-plot", action="store_true", help="write no picture")
+    g = p.add_argument_group("checkpoint/restart")
+    g.add_argument(
+        "--checkpoint-every", type=positive_int, default=None, metavar="PERIODS",
+        help="integrate in pieces of this many periods and write a checkpoint (--out with .ckpt.nc) after each; "
+        "it is removed once the output is written",
+    )
+    g.add_argument(
+        "--resume", default=None, metavar="FILE",
+        help="continue the run of this checkpoint (its flags are used; --out, --plot, --no-plot, --checkpoint-every may be given)",
+    )
+    g.add_argument("--dry-run", action="store_true", help="check the flags (and --resume FILE), print the plan, run nothing")
     p.set_defaults(_parser=p, _main=main)
     return p
 
@@ -37,18 +61,156 @@ def parse_probe(text, grid):
     return i, j
 
 
+def _flag(dest: str) -> str:
+    return "--" + dest.replace("_", "-")
+
+
+def stored_flags(args) -> dict:
+    """The flags of a run, as the checkpoint keeps them (JSON values)."""
+    out = {}
+    for k, v in vars(args).items():
+        if k in NOT_STORED or k.startswith("_"):
+            continue
+        if v is None or isinstance(v, (bool, int, float, str)):
+            out[k] = v
+    for k in ("out", "plot"):  # absolute: a resumed run writes where the run would have, from any folder
+        if isinstance(out.get(k), str) and out[k]:
+            out[k] = os.path.abspath(out[k])
+    return out
+
+
+def _checked_flag(action, value, path):
+    """A flag value read from a checkpoint, checked as the command line would check it."""
+    import argparse
+
+    name = _flag(action.dest)
+    if value is None:
+        if action.default is not None:
+            raise ValueError(f"{path}: the checkpoint's {name} is empty")
+        return None
+    flag = isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction))
+    if flag or isinstance(value, bool):
+        if not (flag and isinstance(value, bool)):
+            raise ValueError(f"{path}: the checkpoint's {name} = {value!r} is not a valid value")
+        return value
+    if action.type is not None:
+        try:
+            value = action.type(str(value))
+        except (argparse.ArgumentTypeError, ValueError, TypeError, OverflowError) as e:
+            raise ValueError(f"{path}: the checkpoint's {name}: {e}") from None
+    elif not isinstance(value, str):
+        raise ValueError(f"{path}: the checkpoint's {name} = {value!r} is not a string")
+    if action.choices is not None and value not in action.choices:
+        raise ValueError(f"{path}: the checkpoint's {name} = {value!r} is not one of {', '.join(map(str, action.choices))}")
+    return value
+
+
+def merge_resume_flags(args, ck, path):
+    """The flags of a resumed run: the checkpoint's, with only RESUME_OVERRIDES taken from the command line."""
+    parser = args._parser
+    if getattr(args, "config", None):
+        raise ValueError("--resume takes its flags from the checkpoint: give no --config with it")
+    flags = ck.flags
+    if not flags:
+        raise ValueError(f"{path}: the checkpoint holds no run flags (it was not written by jgran run)")
+    actions = {a.dest: a for a in parser._actions}
+    for k, v in flags.items():
+        if k not in actions or k in NOT_STORED:
+            raise ValueError(f"{path}: the checkpoint has flag {_flag(k)}, which this jgran run does not know")
+        v = _checked_flag(actions[k], v, path)
+        given = getattr(args, k)
+        default = parser.get_default(k)
+        if k in RESUME_OVERRIDES:
+            if given == default:
+                setattr(args, k, v)
+        elif given != default and given != v:
+            raise ValueError(
+                f"{_flag(k)} {given} differs from the checkpoint's {v!r}: a resumed run keeps its flags "
+                f"(only {', '.join(_flag(f) for f in RESUME_OVERRIDES if f != 'dry_run')} may be given with --resume)"
+            )
+        else:
+            setattr(args, k, v)
+    return args
+
+
+def _remove_stale_parts(ck_path):
+    """Temporary files a killed run left half-written beside its checkpoint."""
+    folder = os.path.dirname(os.path.abspath(ck_path))
+    prefix = os.path.basename(ck_path) + "."
+    for name in os.listdir(folder):
+        if name.startswith(prefix) and name.endswith(".part"):
+            try:
+                os.remove(os.path.join(folder, name))
+            except OSError:
+                pass
+
+
+def _writable(path, what):
+    """Refuse, before any compile, an output that cannot be written."""
+    path = os.fspath(path)
+    if not path:
+        raise ValueError(f"{what}: give a file name")
+    if os.path.isdir(path):
+        raise ValueError(f"{what} {path}: is a folder; give a file name")
+    folder = os.path.dirname(os.path.abspath(path))
+    probe = folder
+    while not os.path.exists(probe):
+        parent = os.path.dirname(probe)
+        if parent == probe:
+            break
+        probe = parent
+    if not os.path.isdir(probe):
+        raise ValueError(f"{what} {path}: {probe} is not a folder")
+    import tempfile
+
+    try:  # try it: permissions alone do not tell (root, read-only or virtual file systems)
+        if probe == folder:
+            fd, tmp = tempfile.mkstemp(prefix=".jgran-write-test.", dir=folder)
+            os.close(fd)
+            os.remove(tmp)
+        else:
+            os.rmdir(tempfile.mkdtemp(prefix=".jgran-write-test.", dir=probe))
+    except OSError as e:
+        raise ValueError(f"{what} {path}: cannot write in {probe} ({e.strerror or e})") from None
+
+
+def _one_line(e) -> str:
+    text = str(e)
+    jax_advice = "An error occurred during the runtime of your JAX program"
+    if jax_advice in text:  # equinox/diffrax runtime checks add the stack and pages of debugging advice
+        text = text.split(jax_advice)[0].rstrip(" -\n").rsplit("EquinoxRuntimeError: ", 1)[-1]
+        text += " (an internal check of the solver failed: a bug in jgran)"
+    return " ".join(text.split())
+
+
 def main(args) -> int:
-    from ..diagnostics import summary
-    from ..fixed_bed import fixed_bed_profile
-    from ..io import run_dataset, write_dataset
-    from ..plot import plot_run
-    from ..solve import simulate
+    """Run; every failure leaves as one exception with a one-line message (JGRAN_DEBUG=1: the original)."""
+    try:
+        return _main(args)
+    except (ValueError, RuntimeError, OSError) as e:
+        if os.environ.get("JGRAN_DEBUG"):
+            raise
+        kind = ValueError if isinstance(e, ValueError) else OSError if isinstance(e, OSError) else RuntimeError
+        raise kind(_one_line(e)) from None
+    except Exception as e:  # noqa: BLE001 - anything else is a bug, but still one line, not a traceback
+        if os.environ.get("JGRAN_DEBUG"):
+            raise
+        raise RuntimeError(
+            f"unexpected {type(e).__name__}: {_one_line(e)} (a bug in jgran; JGRAN_DEBUG=1 shows the traceback)"
+        ) from None
+
+
+def _main(args) -> int:
+    from .. import checkpoint as ckm
     from .common import make_model
 
+    ck = None
+    if args.resume:
+        ck = ckm.read_checkpoint(args.resume)
+        args = merge_resume_flags(args, ck, args.resume)
     grid, params, state0 = make_model(args)
     probe = parse_probe(args.probe, grid)
-    start = time.perf_counter()
-    run = simulate(
+    config, dt = ckm.plan_run(
         state0,
         params,
         grid,
@@ -59,7 +221,78 @@ def main(args) -> int:
         average_periods=args.average_periods,
         probe=probe,
     )
-    elapsed = time.perf_counter() - start
+    if ck is not None:
+        ckm.validate_checkpoint(ck, grid, config, args.resume, params=params)
+    _writable(args.out, "--out")
+    plot_path = None if args.no_plot else (args.plot or os.path.splitext(args.out)[0] + ".png")
+    if plot_path:
+        _writable(plot_path, "--plot")
+    pieces = args.checkpoint_every is not None or ck is not None
+    ck_path = ckm.checkpoint_path(args.out)
+    if pieces:
+        if os.path.abspath(ck_path) == os.path.abspath(args.out):
+            raise ValueError(f"--out {args.out}: the checkpoint would overwrite the output; name the output *.nc")
+        _writable(ck_path, "checkpoint")
+    every = args.checkpoint_every or config.periods
+
+    if ck is not None and not args.dry_run:
+        _remove_stale_parts(ck_path)
+    if args.dry_run:
+        steps = f"{config.steps_per_period} steps/period, dt = {dt:.6g}" if dt else "adaptive steps"
+        plan = (
+            f"plan: {grid.nx} x {grid.nz} cells, {config.method}, {steps}, {config.periods} periods, "
+            f"{len(config.save_periods)} snapshots (~{ckm.estimate_bytes(config, grid) / 2**20:.3g} MiB) -> {args.out}"
+        )
+        if ck is not None:
+            plan += f"; resumes at period {ck.period}"
+        if pieces:
+            plan += f"; checkpoints every {every} periods to {ck_path}"
+        print(plan)
+        return 0
+
+    from ..diagnostics import summary
+    from ..io import run_dataset, write_dataset
+    from ..solve import BlowUpError, simulate
+
+    start = time.perf_counter()
+    if not pieces:
+        run = simulate(
+            state0,
+            params,
+            grid,
+            periods=args.periods,
+            method=args.method,
+            dt=args.dt,
+            save_every=args.save_every,
+            average_periods=args.average_periods,
+            probe=probe,
+        )
+        if run.config != config:  # plan_run mirrors simulate; a run in pieces relies on it
+            raise RuntimeError("jgran.checkpoint.plan_run no longer plans what simulate runs (a bug in jgran)")
+        elapsed = time.perf_counter() - start
+    else:
+        last = {"period": ck.period if ck else 0, "printed": 0.0}
+
+        def on_checkpoint(c):
+            ckm.write_checkpoint(ck_path, c)
+            last["period"] = c.period
+            now = time.perf_counter()
+            if now - last["printed"] > 5 or c.period == config.periods:
+                print(f"checkpoint: period {c.period}/{config.periods} -> {ck_path}", flush=True)
+                last["printed"] = now
+
+        try:
+            run = ckm.run_in_pieces(
+                state0, params, grid, config, dt, every=every, resume=ck, flags=stored_flags(args), on_checkpoint=on_checkpoint
+            )
+        except BlowUpError as e:
+            kept = f"; the last checkpoint (period {last['period']}) is kept in {ck_path}" if last["period"] else ""
+            raise BlowUpError(f"{e}{kept}") from None
+        except KeyboardInterrupt:
+            where = f"; continue with: jgran run --resume {ck_path}" if last["period"] else ""
+            print(f"jgran run: interrupted at period {last['period']}/{config.periods}{where}", file=sys.stderr)
+            return 130
+        elapsed = run.elapsed
     ds = run_dataset(run, args.average_periods, attrs={"mean_density": args.mean_density, "noise": args.noise, "seed": args.seed, "wall_time_s": elapsed})
     write_dataset(ds, args.out)
     info = summary(run, args.average_periods)
@@ -67,14 +300,19 @@ def main(args) -> int:
         f"wrote {args.out}: {args.periods} periods ({args.method}, dt = {run.dt if run.dt else 'adaptive'}) in {elapsed:.1f} s; "
         f"{info['n_rolls']} rolls, convection amplitude max|psi| = {info['amplitude']:.4g}, mass drift {info['mass_drift']:.1e}"
     )
-    if not args.no_plot:
-        path = args.plot or os.path.splitext(args.out)[0] + ".png"
+    if pieces and os.path.exists(ck_path):
+        os.remove(ck_path)  # the output now holds the whole run
+    if plot_path:
+        from ..fixed_bed import fixed_bed_profile
+        from ..plot import plot_run
+
         fixed = None
         try:
             fixed = fixed_bed_profile(params.law, args.tau, args.te, grid.lz, args.mean_density)
         except ValueError:
             pass
-        plot_run(ds, path, fixed_bed=fixed)
-        print(f"wrote {path}")
+        plot_run(ds, plot_path, fixed_bed=fixed)
+        print(f"wrote {plot_path}")
     print(json.dumps({k: v for k, v in info.items() if k != "rolls"}))
     return 0
+
