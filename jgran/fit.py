@@ -836,7 +836,7 @@ def fit(
       directions of u: 2 p forward solves, relative accuracy ~1e-6) or "reverse" (exact, one
       reverse pass per residual: N / p times dearer, see docs/fit.md).
     - `checkpoints`: reverse-mode checkpoints (diffrax `RecursiveCheckpointAdjoint`; None:
-      diffrax's default, about log2 of the number of steps).
+      the default, about sqrt(2 n) for n steps; memory grows with it, see docs/fit.md).
     - `noise`, `noise_seed`: add Gaussian noise (relative to each observable's RMS) to the
       data, for synthetic tests.
     - `callback(phase, iteration, loss, values)`: called after each iteration.

@@ -39,7 +39,7 @@ def add_parser(subparsers):
     g.add_argument("--lr", type=finite_float, default=0.05, help="Adam learning rate in the transformed parameters (default %(default)s)")
     g.add_argument("--lm-steps", type=int, default=20, help="at most this many Levenberg-Marquardt steps (default %(default)s; 0 for none)")
     g.add_argument("--jacobian", choices=("fd", "reverse"), default="fd", help="Jacobian of the refinement and covariance (default %(default)s)")
-    g.add_argument("--checkpoints", type=positive_int, default=None, help="reverse-mode checkpoints (default: diffrax's, ~log2 of the steps)")
+    g.add_argument("--checkpoints", type=positive_int, default=None, help="reverse-mode checkpoints (default: ~sqrt(2 x steps), equinox's choice)")
     g = p.add_argument_group("synthetic tests and output")
     g.add_argument("--add-noise", type=finite_float, default=0.0, metavar="REL", help="add Gaussian noise of REL x RMS to each observable (default none)")
     g.add_argument("--noise-seed", type=int, default=0, help="seed of --add-noise (default %(default)s)")
