@@ -109,6 +109,12 @@ def cell_values(state: State, grid: Grid, i: int, j: int) -> dict:
     return {"rho": state.rho[i, j], "vx": 0.5 * (left + right), "vz": 0.5 * (below + above)}
 
 
+def period_times(t0, period, k, per: int):
+    """t0 + period k / per, exact at whole periods (XLA may rewrite k / per as k * (1 / per))."""
+    q, r = k // per, k % per
+    return t0 + period * (q + r / per)
+
+
 def solve(
     state0: State, params: Params, grid: Grid, config: SolverConfig, t0=0.0, start_period=0, carry: Carry | None = None
 ) -> Solution:
@@ -135,7 +141,7 @@ def solve(
         n = config.periods * config.steps_per_period
         # step times from the global step index, so that pieces of a run share them bitwise
         k = start * config.steps_per_period + jnp.arange(n + 1)
-        step_ts = t0 + period * (k / config.steps_per_period)
+        step_ts = period_times(t0, period, k, config.steps_per_period)
         t_start, t_end = step_ts[0], step_ts[-1]
         controller = diffrax.StepTo(ts=step_ts)
         dt0 = None
@@ -158,7 +164,7 @@ def solve(
     if config.probe is not None:
         i, j = config.probe
         k = start * config.probe_per_period + jnp.arange(1, config.periods * config.probe_per_period + 1)
-        probe_ts = t0 + period * (k / config.probe_per_period)
+        probe_ts = period_times(t0, period, k, config.probe_per_period)
         subs.append(diffrax.SubSaveAt(ts=probe_ts, fn=lambda t, y, args: cell_values(y[0], grid, i, j)))
     subs.append(diffrax.SubSaveAt(t1=True, fn=lambda t, y, args: y[1]))  # final integrals, exact
     meter = diffrax.TqdmProgressMeter(refresh_steps=200) if config.progress else diffrax.NoProgressMeter()
@@ -216,7 +222,12 @@ def batch_axes(tree):
 
 
 def _batch_size(params, state0):
-    sizes = {int(np.shape(x)[0]) for x, ax in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(batch_axes(params))) if ax == 0}
+    none_leaf = {"is_leaf": lambda v: v is None}
+    sizes = {
+        int(np.shape(x)[0])
+        for x, ax in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(batch_axes(params), **none_leaf))
+        if ax == 0
+    }
     sizes |= {int(np.shape(x)[0]) for x, ax in zip(jax.tree_util.tree_leaves(state0), jax.tree_util.tree_leaves(batch_axes(state0), is_leaf=lambda v: v is None)) if ax == 0}
     if len(sizes) != 1:
         raise ValueError(f"batched leaves have different sizes {sorted(sizes)}: broadcast them to one batch size")

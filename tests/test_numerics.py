@@ -171,3 +171,17 @@ def test_vmap_equals_loop_by_value():
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b[k]))
     # and the members genuinely differ
     assert float(jnp.max(jnp.abs(batch.state.vz[0] - batch.state.vz[2]))) > 1e-3
+
+
+def test_probe_times_end_on_the_last_step_for_any_steps_per_period():
+    g = Grid(8, 8)
+    run = simulate(initial_state(g, 0.35), Params(gamma=2.0), g, periods=10, method="euler", save_every=3, average_periods=2, probe=(3, 3))
+    assert run.config.steps_per_period == 42
+    assert float(run.solution.probe_t[-1]) == float(run.solution.t[-1])
+
+
+def test_batch_with_a_later_leaf_batched():
+    g = Grid(6, 6)
+    cfg = SolverConfig(method="rk3", periods=1, steps_per_period=26, save_periods=(0, 1))
+    sol = solve_batch(initial_state(g, 0.3), Params(te=jnp.array([1.0, 2.0])), g, cfg)
+    assert sol.state.rho.shape == (2, 2, 6, 6)
