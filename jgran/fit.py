@@ -327,8 +327,16 @@ def _observe(sol, grid, spec: _Spec) -> dict:
     return out
 
 
+def _lanes(params_b):
+    """`solve_batch`'s layout: its default, except `lanes=False` where a batched Params leaf follows
+    a scalar one (the core's `_batch_size` misaligns leaves and axes there, docs/reliability.md
+    item 4; remove once fixed)."""
+    batched = [jnp.ndim(x) > 0 for x in jax.tree_util.tree_leaves(params_b)]
+    return None if batched == sorted(batched, reverse=True) else False
+
+
 def _residuals(params_b, state0_b, grid, config, t0, spec, data, fac):
-    sol = solve_batch(state0_b, params_b, grid, config, t0)
+    sol = solve_batch(state0_b, params_b, grid, config, t0, lanes=_lanes(params_b))
     obs = _observe(sol, grid, spec)
     parts = []
     for k in spec.observables:

@@ -186,6 +186,19 @@ def test_layout_round_trip(conditions):
     np.testing.assert_allclose(np.asarray(p.law.beta), [0.6, 0.6])
 
 
+def test_layout_avoids_core_lanes_bug(conditions):
+    """A batched leaf after a shared scalar one (tau per file, gamma shared) must take the vmap layout
+    (solve_batch's lanes path misreads that pattern: docs/reliability.md item 4)."""
+    from jgran.fit import _lanes
+
+    same = [conditions[0], dataclasses.replace(conditions[0], name="copy")]
+    pr = FitProblem(same, ("tau",), per_condition=("tau",))
+    assert np.ndim(pr.groups[0].params_b.gamma) == 0 and np.ndim(pr.groups[0].params_b.tau) == 1
+    assert _lanes(pr.groups[0].params_b) is False
+    shared = FitProblem(conditions, ("beta",))  # gamma (the first leaf) batched, the rest scalar
+    assert _lanes(shared.groups[0].params_b) is None
+
+
 def test_noise_is_relative_to_rms(conditions):
     noisy = add_noise(conditions, 0.01, seed=3)
     for c, n in zip(conditions, noisy):
