@@ -41,7 +41,6 @@ at once which symmetry a critical mode has.
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from typing import Sequence
 
@@ -746,11 +745,21 @@ def onset(grid: Grid, params: Params, gammas: Sequence[float], *, state0: State 
         bisection=[[float(a), float(b)] for a, b in history],
         critical_mode=info,
         leading_multipliers_at_onset={s: _pairs(Mv.values, n_report) for s, Mv in mults_c.items()},
-        result=(f"Gamma_c = {gamma_c:.4f}: a {info['symmetry']} mode crosses the unit circle at "
-                f"{info['crossing']} ({info['n_rolls']} rolls in its mean flux)"),
+        result=_crossing_sentence(gamma_c, info),
         seconds=time.perf_counter() - t_start,
     )
     return (out, np.asarray(y_hi)) if return_state else out
+
+
+def _crossing_sentence(gamma_c: float, info: dict) -> str:
+    article = "an" if info["symmetry"][0] in "aeiou" else "a"
+    head = f"Gamma_c = {gamma_c:.4f}: {article} {info['symmetry']} mode crosses the unit circle "
+    if info["crossing"] == "complex pair":
+        return head + (f"as a complex pair (Neimark-Sacker), arg {abs(info['argument']):.4f} rad per period "
+                       "(a new frequency, generically incommensurate with the forcing)")
+    if info["crossing"] == "-1":
+        return head + "at -1 (period doubling)"
+    return head + f"at +1 ({info['n_rolls']} rolls in the mean flux of the mode)"
 
 
 def dataclasses_replace(params: Params, **changes) -> Params:

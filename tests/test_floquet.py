@@ -11,7 +11,7 @@ import pytest
 
 import jgran  # noqa: F401  (float64)
 from jgran import Grid, Params, initial_state
-from jgran.appendix_b import column_response, compare_with_pde, solve_appendix_b
+from jgran.appendix_b import compare_with_pde, solve_appendix_b
 from jgran.floquet import PeriodMap, find_periodic_state, floquet_multipliers, mirror, mode_info, onset
 from jgran.laws import CutoffLaw
 from jgran.solve import SolverConfig, solve
