@@ -35,6 +35,10 @@ class Grid(eqx.Module):
     - `x_boundary`: the side walls, `"no-slip"` (the paper's) or `"free-slip"`;
       or `"periodic"`: no side walls, x derivatives Fourier pseudo-spectral.
     - `z_boundary`: the plate and the rigid lid, `"no-slip"` or `"free-slip"`.
+    - `flux_limit`: None (default: the centred mass flux of the paper's scheme) or a
+      number kappa >= 1: the face density of the mass flux becomes
+      min(mean of the two cells, kappa * upwind cell), so a nearly empty cell cannot
+      be emptied below zero; mass stays exact (see `jgran.model.face_density`).
     """
 
     nx: int = eqx.field(static=True)
@@ -43,8 +47,9 @@ class Grid(eqx.Module):
     dz: jnp.ndarray
     x_boundary: str = eqx.field(static=True)
     z_boundary: str = eqx.field(static=True)
+    flux_limit: float | None = eqx.field(static=True)
 
-    def __init__(self, nx: int, nz: int, dx=1.0, dz=None, x_boundary="no-slip", z_boundary="no-slip"):
+    def __init__(self, nx: int, nz: int, dx=1.0, dz=None, x_boundary="no-slip", z_boundary="no-slip", flux_limit=None):
         for name, n in (("nx", nx), ("nz", nz)):
             if isinstance(n, bool) or not isinstance(n, (int, np.integer)):
                 raise ValueError(f"{name} must be an integer number of cells, got {n!r}")
@@ -57,6 +62,13 @@ class Grid(eqx.Module):
         for name, b, allowed in (("x_boundary", x_boundary, X_BOUNDARIES), ("z_boundary", z_boundary, WALLS)):
             if b not in allowed:
                 raise ValueError(f"{name} = {b!r}: choose one of {', '.join(allowed)}")
+        if flux_limit is not None:
+            if isinstance(flux_limit, bool) or not isinstance(flux_limit, (int, float, np.integer, np.floating)):
+                raise ValueError(f"flux_limit = {flux_limit!r}: give a number >= 1, or None for the centred flux")
+            if not (np.isfinite(flux_limit) and flux_limit >= 1):
+                raise ValueError(f"flux_limit = {flux_limit}: must be a finite number >= 1 (None: the centred flux)")
+            flux_limit = float(flux_limit)
+        self.flux_limit = flux_limit
         self.nx = int(nx)
         self.nz = int(nz)
         self.dx = jnp.asarray(dx, dtype=float)

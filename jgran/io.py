@@ -89,6 +89,7 @@ def run_dataset(run, average_periods: int = 4, attrs: dict | None = None) -> xr.
             "dz": float(grid.dz),
             "x_boundary": grid.x_boundary,
             "z_boundary": grid.z_boundary,
+            "flux_limit": "none" if grid.flux_limit is None else grid.flux_limit,
             "method": run.config.method,
             "dt": float(run.dt) if run.dt is not None else "adaptive",
             "periods": run.config.periods,

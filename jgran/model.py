@@ -30,17 +30,32 @@ def z_mean(a):
     return 0.5 * (a[:, 1:] + a[:, :-1])
 
 
+def face_density(left, right, v, flux_limit=None):
+    """Density carried through a face: the mean of its two cells, optionally limited.
+
+    With `flux_limit` kappa the mean is capped at kappa times the upwind (donor)
+    cell, so the outflow of a cell vanishes with its density and rho stays
+    positive near the lid; smooth states are untouched (the cap is inactive
+    where neighbouring densities differ by less than a factor 2 kappa - 1).
+    """
+    mean = 0.5 * (right + left)
+    if flux_limit is None:
+        return mean
+    return jnp.minimum(mean, flux_limit * jnp.where(v >= 0, left, right))
+
+
 def face_fluxes(state: State, grid: Grid):
     """Mass fluxes rho v on the stored vx and vz faces, as the scheme computes them.
 
     Walls: face density the mean of its two cells. Periodic in x: the spectral
     half-cell shift of rho, and the product dealiased.
     """
+    rho, kappa = state.rho, grid.flux_limit
     if grid.periodic:
-        fx = spectral.dealias(spectral.shift(state.rho, 0.5, grid.dx) * state.vx)
+        fx = spectral.dealias(spectral.shift(rho, 0.5, grid.dx) * state.vx)
     else:
-        fx = x_mean(state.rho) * state.vx
-    return fx, z_mean(state.rho) * state.vz
+        fx = face_density(rho[:-1], rho[1:], state.vx, kappa) * state.vx
+    return fx, face_density(rho[:, :-1], rho[:, 1:], state.vz, kappa) * state.vz
 
 
 def mass_fluxes(state: State, grid: Grid):

@@ -65,8 +65,9 @@ def add_model_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--nx", type=positive_int, default=32, help="cells along x (default %(default)s)")
     g.add_argument("--nz", type=positive_int, default=32, help="cells along z (default %(default)s)")
     g.add_argument("--dx", type=finite_float, default=1.0, help="grid spacing, both directions (default %(default)s)")
-    g.add_argument("--x-boundary", choices=("no-slip", "free-slip"), default="no-slip", help="side walls (default %(default)s)")
+    g.add_argument("--x-boundary", choices=("no-slip", "free-slip", "periodic"), default="no-slip", help="side walls (default %(default)s)")
     g.add_argument("--z-boundary", choices=("no-slip", "free-slip"), default="no-slip", help="plate and lid (default %(default)s)")
+    g.add_argument("--flux-limit", type=finite_float, default=None, metavar="KAPPA", help="limit the mass flux's face density to KAPPA x the upwind cell (>= 1) to keep rho > 0 at extreme settings (default: off, the paper's centred flux)")
     g.add_argument("--mean-density", type=finite_float, default=0.35, help="fill: mean of ρ over the box (default %(default)s)")
     g.add_argument("--noise", type=finite_float, default=1e-3, help="relative amplitude of the initial noise (default %(default)s)")
     g.add_argument("--seed", type=int, default=0, help="seed of the initial noise (default %(default)s)")
@@ -98,7 +99,7 @@ def make_model(args):
         raise ValueError(f"--seed {args.seed!r}: must be an integer between -2**63 and 2**63 - 1")
     if args.nx * args.nz > 4096 * 4096:
         raise ValueError(f"--nx {args.nx} --nz {args.nz}: {args.nx * args.nz} cells is more than this tool will allocate")
-    grid = Grid(args.nx, args.nz, dx=args.dx, x_boundary=args.x_boundary, z_boundary=args.z_boundary)
+    grid = Grid(args.nx, args.nz, dx=args.dx, x_boundary=args.x_boundary, z_boundary=args.z_boundary, flux_limit=getattr(args, "flux_limit", None))
     params = Params(gamma=args.gamma, omega=args.omega, tau=args.tau, mu=args.mu, te=args.te, law=make_law(args))
     state0 = initial_state(grid, args.mean_density, args.noise, args.seed)
     return grid, params, state0

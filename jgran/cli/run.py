@@ -30,7 +30,7 @@ def add_parser(subparsers):
     )
     add_model_flags(p)
     p.add_argument("--save-every", type=positive_int, default=1, help="keep a snapshot every this many periods (default %(default)s)")
-    p.add_argument("--probe", default="15,15", help="cell i,j sampled 32 times a period, or 'none' (default %(default)s, the paper's Fig. 2 cell)")
+    p.add_argument("--probe", default="auto", help="cell i,j sampled 32 times a period, or 'none' (default: 15,15, the paper's Fig. 2 cell, or the centre cell of a smaller grid)")
     p.add_argument("--out", default="jgran_run.nc", help="netCDF file to write (default %(default)s)")
     p.add_argument("--plot", default=None, help="PNG to write (default: --out with .png)")
     p.add_argument("--no-plot", action="store_true", help="write no picture")
@@ -50,6 +50,8 @@ def add_parser(subparsers):
 
 
 def parse_probe(text, grid):
+    if str(text).lower() == "auto":
+        return (15, 15) if grid.nx > 15 and grid.nz > 15 else (grid.nx // 2, grid.nz // 2)
     if text is None or str(text).lower() == "none":
         return None
     try:
