@@ -340,6 +340,39 @@ def report_module(label, compiled_text, per, dump=None):
                 fusions=info["fusions"], ops=dict(info["ops"]), transcendentals=dict(tr), per=per)
 
 
+def transcendental_costs(shape=(64, 32, 31), repeats=5, n=100):
+    """Per-element cost (ns) of the law's operations, XLA (jit) vs NumPy, float64, process CPU time."""
+    x = np.random.default_rng(0).uniform(0.01, 0.5, shape)
+    xj = jnp.asarray(x)
+    ops = {
+        "u ** (2/3)  (pow)": (lambda a: np.power(a, 2 / 3), lambda a: a ** (2 / 3)),
+        "exp(2/3 log u)": (lambda a: np.exp(2 / 3 * np.log(a)), lambda a: jnp.exp(2 / 3 * jnp.log(a))),
+        "exp": (np.exp, jnp.exp),
+        "log": (np.log, jnp.log),
+        "log1p(exp(-u))  (CutoffLaw smoothing branch)": (lambda a: np.log1p(np.exp(-a)),
+                                                         lambda a: jnp.log1p(jnp.exp(-a))),
+        "1 / u": (lambda a: 1 / a, lambda a: 1 / a),
+        "2 u + 1  (memory-bound reference)": (lambda a: 2 * a + 1, lambda a: 2 * a + 1),
+    }
+
+    def bench(f, a):
+        out = f(a)
+        jax.block_until_ready(out)
+        ts = []
+        for _ in range(repeats):
+            c = time.process_time()
+            for _ in range(n):
+                out = f(a)
+            jax.block_until_ready(out)
+            ts.append((time.process_time() - c) / n)
+        return statistics.median(ts) / a.size * 1e9
+
+    rows = []
+    for name, (fn, fj) in ops.items():
+        rows.append(dict(op=name, numpy_ns=bench(fn, x), xla_ns=bench(jax.jit(fj), xj)))
+    return rows
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=32)
@@ -469,9 +502,15 @@ def main(argv=None):
             t = ", ".join(f"{k} {v}" for k, v in r["transcendentals"].items())
             print(f"| {r['kernel']} | {r['us_per_step']:.0f} | {100 * r['share']:.0f}% | {r['calls_per_step']:.1f} | "
                   f"{r['op']} | {t} |")
+    costs = transcendental_costs()
+    print(f"\nPer-element cost of the law's operations, float64, {64 * 32 * 31} elements (process CPU time):\n")
+    print("| operation | NumPy ns/element | XLA (jit) ns/element | XLA / NumPy |")
+    print("|---|---|---|---|")
+    for c in costs:
+        print(f"| {c['op']} | {c['numpy_ns']:.2f} | {c['xla_ns']:.2f} | {c['xla_ns'] / c['numpy_ns']:.1f} |")
     if args.json:
-        Path(args.json).write_text(json.dumps(dict(kernels=rows, timings=timings, traces=traces), indent=1,
-                                              default=str))
+        Path(args.json).write_text(json.dumps(dict(kernels=rows, timings=timings, traces=traces, op_costs=costs),
+                                              indent=1, default=str))
     return 0
 
 

@@ -17,6 +17,7 @@ sweep is also timed.
 Sections: main (all implementations on the main workload, + the real 200-period
 sweep), batch (batch 1, 8, 64, 256 on 32^2), grid (32^2 .. 256^2), dtype
 (float32 vs float64), grad (one jax.grad w.r.t. gamma vs one forward run),
+threads (XLA's intra-op threading on and off; not in the default set),
 pypde (py-pde, both variants; its numba compile alone takes a minute or more).
 Results go to benchmarks/results.json (sections not run keep their previous
 entries) and a markdown table is printed.
@@ -110,10 +111,13 @@ def _jgran_setup(n, batch):
     state0 = jgran.initial_state(grid, mean_density=0.35, noise=1e-3, seed=0)
     gammas = _gammas(batch)
     params = jgran.Params(gamma=jnp.asarray(gammas))
-    # the step of the most demanding member (choose_steps_per_period does this for batched params,
-    # but fails when only gamma is batched -- see README; the loop gives the same answer)
-    spp = max(choose_steps_per_period("rk3", jgran.Params(gamma=float(g)), grid, state0)[0]
-              for g in (gammas.min(), gammas.max()))
+    # the step jgran chooses for the batch (its most demanding member); older jgran failed here when
+    # only gamma was batched, so fall back to asking member by member (the same answer)
+    try:
+        spp = choose_steps_per_period("rk3", params, grid, state0)[0]
+    except Exception:  # noqa: BLE001
+        spp = max(choose_steps_per_period("rk3", jgran.Params(gamma=float(g)), grid, state0)[0]
+                  for g in (gammas.min(), gammas.max()))
     return grid, state0, params, spp
 
 
@@ -312,6 +316,8 @@ def run_job(cfg, timeout):
         env["JGRAN_FLOAT32"] = "1"
     else:
         env.pop("JGRAN_FLOAT32", None)
+    if cfg.get("xla_flags") is not None:
+        env["XLA_FLAGS"] = cfg["xla_flags"]
     load0 = os.getloadavg()[0]
     t = time.perf_counter()
     try:
@@ -394,6 +400,16 @@ def plan(args, spp):
             dict(impl="jgran", label="jgran float32", dtype="float32", periods=P, **m),
             dict(impl="numpy", label="numpy float64", dtype="float64", periods=max(1, P // 2), steps_per_period=spp, **m),
             dict(impl="numpy", label="numpy float32", dtype="float32", periods=max(1, P // 2), steps_per_period=spp, **m),
+        ]
+    if "threads" in args.sections:
+        one = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+        jobs["threads"] = [
+            dict(impl="jgran", label="jgran, XLA default threading", xla_flags="", periods=P, **m),
+            dict(impl="jgran", label="jgran, XLA single-threaded", xla_flags=one, periods=P, **m),
+            dict(impl="jgran", label="jgran batch 8, XLA default threading", xla_flags="", n=MAIN["n"], batch=8,
+                 periods=4 * P, repeats=R),
+            dict(impl="jgran", label="jgran batch 8, XLA single-threaded", xla_flags=one, n=MAIN["n"], batch=8,
+                 periods=4 * P, repeats=R),
         ]
     if "grad" in args.sections:
         gp = max(1, args.grad_periods)
@@ -501,6 +517,18 @@ def tables(results):
             out.append(f"| {r['label']} | {cb} | {r['periods']} | {r['median_s']:.3f} | {per:.3f} | "
                        f"{_fmt(r['cell_steps_per_s'])} | {_peak(r):.0f} |")
         out.append("")
+    rows = results.get("sections", {}).get("threads", [])
+    if rows:
+        out.append("### XLA intra-op threading (main workload unless said)\n")
+        out.append("| configuration | cell-steps/s | cell-steps per CPU-s | compile s |")
+        out.append("|---|---|---|---|")
+        for r in rows:
+            if "error" in r:
+                out.append(f"| {r['label']} | error: {r['error'][:120]} | | |")
+                continue
+            out.append(f"| {r['label']} | {_fmt(r['cell_steps_per_s'])} | {_fmt(r.get('cell_steps_per_cpu_s'))} | "
+                       f"{r['compile_s']:.1f} |")
+        out.append("")
     rows = results.get("sections", {}).get("dtype", [])
     if rows:
         out.append("### float32 vs float64 (main workload)\n")
@@ -557,9 +585,13 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="smoke test: 1 period, 1 repeat, small scaling sets")
     ap.add_argument("--timeout", type=int, default=900, help="per-job timeout, seconds")
     ap.add_argument("--output", default=str(RESULTS))
+    ap.add_argument("--table", action="store_true", help="only print the tables of the results file")
     args = ap.parse_args(argv)
     if args.worker:
         worker_main(json.loads(args.worker))
+        return 0
+    if args.table:
+        print(tables(json.loads(Path(args.output).read_text())))
         return 0
     args.sections = [s.strip() for s in args.sections.split(",") if s.strip()]
     args.batches = [int(b) for b in args.batches.split(",")]
@@ -595,6 +627,11 @@ def main(argv=None):
             print(f"[{time.perf_counter() - t_all:6.0f} s] {sec}: {cfg['label']}: {msg}", flush=True)
         results["sections"][sec] = rows
         results["updated"] = time.strftime("%Y-%m-%d %H:%M:%S")
+        m = results["machine"] if isinstance(results["machine"], dict) else {}
+        results.setdefault("section_runs", {})[sec] = dict(
+            finished=results["updated"], invocation=",".join(args.sections), periods=args.periods,
+            repeats=args.repeats, load_avg_at_start=m.get("load_avg"), jgran_commit=m.get("jgran_commit"),
+            jgran_uncommitted=m.get("jgran_uncommitted"))
         out_path.write_text(json.dumps(results, indent=1))
     print()
     print(tables(results))

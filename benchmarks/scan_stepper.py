@@ -10,6 +10,8 @@ Two ways to write the step (both `lax.scan` over steps):
 
 - `"stages"`: the three stages written out in the scan body
   (`y2 = y + dt/2 k1; k2 = f(y2); ...`), what one writes first;
+- `"stages_barrier"`: the same with every stage input behind
+  `lax.optimization_barrier` (materialised before the stencils read it);
 - `"stage_loop"`: a `lax.fori_loop` over the three stages with one right-hand
   side call in its body, stages kept in a stacked (4, ...) buffer; this is how
   diffrax's explicit Runge-Kutta solvers run their stages.
@@ -76,13 +78,17 @@ def make_solve(grid, periods, steps_per_period, variant="stage_loop", integrals=
             y0 = (state0, (jnp.zeros_like(state0.rho), jnp.zeros_like(state0.vx), jnp.zeros_like(state0.vz)))
         k1 = vector_field(ts[0], y0, params, grid, integrals)
 
-        if variant == "stages":
+        if variant in ("stages", "stages_barrier"):
+            # "stages_barrier": each stage input is materialised (lax.optimization_barrier), so XLA
+            # cannot fuse the stage combination into the stencils that read it (values unchanged)
+            bar = jax.lax.optimization_barrier if variant == "stages_barrier" else (lambda v: v)
+
             def step(carry, x):
                 y, k1 = carry
                 t, dt = x
-                k2 = vector_field(t + C[0] * dt, _axpy(y, dt, A[0], [k1]), params, grid, integrals)
-                k3 = vector_field(t + C[1] * dt, _axpy(y, dt, A[1], [k1, k2]), params, grid, integrals)
-                y1 = _axpy(y, dt, A[2], [k1, k2, k3])
+                k2 = vector_field(t + C[0] * dt, bar(_axpy(y, dt, A[0], [k1])), params, grid, integrals)
+                k3 = vector_field(t + C[1] * dt, bar(_axpy(y, dt, A[1], [k1, k2])), params, grid, integrals)
+                y1 = bar(_axpy(y, dt, A[2], [k1, k2, k3]))
                 k4 = vector_field(t + dt, y1, params, grid, integrals)
                 return (y1, k4), None
         elif variant == "stage_loop":
@@ -107,7 +113,7 @@ def make_solve(grid, periods, steps_per_period, variant="stage_loop", integrals=
                 k4 = jax.tree_util.tree_map(lambda K: K[3], ks)
                 return (y1, k4), None
         else:
-            raise ValueError(f"variant = {variant!r}: choose stages or stage_loop")
+            raise ValueError(f"variant = {variant!r}: choose stages, stages_barrier or stage_loop")
 
         (y, _), _ = jax.lax.scan(step, (y0, k1), (t_n, dt_n))
         return y
@@ -140,7 +146,7 @@ def check_against_jgran(periods=2, n=32, batch=4):
     sol = solve_batch(state0, params, grid, SolverConfig(method="rk3", periods=periods, steps_per_period=spp,
                                                          save_periods=(0, periods)))
     worst = 0.0
-    for variant in ("stages", "stage_loop"):
+    for variant in ("stages", "stages_barrier", "stage_loop"):
         y = make_solve_batch(grid, periods, spp, variant)(state0, params)
         for a, b in zip(jax.tree_util.tree_leaves(y), jax.tree_util.tree_leaves((sol.state, sol.integrals))):
             b = b[:, -1]
