@@ -37,7 +37,7 @@ import jax
 import jax.numpy as jnp
 
 import jgran
-from jgran.laws import FunctionLaw, LongTailLaw
+from jgran.laws import CutoffLaw, FunctionLaw, LongTailLaw, with_optional_leaves
 from jgran.model import rhs
 from jgran.solve import SolverConfig, batch_axes, solve_batch
 
@@ -180,10 +180,12 @@ def zero_law(rho, theta):
 
 def laws():
     return {
-        "cutoff (jgran CutoffLaw: smoothing branch evaluated, exp + log1p + pow)": None,
-        "cutoff, power only (FunctionLaw, same values at smoothing 0)": FunctionLaw(
+        "cutoff (jgran CutoffLaw: exp(beta log u), smoothing off)": None,
+        "cutoff with a smoothing leaf of 0 (smooth branch evaluated: exp + log1p + exp + log)":
+            with_optional_leaves(CutoffLaw()),
+        "cutoff, power u**beta (FunctionLaw; differs from exp(beta log u) by ulps)": FunctionLaw(
             cutoff_power_only, (jnp.asarray(0.501), jnp.asarray(2.0 / 3.0)), 0.501),
-        "cutoff as exp(beta log u) (FunctionLaw; differs from pow by ulps)": FunctionLaw(
+        "cutoff as exp(beta log u) (FunctionLaw, the same as jgran's CutoffLaw)": FunctionLaw(
             cutoff_exp_log, (jnp.asarray(0.501), jnp.asarray(2.0 / 3.0)), 0.501),
         "long-tail law (no transcendental)": LongTailLaw(),
         "V0 = 0 (no law at all)": FunctionLaw(zero_law, (), None),
@@ -433,9 +435,13 @@ def main(argv=None):
     per_step("Bosh3 step, stages written out (scan)", f_stages, state_b, params)
     per_step("Bosh3 step, stage fori_loop (scan)", f_loop, state_b, params)
     per_step("Bosh3 step, diffrax solve_batch", f_dfx, s0, params)
-    p_pow = with_law(params, laws()["cutoff, power only (FunctionLaw, same values at smoothing 0)"])
+    p_pow = with_law(params, laws()["cutoff, power u**beta (FunctionLaw; differs from exp(beta log u) by ulps)"])
     f_dfx_pow = jax.jit(lambda s, p: solve_batch(s, p, grid, config))
-    per_step("Bosh3 step, diffrax solve_batch, law: cutoff power only", f_dfx_pow, s0, p_pow)
+    per_step("Bosh3 step, diffrax solve_batch, law: cutoff as u**beta", f_dfx_pow, s0, p_pow)
+    p_smooth = with_law(params, with_optional_leaves(CutoffLaw()))
+    f_dfx_smooth = jax.jit(lambda s, p: solve_batch(s, p, grid, config))
+    per_step("Bosh3 step, diffrax solve_batch, law: cutoff with a smoothing leaf 0 (the law before this change)",
+             f_dfx_smooth, s0, p_smooth)
     f_dfx_noint_equiv = vm(make_solve(grid, periods, spp, "stage_loop", integrals=False))
     per_step("Bosh3 step, stage fori_loop (scan), no integrals", f_dfx_noint_equiv, state_b, params)
 
@@ -450,7 +456,7 @@ def main(argv=None):
     if LoopedBosh3 is not None:
         per_step("Bosh3 step, jgran LoopedBosh3, ONE diffeqsolve with the batch inside the vector field, SaveAt(t1)",
                  make_diffrax(grid, periods, spp, batch_inside=True, solver=LoopedBosh3()), state_b, params)
-        per_step("Bosh3 step, jgran LoopedBosh3, batch inside, law: cutoff power only",
+        per_step("Bosh3 step, jgran LoopedBosh3, batch inside, law: cutoff as u**beta",
                  make_diffrax(grid, periods, spp, batch_inside=True, solver=LoopedBosh3()), state_b, p_pow)
     samples = {label: [] for label, _, _ in todo}
     cpu = {label: [] for label, _, _ in todo}

@@ -128,7 +128,7 @@ class FixedBed:
         def f(zz, s):
             return [-float(law_np(jnp.exp(s[0]))) / (self.tau * self.te)]
 
-        self.cutoff = isinstance(law, CutoffLaw) and float(law.smoothing) == 0.0
+        self.cutoff = isinstance(law, CutoffLaw) and (law.smoothing is None or float(law.smoothing) == 0.0)
         events = None
         if self.cutoff:
             rho_c = float(law.rho_c)

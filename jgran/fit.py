@@ -52,7 +52,7 @@ import optax
 from .boundaries import centre_vx, centre_vz
 from .diagnostics import window_mean
 from .grid import Grid
-from .laws import CutoffLaw, EnskogLaw, LongTailLaw
+from .laws import CutoffLaw, EnskogLaw, LongTailLaw, optional_numbers, with_optional_leaves
 from .params import Params
 from .solve import SolverConfig, choose_steps_per_period, solve_batch
 from .state import State, initial_state
@@ -273,7 +273,7 @@ def _law_paths(law):
             for key in v:
                 if eqx.is_array_like(v[key]):
                     out.append((f"{f.name}.{key}", lambda p, n=f.name, k=key: getattr(p.law, n)[k]))
-        elif eqx.is_array(v):
+        elif eqx.is_array(v) or (v is None and f.name in optional_numbers(law)):  # None: off, settable
             out.append((f.name, lambda p, n=f.name: getattr(p.law, n)))
     return out
 
@@ -296,7 +296,7 @@ def fittable(params: Params) -> dict[str, Callable]:
 def _leaf_table(params):
     table = fittable(params)
     names = [n for n in table if not n.startswith("law.")]
-    return names, [float(np.asarray(table[n](params))) for n in names]
+    return names, [0.0 if table[n](params) is None else float(np.asarray(table[n](params))) for n in names]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -421,10 +421,14 @@ class FitProblem:
         conditions = list(conditions)
         if not conditions:
             raise ValueError("no conditions to fit")
-        self.conditions = conditions
         self.names = tuple(names)
         if not self.names:
             raise ValueError("no parameters to fit: name at least one (e.g. beta,rho_c)")
+        # an optional law number that is off (None, e.g. smoothing) becomes a 0.0 leaf to fit
+        bases = [n.removeprefix("law.") for n in self.names]
+        conditions = [dataclasses.replace(c, params=eqx.tree_at(lambda p: p.law, c.params, with_optional_leaves(c.params.law, bases)))
+                      for c in conditions]
+        self.conditions = conditions
         if len(set(self.names)) != len(self.names):
             raise ValueError(f"parameters {self.names}: a name is repeated")
         self.per_condition = tuple(per_condition)

@@ -778,6 +778,9 @@ def _set_param(params: Params, name: str, value) -> Params:
     if name in ("gamma", "omega", "tau", "mu", "te"):
         return eqx.tree_at(lambda p: getattr(p, name), params, jnp.asarray(value, dtype=float))
     if hasattr(params.law, name):
+        from .laws import with_optional_leaves
+
+        params = eqx.tree_at(lambda p: p.law, params, with_optional_leaves(params.law, [name]))
         return eqx.tree_at(lambda p: getattr(p.law, name), params, jnp.asarray(value, dtype=float))
     raise ValueError(f"unknown parameter {name!r}: use gamma, omega, tau, mu, te or a leaf of the law")
 

@@ -6,14 +6,43 @@ and `jax.vmap` reach them; call it as `law(rho)`.
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import Callable, ClassVar
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 def _leaf(x):
     return jnp.asarray(x, dtype=float)
+
+
+def _is_off(x) -> bool:
+    """An optional number that is off: None, or a concrete value that is zero everywhere."""
+    if x is None:
+        return True
+    if isinstance(x, jax.core.Tracer):
+        return False
+    return bool(np.all(np.asarray(x) == 0))
+
+
+def optional_numbers(law) -> tuple:
+    """Names of the law's numbers that may be off (stored as None), e.g. CutoffLaw's smoothing."""
+    return tuple(getattr(law, "optional", ()))
+
+
+def with_optional_leaves(law, names=None):
+    """`law` with its optional numbers that are off (None) stored as 0.0 leaves instead.
+
+    The values of the law do not change; the leaves can then be set with
+    `eqx.tree_at`, swept, fitted or differentiated. `names` limits it to those.
+    """
+    off = [n for n in optional_numbers(law) if getattr(law, n) is None and (names is None or n in names)]
+    if not off:
+        return law
+    return eqx.tree_at(lambda l: [getattr(l, n) for n in off], law, [_leaf(0.0) for _ in off],
+                       is_leaf=lambda x: x is None)
 
 
 class CutoffLaw(eqx.Module):
@@ -24,19 +53,27 @@ class CutoffLaw(eqx.Module):
     dummy 1 and the branch discarded (the double-`where` trick), so no
     0^(beta - 1) ever enters a cotangent.
 
-    `smoothing` (default 0, the paper's law) replaces rho_c - rho by
-    softplus_s(u) = s log(1 + exp(u / s)), a smooth cutoff of width s that
-    keeps V0' finite at rho_c; it changes the law, so it is off by default.
+    `smoothing` s replaces rho_c - rho by softplus_s(u) = s log(1 + exp(u / s)),
+    a smooth cutoff of width s that keeps V0' finite at rho_c; it changes the
+    law, so it is off by default. Off is stored as `None`, not as a leaf 0, so
+    that the sharp law compiles without the exp + log1p of the smooth branch
+    (they cost ~20% of a step; the values are the same either way). Sweeps,
+    fits and Floquet sensitivities that vary `smoothing` turn it into a leaf
+    first (`with_optional_leaves`).
+
+    The power is evaluated as exp(beta log u): on the CPU XLA's float64 pow
+    costs ~1.6x an exp plus a log, and the two differ by an ulp or so.
     """
 
     rho_c: jnp.ndarray
     beta: jnp.ndarray
-    smoothing: jnp.ndarray
+    smoothing: jnp.ndarray | None
+    optional: ClassVar[tuple] = ("smoothing",)  # numbers that may be off (None)
 
-    def __init__(self, rho_c=0.501, beta=2.0 / 3.0, smoothing=0.0):
+    def __init__(self, rho_c=0.501, beta=2.0 / 3.0, smoothing=None):
         self.rho_c = _leaf(rho_c)
         self.beta = _leaf(beta)
-        self.smoothing = _leaf(smoothing)
+        self.smoothing = None if _is_off(smoothing) else _leaf(smoothing)
 
     @property
     def cutoff(self):
@@ -45,12 +82,13 @@ class CutoffLaw(eqx.Module):
 
     def __call__(self, rho):
         u = self.rho_c - rho
-        s = self.smoothing
-        s_safe = jnp.where(s > 0, s, 1.0)
-        u = jnp.where(s > 0, s_safe * jnp.logaddexp(0.0, u / s_safe), u)
+        if self.smoothing is not None:
+            s = self.smoothing
+            s_safe = jnp.where(s > 0, s, 1.0)
+            u = jnp.where(s > 0, s_safe * jnp.logaddexp(0.0, u / s_safe), u)
         positive = u > 0
         u_safe = jnp.where(positive, u, 1.0)
-        return jnp.where(positive, u_safe**self.beta, 0.0)
+        return jnp.where(positive, jnp.exp(self.beta * jnp.log(u_safe)), 0.0)
 
 
 class LongTailLaw(eqx.Module):

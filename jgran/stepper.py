@@ -9,7 +9,9 @@ same Bogacki-Shampine method,
     y1 = y + dt (2/9 k1 + 1/3 k2 + 4/9 k3),   k4 = f(t1, y1)  (first same as last),
 
 with the three new stages in a `lax.fori_loop` whose body holds one
-right-hand side. It runs with fixed steps only (no error estimate is formed);
+right-hand side and writes two running registers (the weighted sum, which
+becomes y1, and the next stage's input), both fused into that right-hand
+side's output kernels. It runs with fixed steps only (no error estimate is formed);
 its dense output is the same cubic Hermite interpolant as `Bosh3`. The
 vector field of model B has no jumps, so `made_jump` is not needed.
 """
@@ -24,13 +26,15 @@ import jax.numpy as jnp
 import numpy as np
 
 _C = np.array([0.5, 0.75, 1.0])  # times of the three new stages
-# Stage i's input is y0 + dt (ALPHA[i] k_prev + BETA[i] acc), acc the running sum of b_j k_j;
-# after it, acc += W[i] k_i. This is exactly Bosh3 with three state-sized buffers and no
-# stage stack: (y0 + dt/2 k1, y0 + 3dt/4 k2, y1 = y0 + dt (2/9 k1 + 1/3 k2 + 4/9 k3)).
-_ALPHA = np.array([0.5, 0.75, 0.0])
-_BETA = np.array([0.0, 0.0, 1.0])
+# Two running registers, both written from the stage just computed (so XLA fuses each update
+# into the right-hand side's output): acc = y0 + dt sum_j b_j k_j (y1 once complete) and Y,
+# the next stage's input. After stage i: acc += dt W[i] k_i; Y = y0 + dt A[i] k_i, or acc
+# itself after the last weighted stage (Bosh3's y1 is the input of its FSAL stage k4):
+#   Y2 = y0 + dt/2 k1,  Y3 = y0 + 3dt/4 k2,  y1 = y0 + dt (2/9 k1 + 1/3 k2 + 4/9 k3).
+_B1, _A1 = 2.0 / 9.0, 0.5
 _W = np.array([1.0 / 3.0, 4.0 / 9.0, 0.0])
-_B1 = 2.0 / 9.0
+_A = np.array([0.75, 0.0, 0.0])
+_Y_IS_ACC = 1  # after stage 1 (k3) the next input is y1 = acc
 
 
 class LoopedBosh3(diffrax.AbstractSolver):
@@ -53,16 +57,18 @@ class LoopedBosh3(diffrax.AbstractSolver):
         dt = t1 - t0
         k1 = solver_state
         dtype = jnp.result_type(dt)
-        alpha, beta, w, c = (jnp.asarray(v, dtype=dtype) for v in (_ALPHA, _BETA, _W, _C))
+        w, a, c = (jnp.asarray(v, dtype=dtype) for v in (_W, _A, _C))
         tmap = jax.tree_util.tree_map
 
         def body(i, carry):
-            acc, kp, _ = carry
-            yi = tmap(lambda y, k, s: y + dt * (alpha[i] * k + beta[i] * s), y0, kp, acc)
-            ki = terms.vf(t0 + c[i] * dt, yi, args)
-            return tmap(lambda s, k: s + w[i] * k, acc, ki), ki, yi
+            acc, y_in, _ = carry
+            k = terms.vf(t0 + c[i] * dt, y_in, args)
+            acc = tmap(lambda s, ki: s + (dt * w[i]) * ki, acc, k)
+            y_next = tmap(lambda y, s, ki: jnp.where(i == _Y_IS_ACC, s, y + (dt * a[i]) * ki), y0, acc, k)
+            return acc, y_next, k
 
-        acc0 = tmap(lambda k: _B1 * k, k1)
-        _, k4, y1 = jax.lax.fori_loop(0, 3, body, (acc0, k1, y0))
+        acc0 = tmap(lambda y, k: y + (dt * _B1) * k, y0, k1)
+        y2 = tmap(lambda y, k: y + (dt * _A1) * k, y0, k1)
+        y1, _, k4 = jax.lax.fori_loop(0, 3, body, (acc0, y2, k1))
         dense_info = dict(y0=y0, y1=y1, k0=tmap(lambda k: dt * k, k1), k1=tmap(lambda k: dt * k, k4))
         return y1, None, dense_info, k4, diffrax.RESULTS.successful

@@ -40,6 +40,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .diagnostics import convection_amplitude, count_rolls, lid_residual, streamfunction, window_mean
 from .grid import Grid
+from .laws import optional_numbers, with_optional_leaves
 from .model import rhs
 from .params import Params, check_params
 from .solve import _SOLVERS, METHODS, SolverConfig, choose_steps_per_period, solve
@@ -167,7 +168,8 @@ class SweepResult:
 
 
 def _law_leaf_names(law) -> list[str]:
-    return [k for k, v in vars(law).items() if eqx.is_array(v) and np.ndim(v) == 0]
+    names = [k for k, v in vars(law).items() if eqx.is_array(v) and np.ndim(v) == 0]
+    return names + [k for k in optional_numbers(law) if getattr(law, k) is None]  # off, settable
 
 
 def parameter_path(name: str, params: Params) -> Callable:
@@ -191,6 +193,8 @@ def parameter_path(name: str, params: Params) -> Callable:
             obj = get(obj, k)
     except (AttributeError, KeyError, TypeError):
         obj = None
+    if obj is None and len(path) == 1 and path[0] in optional_numbers(params.law):
+        obj = jnp.zeros(())  # an optional number that is off: batched_params makes it a leaf
     if obj is None or not eqx.is_array(obj) or np.ndim(obj) != 0:
         known = list(PARAM_NAMES) + list(STATE_NAMES) + _law_leaf_names(params.law)
         raise ValueError(
@@ -250,6 +254,8 @@ def batched_params(params: Params, per_member: dict, size: int) -> Params:
             return np.full((size,), np.asarray(x, dtype=float))
         return x
 
+    swept = [n.replace("-", "_").removeprefix("law.") for n in per_member]
+    params = eqx.tree_at(lambda p: p.law, params, with_optional_leaves(params.law, swept))
     out = jax.tree_util.tree_map(widen, params)
     for name, v in per_member.items():
         if name in STATE_NAMES:
