@@ -159,7 +159,8 @@ def work_scan(cfg):
     from scan_stepper import make_solve_batch
 
     grid, state0, params, spp = _jgran_setup(cfg["n"], cfg["batch"])
-    run = make_solve_batch(grid, cfg["periods"], spp, variant=cfg["variant"], integrals=cfg.get("integrals", True))
+    run = make_solve_batch(grid, cfg["periods"], spp, variant=cfg["variant"], integrals=cfg.get("integrals", True),
+                           lanes=cfg.get("lanes", False))
     fn = lambda: jax.block_until_ready(run(state0, params))  # noqa: E731
     first, times = _timed(fn, cfg["repeats"])
     return dict(first_s=first, times_s=times, steps_per_period=spp, dtype=str(state0.rho.dtype))
@@ -362,6 +363,8 @@ def plan(args, spp):
             dict(impl="baseline", label="baseline (jax + jgran imported)", jax=True, n=0, batch=0, periods=0, repeats=0),
             dict(impl="baseline", label="baseline (numpy imported)", jax=False, n=0, batch=0, periods=0, repeats=0),
             dict(impl="jgran", label="jgran solve_batch (diffrax Bosh3)", periods=P, real_sweep=not args.quick, **m),
+            dict(impl="scan", label="hand-written lax.scan, two registers, batch innermost (jgran's structure)",
+                 variant="registers", lanes=True, periods=P, **m),
             dict(impl="scan", label="hand-written lax.scan, stage fori_loop", variant="stage_loop", periods=P, **m),
             dict(impl="scan", label="hand-written lax.scan, stages written out", variant="stages", periods=P, **m),
             dict(impl="scan", label="hand-written lax.scan, stage fori_loop, no integrals", variant="stage_loop",
@@ -561,9 +564,8 @@ def tables(results):
         pp = [r for r in main if r.get("impl") == "pypde" and "error" not in r]
         for r in pp:
             out.append(f"- jgran / {r['label']}: {jg['cell_steps_per_s'] / r['cell_steps_per_s']:.2f}x (target > 1)")
-        sc = by.get("hand-written lax.scan, stage fori_loop")
-        sc2 = by.get("hand-written lax.scan, stages written out")
-        best = max((r for r in (sc, sc2) if r and "error" not in r), key=lambda r: r["cell_steps_per_s"], default=None)
+        scans = [r for r in main if r.get("impl") == "scan" and "no integrals" not in r["label"]]
+        best = max((r for r in scans if "error" not in r), key=lambda r: r["cell_steps_per_s"], default=None)
         if best:
             out.append(f"- diffrax path time / best hand-written stepper ({best['label']}): "
                        f"{best['cell_steps_per_s'] / jg['cell_steps_per_s']:.2f} (target <= 1.2)")

@@ -14,10 +14,12 @@ Two ways to write the step (both `lax.scan` over steps):
   `lax.optimization_barrier` (materialised before the stencils read it);
 - `"stage_loop"`: a `lax.fori_loop` over the three stages with one right-hand
   side call in its body, stages kept in a stacked (4, ...) buffer; this is how
-  diffrax's explicit Runge-Kutta solvers run their stages.
+  diffrax's explicit Runge-Kutta solvers run their stages;
+- `"registers"`: a `lax.fori_loop` over the stages writing two running
+  registers (the structure of `jgran.stepper.LoopedBosh3`).
 
-The batch is handled as in `solve_batch`: `jax.vmap` over whole solves (batch
-axis outermost).
+The batch: `jax.vmap` over whole solves (batch axis outermost), or with
+`lanes=True` the batch as the innermost array axis, as `solve_batch` does.
 """
 
 from __future__ import annotations
@@ -112,8 +114,30 @@ def make_solve(grid, periods, steps_per_period, variant="stage_loop", integrals=
                 ks, y1 = jax.lax.fori_loop(0, 3, stage, (ks, y))
                 k4 = jax.tree_util.tree_map(lambda K: K[3], ks)
                 return (y1, k4), None
+        elif variant == "registers":
+            # jgran.stepper.LoopedBosh3's structure: two running registers written by each stage
+            w = jnp.asarray([1.0 / 3.0, 4.0 / 9.0, 0.0], dtype=state0.rho.dtype)
+            a_next = jnp.asarray([0.75, 0.0, 0.0], dtype=state0.rho.dtype)
+            c = jnp.asarray(C, dtype=state0.rho.dtype)
+            tmap = jax.tree_util.tree_map
+
+            def step(carry, x):
+                y, k1 = carry
+                t, dt = x
+
+                def stage(i, val):
+                    acc, y_in, _ = val
+                    k = vector_field(t + c[i] * dt, y_in, params, grid, integrals)
+                    acc = tmap(lambda s_, k_: s_ + (dt * w[i]) * k_, acc, k)
+                    y_next = tmap(lambda y_, s_, k_: jnp.where(i == 1, s_, y_ + (dt * a_next[i]) * k_), y, acc, k)
+                    return acc, y_next, k
+
+                acc0 = tmap(lambda y_, k_: y_ + (dt * (2.0 / 9.0)) * k_, y, k1)
+                y2 = tmap(lambda y_, k_: y_ + (dt * 0.5) * k_, y, k1)
+                y1, _, k4 = jax.lax.fori_loop(0, 3, stage, (acc0, y2, k1))
+                return (y1, k4), None
         else:
-            raise ValueError(f"variant = {variant!r}: choose stages, stages_barrier or stage_loop")
+            raise ValueError(f"variant = {variant!r}: choose stages, stages_barrier, stage_loop or registers")
 
         (y, _), _ = jax.lax.scan(step, (y0, k1), (t_n, dt_n))
         return y
@@ -121,15 +145,25 @@ def make_solve(grid, periods, steps_per_period, variant="stage_loop", integrals=
     return solve
 
 
-def make_solve_batch(grid, periods, steps_per_period, variant="stage_loop", integrals=True, params_axes=None):
-    """jit(vmap(solve)) over the batched leaves of params (as `solve_batch`); state0 shared."""
+def make_solve_batch(grid, periods, steps_per_period, variant="stage_loop", integrals=True, params_axes=None,
+                     lanes=False):
+    """jit(vmap(solve)) over the batched leaves of params; state0 shared.
+
+    `lanes=True`: the batch as the innermost array axis instead (as `solve_batch`
+    does when omega is shared), final state returned batch first.
+    """
     from jgran.solve import batch_axes
 
     fn = make_solve(grid, periods, steps_per_period, variant, integrals)
 
     @jax.jit
     def run(state0, params):
-        return jax.vmap(fn, in_axes=(None, batch_axes(params)))(state0, params)
+        if not lanes:
+            return jax.vmap(fn, in_axes=(None, batch_axes(params)))(state0, params)
+        n = max(jnp.size(x) for x in jax.tree_util.tree_leaves(params))
+        s_in = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a[..., None], a.shape + (n,)), state0)
+        y = fn(s_in, params)
+        return jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, -1, 0), y)
 
     return run
 
@@ -146,12 +180,13 @@ def check_against_jgran(periods=2, n=32, batch=4):
     sol = solve_batch(state0, params, grid, SolverConfig(method="rk3", periods=periods, steps_per_period=spp,
                                                          save_periods=(0, periods)))
     worst = 0.0
-    for variant in ("stages", "stages_barrier", "stage_loop"):
-        y = make_solve_batch(grid, periods, spp, variant)(state0, params)
+    for variant, lanes in (("stages", False), ("stages_barrier", False), ("stage_loop", False), ("registers", False),
+                           ("registers", True)):
+        y = make_solve_batch(grid, periods, spp, variant, lanes=lanes)(state0, params)
         for a, b in zip(jax.tree_util.tree_leaves(y), jax.tree_util.tree_leaves((sol.state, sol.integrals))):
             b = b[:, -1]
             worst = max(worst, float(jnp.max(jnp.abs(a - b)) / jnp.max(jnp.abs(b))))
-        print(f"scan stepper ({variant}) vs solve_batch after {periods} periods: max relative difference {worst:.2e}")
+        print(f"scan stepper ({variant}{', lanes' if lanes else ''}) vs solve_batch after {periods} periods: max relative difference {worst:.2e}")
     return worst
 
 
