@@ -137,6 +137,8 @@ def solve(
     start = jnp.asarray(start_period)
 
     save_periods = np.asarray(config.save_periods)
+    if config.steps_per_period > 0 and not config.progress:
+        return _solve_segments(y0, solver_state, params, grid, config, t0, start)
     if config.steps_per_period > 0:
         n = config.periods * config.steps_per_period
         # step times from the global step index, so that pieces of a run share them bitwise
@@ -200,6 +202,72 @@ def solve(
         probe=probe,
         result=sol.result,
         carry=Carry(integrals=jax.tree_util.tree_map(lambda a: a[0], sol.ys[-1]), solver_state=sol.solver_state),
+    )
+
+
+def _solve_segments(y0, solver_state, params: Params, grid: Grid, config: SolverConfig, t0, start) -> Solution:
+    """Fixed steps, saved as a `lax.scan` over segments of K periods (K the gcd of the
+    schedule), one `diffeqsolve` per segment that keeps only its end (`SaveAt(t1)`).
+
+    The same steps and states as one long solve saving every K periods
+    (`SubSaveAt(steps=...)`), bitwise: each segment starts from the state and
+    first-same-as-last stage where the previous one stopped, on the same global
+    step times. It skips the per-step save bookkeeping of step saving (a
+    conditional and a masked write of the whole state every step, ~14% of a step).
+    """
+    period, spp = params.period, config.steps_per_period
+    save_periods = np.asarray(config.save_periods)
+    every = int(np.gcd.reduce(np.append(save_periods, config.periods)))
+    seg, n_seg = every * spp, config.periods // every
+    term, solver, args = diffrax.ODETerm(_vector_field), _SOLVERS[config.method](), (params, grid)
+    adjoint = diffrax.RecursiveCheckpointAdjoint(checkpoints=config.checkpoints)
+    if solver_state is None:
+        k = start * spp + jnp.arange(2)
+        t_first = period_times(t0, period, k, spp)
+        solver_state = solver.init(term, t_first[0], t_first[1], y0, args)
+    ppp = config.probe_per_period
+
+    def segment(carry, s):
+        y, state_s = carry
+        k = (start * spp + s * seg) + jnp.arange(seg + 1)
+        step_ts = period_times(t0, period, k, spp)
+        subs = [diffrax.SubSaveAt(t1=True)]
+        if config.probe is not None:
+            i, j = config.probe
+            kp = (start * ppp + s * every * ppp) + jnp.arange(1, every * ppp + 1)
+            subs.append(diffrax.SubSaveAt(ts=period_times(t0, period, kp, ppp),
+                                          fn=lambda t, yy, a: cell_values(yy[0], grid, i, j)))
+        sol = diffrax.diffeqsolve(
+            term, solver, step_ts[0], step_ts[-1], None, y, args=args,
+            saveat=diffrax.SaveAt(subs=subs, solver_state=True), solver_state=state_s,
+            stepsize_controller=diffrax.StepTo(ts=step_ts), max_steps=seg, throw=False, adjoint=adjoint,
+        )
+        y1 = jax.tree_util.tree_map(lambda a: a[-1], sol.ys[0])
+        probe = sol.ys[1] if config.probe is not None else {}
+        return (y1, sol.solver_state), (y1, probe, sol.result)
+
+    (y_end, state_end), (ends, probes, results) = jax.lax.scan(segment, (y0, solver_state), jnp.arange(n_seg))
+    # snapshots: the start and every segment end, then the schedule picked out
+    snaps = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), y0, ends)
+    states, integrals = jax.tree_util.tree_map(lambda a: a[save_periods // every], snaps)
+    # the first segment that did not succeed, else success
+    failed = jnp.argmax(results._value != diffrax.RESULTS.successful._value)
+    result = jax.tree_util.tree_map(lambda v: v[failed], results)
+    if config.probe is not None:
+        kp = start * ppp + jnp.arange(1, config.periods * ppp + 1)
+        probe_t = period_times(t0, period, kp, ppp)
+        probe = jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:]), probes)
+    else:
+        probe_t, probe = jnp.zeros((0,)), {}
+    return Solution(
+        t=period_times(t0, period, (start + jnp.asarray(save_periods)) * spp, spp),
+        period_index=start + jnp.asarray(config.save_periods),
+        state=states,
+        integrals=integrals,
+        probe_t=probe_t,
+        probe=probe,
+        result=result,
+        carry=Carry(integrals=y_end[1], solver_state=state_end),
     )
 
 
