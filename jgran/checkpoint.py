@@ -27,7 +27,6 @@ import json
 import math
 import os
 import tempfile
-import warnings
 
 import diffrax
 import jax
@@ -36,9 +35,8 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from .grid import Grid
-from .params import Params, check_params
+from .params import Params
 from .solve import (
-    METHODS,
     BlowUpError,
     Carry,
     Integrals,
@@ -49,8 +47,7 @@ from .solve import (
     _solve_jit,
     _vector_field,
     check_blowup,
-    choose_steps_per_period,
-    save_schedule,
+    plan,
 )
 from .state import State, check_state
 
@@ -115,64 +112,9 @@ def plan_run(
 
     **Returns:** `(config, dt)`, `dt` None for the adaptive tsit5.
     """
-    if method not in METHODS:
-        raise ValueError(f"method = {method!r}: choose one of {', '.join(METHODS)}")
-    for name, v in (("periods", periods), ("save_every", save_every), ("average_periods", average_periods)):
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-            raise ValueError(f"{name} = {v!r}: must be a positive integer")
-    if average_periods > periods:
-        raise ValueError(f"average_periods = {average_periods} exceeds periods = {periods}")
-    check_params(params)
-    check_state(state0, grid)
-    cutoff = getattr(params.law, "cutoff", None)
-    batched = any(np.ndim(leaf) > 0 for leaf in jax.tree_util.tree_leaves(params))
-    if cutoff is not None and not batched:
-        mean = float(np.mean(np.asarray(state0.rho)))
-        if mean >= float(cutoff):
-            raise ValueError(
-                f"mean density {mean:g} >= rho_c = {float(cutoff):g}: the whole bed is locked (V0 = 0), "
-                "nothing can move; choose a mean density below rho_c"
-            )
-    if probe is not None:
-        i, j = (int(v) for v in probe)
-        if not (0 <= i < grid.nx and 0 <= j < grid.nz):
-            raise ValueError(f"probe cell {probe} is outside the grid ({grid.nx} x {grid.nz} cells)")
-        probe = (i, j)
-    if method == "tsit5":
-        if dt is not None:
-            raise ValueError("method tsit5 chooses its own steps; give --dt only with euler or rk3")
-        spp, dt_used, n_steps = 0, None, periods * 64
-    else:
-        with warnings.catch_warnings(), np.errstate(all="ignore"):
-            warnings.simplefilter("ignore")
-            try:
-                spp, limit = choose_steps_per_period(method, params, grid, state0, dt)
-            except (ArithmeticError, FloatingPointError) as e:
-                raise ValueError(
-                    f"no stable time step exists for these numbers ({type(e).__name__} in the stability estimate): "
-                    "some parameter, the spacing --dx or the density is outside any usable range"
-                ) from None
-        if not (math.isfinite(limit) or limit == math.inf) or limit <= 0:
-            raise ValueError(f"the stability estimate gave dt <= {limit}: some parameter is outside any usable range")
-        n_steps = periods * spp
-        if n_steps > max_steps:
-            raise ValueError(
-                f"{periods} periods at {spp} steps each is {n_steps:.3g} steps (stable dt <= {limit:.3g}), "
-                f"more than the {max_steps:.0e} this tool will take on: use fewer --periods, a coarser --dx, "
-                "or gentler parameters"
-            )
-        dt_used = float(np.min(np.asarray(params.period))) / spp
-    config = SolverConfig(
-        method=method,
-        periods=int(periods),
-        steps_per_period=int(spp),
-        save_periods=save_schedule(int(periods), int(save_every), int(average_periods)),
-        probe=probe,
-        probe_per_period=int(probe_per_period),
-        rtol=float(rtol),
-        atol=float(atol),
-        progress=bool(n_steps > 20000 if progress is None else progress),
-    )
+    config, dt_used, _ = plan(state0, params, grid, periods=periods, method=method, dt=dt, save_every=save_every,
+                                  average_periods=average_periods, probe=probe, probe_per_period=probe_per_period,
+                                  rtol=rtol, atol=atol, progress=progress, max_steps=max_steps)
     need = estimate_bytes(config, grid)
     if max_bytes is None:
         ram = physical_memory()

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from typing import Sequence
 
 import diffrax
@@ -440,6 +441,92 @@ def save_schedule(periods: int, save_every: int, average_periods: int) -> tuple:
     return tuple(sorted(marks))
 
 
+def plan(
+    state0: State,
+    params: Params,
+    grid: Grid,
+    *,
+    periods: int = 200,
+    method: str = "rk3",
+    dt: float | None = None,
+    save_every: int = 1,
+    average_periods: int = 4,
+    probe: Sequence[int] | None = None,
+    probe_per_period: int = 32,
+    rtol: float = 1e-6,
+    atol: float = 1e-9,
+    progress: bool | None = None,
+    max_steps: int | None = None,
+) -> tuple[SolverConfig, float | None, float | None]:
+    """Check a run's input and choose its `SolverConfig`, host side, before any compile.
+
+    The arguments are `simulate`'s, and `max_steps`: refuse a fixed-step run of
+    more steps (checked before the save schedule is built). **Returns:**
+    `(config, dt, limit)`: the step used and the stable limit of the estimate
+    (both None for the adaptive tsit5). Raises `ValueError` with what to change.
+    """
+    if method not in METHODS:
+        raise ValueError(f"method = {method!r}: choose one of {', '.join(METHODS)}")
+    for name, v in (("periods", periods), ("save_every", save_every), ("average_periods", average_periods)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            raise ValueError(f"{name} = {v!r}: must be a positive integer")
+    if average_periods > periods:
+        raise ValueError(f"average_periods = {average_periods} exceeds periods = {periods}")
+    check_params(params)
+    check_state(state0, grid)
+    cutoff = getattr(params.law, "cutoff", None)
+    if cutoff is not None and not _batched(params):
+        mean = float(np.mean(np.asarray(state0.rho)))
+        if mean >= float(cutoff):
+            raise ValueError(
+                f"mean density {mean:g} >= rho_c = {float(cutoff):g}: the whole bed is locked (V0 = 0), "
+                "nothing can move; choose a mean density below rho_c"
+            )
+    if probe is not None:
+        i, j = (int(v) for v in probe)
+        if not (0 <= i < grid.nx and 0 <= j < grid.nz):
+            raise ValueError(f"probe cell {probe} is outside the grid ({grid.nx} x {grid.nz} cells)")
+        probe = (i, j)
+
+    if method == "tsit5":
+        if dt is not None:
+            raise ValueError("method tsit5 chooses its own steps; give --dt only with euler or rk3")
+        spp, dt_used, limit = 0, None, None
+        n_steps_est = periods * 64
+    else:
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore")
+            try:
+                spp, limit = choose_steps_per_period(method, params, grid, state0, dt)
+            except (ArithmeticError, FloatingPointError) as e:
+                raise ValueError(
+                    f"no stable time step exists for these numbers ({type(e).__name__} in the stability estimate): "
+                    "some parameter, the spacing --dx or the density is outside any usable range"
+                ) from None
+        if not (math.isfinite(limit) or limit == math.inf) or limit <= 0:
+            raise ValueError(f"the stability estimate gave dt <= {limit}: some parameter is outside any usable range")
+        dt_used = float(np.min(np.asarray(params.period))) / spp
+        n_steps_est = periods * spp
+        if max_steps is not None and n_steps_est > max_steps:
+            raise ValueError(
+                f"{periods} periods at {spp} steps each is {n_steps_est:.3g} steps (stable dt <= {limit:.3g}), "
+                f"more than the {max_steps:.0e} this tool will take on: use fewer --periods, a coarser --dx, "
+                "or gentler parameters"
+            )
+    config = SolverConfig(
+        method=method,
+        periods=int(periods),
+        steps_per_period=int(spp),
+        save_periods=save_schedule(int(periods), int(save_every), int(average_periods)),
+        probe=probe,
+        probe_per_period=int(probe_per_period),
+        rtol=float(rtol),
+        atol=float(atol),
+        progress=bool(n_steps_est > 20000 if progress is None else progress),
+    )
+    return config, dt_used, limit
+
+
 def simulate(
     state0: State,
     params: Params,
@@ -478,50 +565,9 @@ def simulate(
     **Returns:** a `Run`. Raises `ValueError` on bad input, before compiling,
     and `BlowUpError` if the state goes bad.
     """
-    if method not in METHODS:
-        raise ValueError(f"method = {method!r}: choose one of {', '.join(METHODS)}")
-    for name, v in (("periods", periods), ("save_every", save_every), ("average_periods", average_periods)):
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-            raise ValueError(f"{name} = {v!r}: must be a positive integer")
-    if average_periods > periods:
-        raise ValueError(f"average_periods = {average_periods} exceeds periods = {periods}")
-    check_params(params)
-    check_state(state0, grid)
-    law = params.law
-    cutoff = getattr(law, "cutoff", None)
-    if cutoff is not None and not _batched(params):
-        mean = float(np.mean(np.asarray(state0.rho)))
-        if mean >= float(cutoff):
-            raise ValueError(
-                f"mean density {mean:g} >= rho_c = {float(cutoff):g}: the whole bed is locked (V0 = 0), "
-                "nothing can move; choose a mean density below rho_c"
-            )
-    if probe is not None:
-        i, j = (int(v) for v in probe)
-        if not (0 <= i < grid.nx and 0 <= j < grid.nz):
-            raise ValueError(f"probe cell {probe} is outside the grid ({grid.nx} x {grid.nz} cells)")
-        probe = (i, j)
-
-    if method == "tsit5":
-        if dt is not None:
-            raise ValueError("method tsit5 chooses its own steps; give --dt only with euler or rk3")
-        spp, dt_used = 0, None
-        n_steps_est = periods * 64
-    else:
-        spp, _ = choose_steps_per_period(method, params, grid, state0, dt)
-        dt_used = float(np.min(np.asarray(params.period))) / spp
-        n_steps_est = periods * spp
-    config = SolverConfig(
-        method=method,
-        periods=int(periods),
-        steps_per_period=spp,
-        save_periods=save_schedule(periods, save_every, average_periods),
-        probe=probe,
-        probe_per_period=int(probe_per_period),
-        rtol=float(rtol),
-        atol=float(atol),
-        progress=bool(n_steps_est > 20000 if progress is None else progress),
-    )
+    config, dt_used, _ = plan(state0, params, grid, periods=periods, method=method, dt=dt, save_every=save_every,
+                              average_periods=average_periods, probe=probe, probe_per_period=probe_per_period,
+                              rtol=rtol, atol=atol, progress=progress)
     solution = _solve_jit(state0, params, grid, config, t0)
     run = Run(solution=solution, grid=grid, params=params, config=config, dt=dt_used, t0=float(t0))
     if check:

@@ -236,8 +236,7 @@ def test_blowup_names_time_and_cell_in_one_cli_line(tmp_path, monkeypatch):
 
     # the same through the command line: one line on stderr, exit 1, no output file
     fake = lambda method, params, grid, state0, dt=None: (3, 1.0)  # noqa: E731
-    monkeypatch.setattr(solve_mod, "choose_steps_per_period", fake)
-    monkeypatch.setattr(ckm, "choose_steps_per_period", fake)
+    monkeypatch.setattr(solve_mod, "choose_steps_per_period", fake)  # the one planner, jgran.solve.plan
     out = tmp_path / "u.nc"
     code, _, err = _cli(["run", "--nx", "8", "--nz", "8", "--periods", "4", "--average-periods", "1", "--method", "euler",
                          "--probe", "none", "--no-plot", "--out", str(out)])
@@ -253,8 +252,7 @@ def test_blowup_in_pieces_keeps_the_last_good_checkpoint(tmp_path, monkeypatch):
     import jgran.solve as solve_mod
 
     fake = lambda method, params, grid, state0, dt=None: (3, 1.0)  # noqa: E731
-    monkeypatch.setattr(solve_mod, "choose_steps_per_period", fake)
-    monkeypatch.setattr(ckm, "choose_steps_per_period", fake)
+    monkeypatch.setattr(solve_mod, "choose_steps_per_period", fake)  # the one planner, jgran.solve.plan
     out = tmp_path / "u.nc"
     code, _, err = _cli(["run", "--nx", "8", "--nz", "8", "--periods", "4", "--average-periods", "1", "--method", "euler",
                          "--probe", "none", "--no-plot", "--out", str(out), "--checkpoint-every", "2"])
