@@ -113,8 +113,8 @@ def plan_run(
     **Returns:** `(config, dt)`, `dt` None for the adaptive tsit5.
     """
     config, dt_used, _ = plan(state0, params, grid, periods=periods, method=method, dt=dt, save_every=save_every,
-                                  average_periods=average_periods, probe=probe, probe_per_period=probe_per_period,
-                                  rtol=rtol, atol=atol, progress=progress, max_steps=max_steps)
+                              average_periods=average_periods, probe=probe, probe_per_period=probe_per_period,
+                              rtol=rtol, atol=atol, progress=progress, max_steps=max_steps)
     need = estimate_bytes(config, grid)
     if max_bytes is None:
         ram = physical_memory()

@@ -28,6 +28,19 @@ def law_attrs(law) -> dict:
     return out
 
 
+def grid_attrs(grid) -> dict:
+    """The grid's shape, spacing, walls and flux limit, flat, for file attributes."""
+    return {
+        "nx": grid.nx,
+        "nz": grid.nz,
+        "dx": float(grid.dx),
+        "dz": float(grid.dz),
+        "x_boundary": grid.x_boundary,
+        "z_boundary": grid.z_boundary,
+        "flux_limit": "none" if grid.flux_limit is None else grid.flux_limit,
+    }
+
+
 def params_attrs(params) -> dict:
     out = {k: float(getattr(params, k)) for k in ("gamma", "omega", "tau", "mu", "te")}
     out.update(law_attrs(params.law))
@@ -83,13 +96,7 @@ def run_dataset(run, average_periods: int = 4, attrs: dict | None = None) -> xr.
     ds.attrs.update(params_attrs(run.params))
     ds.attrs.update(
         {
-            "nx": grid.nx,
-            "nz": grid.nz,
-            "dx": float(grid.dx),
-            "dz": float(grid.dz),
-            "x_boundary": grid.x_boundary,
-            "z_boundary": grid.z_boundary,
-            "flux_limit": "none" if grid.flux_limit is None else grid.flux_limit,
+            **grid_attrs(grid),
             "method": run.config.method,
             "dt": float(run.dt) if run.dt is not None else "adaptive",
             "periods": run.config.periods,

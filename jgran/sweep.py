@@ -1141,16 +1141,13 @@ def sweep_dataset(result: SweepResult, onset: dict | None = None, cont: Continua
         ds.attrs.update(_flat_attrs("continuation_", cont.hysteresis()))
         ds.attrs["continuation_wall_time_s"] = cont.wall_time
     ds.attrs.update(_fixed_attrs(result))
+    from .io import grid_attrs
+
     ds.attrs.update(
         {
             "swept": " ".join(result.names),
             "product": int(result.product),
-            "nx": grid.nx,
-            "nz": grid.nz,
-            "dx": float(grid.dx),
-            "dz": float(grid.dz),
-            "x_boundary": grid.x_boundary,
-            "z_boundary": grid.z_boundary,
+            **grid_attrs(grid),
             "method": result.config.method,
             "steps_per_period": result.config.steps_per_period,
             "periods": result.periods,

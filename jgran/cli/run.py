@@ -212,17 +212,9 @@ def _main(args) -> int:
         args = merge_resume_flags(args, ck, args.resume)
     grid, params, state0 = make_model(args)
     probe = parse_probe(args.probe, grid)
-    config, dt = ckm.plan_run(
-        state0,
-        params,
-        grid,
-        periods=args.periods,
-        method=args.method,
-        dt=args.dt,
-        save_every=args.save_every,
-        average_periods=args.average_periods,
-        probe=probe,
-    )
+    run_options = dict(periods=args.periods, method=args.method, dt=args.dt, save_every=args.save_every,
+                       average_periods=args.average_periods, probe=probe)
+    config, dt = ckm.plan_run(state0, params, grid, **run_options)
     if ck is not None:
         ckm.validate_checkpoint(ck, grid, config, args.resume, params=params)
     _writable(args.out, "--out")
@@ -258,17 +250,7 @@ def _main(args) -> int:
 
     start = time.perf_counter()
     if not pieces:
-        run = simulate(
-            state0,
-            params,
-            grid,
-            periods=args.periods,
-            method=args.method,
-            dt=args.dt,
-            save_every=args.save_every,
-            average_periods=args.average_periods,
-            probe=probe,
-        )
+        run = simulate(state0, params, grid, **run_options)
         if run.config != config:  # plan_run mirrors simulate; a run in pieces relies on it
             raise RuntimeError("jgran.checkpoint.plan_run no longer plans what simulate runs (a bug in jgran)")
         elapsed = time.perf_counter() - start
