@@ -124,14 +124,18 @@ def _jgran_setup(n, batch):
 def work_jgran(cfg):
     import jax
 
+    import jgran
     from jgran.solve import SolverConfig, solve_batch
+
+    if cfg.get("cpu_devices"):  # before anything runs: JAX fixes its devices when it starts
+        jgran.use_cpu_cores(None if cfg["cpu_devices"] == "cores" else int(cfg["cpu_devices"]))
 
     grid, state0, params, spp = _jgran_setup(cfg["n"], cfg["batch"])
     periods = cfg["periods"]
     config = SolverConfig(method="rk3", periods=periods, steps_per_period=spp, save_periods=(0, periods))
     fn = lambda: jax.block_until_ready(solve_batch(state0, params, grid, config))  # noqa: E731
     first, times = _timed(fn, cfg["repeats"])
-    out = dict(first_s=first, times_s=times, steps_per_period=spp, dtype=str(state0.rho.dtype))
+    out = dict(first_s=first, times_s=times, steps_per_period=spp, dtype=str(state0.rho.dtype), devices=len(jax.devices()))
     sol = solve_batch(state0, params, grid, config)
     import diffrax
 
@@ -363,6 +367,8 @@ def plan(args, spp):
             dict(impl="baseline", label="baseline (jax + jgran imported)", jax=True, n=0, batch=0, periods=0, repeats=0),
             dict(impl="baseline", label="baseline (numpy imported)", jax=False, n=0, batch=0, periods=0, repeats=0),
             dict(impl="jgran", label="jgran solve_batch (diffrax Bosh3)", periods=P, real_sweep=not args.quick, **m),
+            dict(impl="jgran", label="jgran solve_batch, one CPU device per core (jgran.use_cpu_cores())",
+                 cpu_devices="cores", periods=P, real_sweep=not args.quick, **m),
             dict(impl="scan", label="hand-written lax.scan, two registers, batch innermost (jgran's structure)",
                  variant="registers", lanes=True, periods=P, **m),
             dict(impl="scan", label="hand-written lax.scan, stage fori_loop", variant="stage_loop", periods=P, **m),
@@ -566,6 +572,10 @@ def tables(results):
             out.append(f"- jgran / {r['label']}: {jg['cell_steps_per_s'] / r['cell_steps_per_s']:.2f}x (target > 1)")
         scans = [r for r in main if r.get("impl") == "scan" and "no integrals" not in r["label"]]
         best = max((r for r in scans if "error" not in r), key=lambda r: r["cell_steps_per_s"], default=None)
+        per_core = by.get("jgran solve_batch, one CPU device per core (jgran.use_cpu_cores())")
+        if per_core and "error" not in per_core and np_ref:
+            out.append(f"- jgran with one CPU device per core / NumPy: "
+                       f"{per_core['cell_steps_per_s'] / np_ref['cell_steps_per_s']:.2f}x (target >= 10x)")
         if best:
             out.append(f"- diffrax path time / best hand-written stepper ({best['label']}): "
                        f"{best['cell_steps_per_s'] / jg['cell_steps_per_s']:.2f} (target <= 1.2)")

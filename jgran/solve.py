@@ -303,8 +303,8 @@ def _batch_size(params, state0):
     return sizes.pop()
 
 
-@eqx.filter_jit
-def solve_batch(state0: State, params: Params, grid: Grid, config: SolverConfig, t0=0.0, lanes: bool | None = None) -> Solution:
+def solve_batch(state0: State, params: Params, grid: Grid, config: SolverConfig, t0=0.0, lanes: bool | None = None,
+                devices: Sequence | None = None) -> Solution:
     """`solve` over every batched leaf of `params` (and of `state0`, if batched), in one compiled call.
 
     Each member's fields, integrals and `result` come back with a leading batch
@@ -315,7 +315,48 @@ def solve_batch(state0: State, params: Params, grid: Grid, config: SolverConfig,
     as the innermost (fastest) array axis and lets the right-hand side
     broadcast over it (about 1.3x faster on the CPU); it needs one clock for
     all members, so it is used when w is shared. Otherwise `jax.vmap`.
+
+    `devices` (default: every local device): the members are split over as
+    many of them as divide the batch size (`jax.shard_map`), each device
+    running its own members; the numbers are bitwise those of one device. On
+    a CPU, `jgran.use_cpu_cores()` before any computation makes one device per
+    core (about 1.5x the throughput of XLA's own threading on 2 cores).
     """
+    n = _batch_size(params, state0)
+    return _solve_batch_jit(state0, params, grid, config, t0, lanes, batch_mesh(n, devices))
+
+
+def batch_mesh(n: int, devices: Sequence | None = None):
+    """A one-axis `Mesh` over as many of `devices` (default: the local ones) as divide `n`; None for one."""
+    devs = list(jax.local_devices() if devices is None else devices)
+    k = math.gcd(int(n), len(devs))
+    if k <= 1:
+        return None
+    return jax.sharding.Mesh(np.asarray(devs[:k]), ("batch",))
+
+
+@eqx.filter_jit
+def _solve_batch_jit(state0, params, grid, config, t0, lanes, mesh) -> Solution:
+    if mesh is None:
+        return _solve_batch_local(state0, params, grid, config, t0, lanes)
+    P = jax.sharding.PartitionSpec
+    (p_dyn, p_static), (s_dyn, s_static) = eqx.partition(params, eqx.is_array), eqx.partition(state0, eqx.is_array)
+    p_axes, s_axes = batch_axes(params), batch_axes(state0)
+    spec = lambda ax: P("batch") if ax == 0 else P()  # noqa: E731
+    none_leaf = {"is_leaf": lambda v: v is None}
+    p_specs = jax.tree_util.tree_map(lambda x, ax: spec(ax), p_dyn, p_axes, **none_leaf)
+    s_specs = jax.tree_util.tree_map(lambda x, ax: spec(ax), s_dyn, s_axes, **none_leaf)
+
+    def local(s_dyn, p_dyn, grid, t0):
+        s, p = eqx.combine(s_dyn, s_static), eqx.combine(p_dyn, p_static)
+        return _solve_batch_local(s, p, grid, config, t0, lanes)
+
+    # no collectives: each device integrates its own members
+    fn = jax.shard_map(local, mesh=mesh, in_specs=(s_specs, p_specs, P(), P()), out_specs=P("batch"), check_vma=False)
+    return fn(s_dyn, p_dyn, grid, jnp.asarray(t0))
+
+
+def _solve_batch_local(state0, params, grid, config, t0, lanes) -> Solution:
     p_axes, s_axes = batch_axes(params), batch_axes(state0)
     if lanes is None:
         lanes = np.ndim(params.omega) == 0 and config.steps_per_period > 0

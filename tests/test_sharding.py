@@ -1,7 +1,8 @@
-"""A sweep split over 4 (forced host) devices equals the one-device sweep.
+"""A sweep split over 4 (forced host) devices equals the one-device sweep; so does solve_batch
+split over 2 (`jgran.use_cpu_cores`).
 
-Runs in a subprocess: the device count is fixed when JAX starts, by
-XLA_FLAGS=--xla_force_host_platform_device_count=4.
+Runs in subprocesses: the device count is fixed when JAX starts, by
+XLA_FLAGS=--xla_force_host_platform_device_count=4 or jax_num_cpu_devices.
 """
 
 import json
@@ -46,16 +47,59 @@ SCRIPT = textwrap.dedent(
 )
 
 
-def test_sharded_sweep_equals_unsharded():
+BATCH_SCRIPT = textwrap.dedent(
+    """
+    import json
+    import jgran
+    jgran.use_cpu_cores(2)
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from jgran import Grid, Params, initial_state
+    from jgran.solve import SolverConfig, solve_batch
+
+    assert len(jax.devices()) == 2, jax.devices()
+    grid = Grid(10, 10)
+    s0 = initial_state(grid, noise=1e-2, seed=2)
+    cfg = SolverConfig(method="rk3", periods=2, steps_per_period=26, save_periods=(0, 1, 2), probe=(3, 4), probe_per_period=8)
+    out = {}
+    for label, params, lanes in (("lanes", Params(gamma=jnp.linspace(0.5, 3.0, 6)), None),
+                                 ("vmap", Params(gamma=jnp.linspace(0.5, 3.0, 6), omega=jnp.linspace(0.9, 1.1, 6)), None),
+                                 ("odd batch", Params(gamma=jnp.linspace(0.5, 3.0, 5)), None)):
+        a = solve_batch(s0, params, grid, cfg, lanes=lanes)
+        b = solve_batch(s0, params, grid, cfg, lanes=lanes, devices=jax.devices()[:1])
+        la, lb = jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)
+        out[label] = {"bitwise": all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(la, lb)),
+                      "leaves": len(la), "shape": list(a.state.rho.shape),
+                      "split": [str(d) for d in a.state.rho.sharding.device_set]}
+    print("RESULT " + json.dumps(out))
+    """
+)
+
+
+def _run(script, env_extra):
     env = dict(os.environ)
-    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4").strip()
+    env.update(env_extra(env))
     env["JAX_PLATFORMS"] = "cpu"
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
-    proc = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=600, cwd=root)
+    proc = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=600, cwd=root)
     assert proc.returncode == 0, proc.stderr[-4000:]
     line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")][-1]
-    out = json.loads(line[len("RESULT "):])
+    return json.loads(line[len("RESULT "):])
+
+
+def test_solve_batch_split_over_two_cpu_devices_is_bitwise_one_device():
+    out = _run(BATCH_SCRIPT, lambda env: {})
+    for label in ("lanes", "vmap", "odd batch"):
+        assert out[label]["bitwise"], (label, out[label])
+    assert len(out["lanes"]["split"]) == 2 and len(out["vmap"]["split"]) == 2
+    assert len(out["odd batch"]["split"]) == 1  # 5 members do not divide over 2 devices: one device
+    assert out["lanes"]["shape"] == [6, 3, 10, 10]
+
+
+def test_sharded_sweep_equals_unsharded():
+    out = _run(SCRIPT, lambda env: {"XLA_FLAGS": (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4").strip()})
     assert out["devices"] == [4, 1]
     assert out["status"][0] == out["status"][1] == [0, 1, 0, 1, 0, 1]  # (gamma, te) product order
     assert out["cells"][0] == out["cells"][1]

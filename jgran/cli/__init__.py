@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 SUBCOMMANDS = ("run", "sweep", "stability", "fit", "reproduce")
@@ -25,12 +26,28 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _cpu_devices():
+    """One JAX CPU device per core, so that batched commands split their members over the cores
+    (`jgran.use_cpu_cores`; ~1.5x on 2 cores). JGRAN_CPU_DEVICES=N sets the count, 1 turns it off;
+    an XLA_FLAGS device count is left alone, and so is a JAX that already runs (main called from Python)."""
+    want = os.environ.get("JGRAN_CPU_DEVICES", "cores").strip().lower()
+    if want in ("", "0", "1", "off") or "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
+        return
+    import jgran
+
+    try:
+        jgran.use_cpu_cores(None if want == "cores" else int(want))
+    except RuntimeError:
+        pass
+
+
 def main(argv=None) -> int:
     from .common import parse_with_config
 
     parser = build_parser()
     args = parse_with_config(parser, argv)
     try:
+        _cpu_devices()
         return int(args._main(args) or 0)
     except (ValueError, RuntimeError, OSError) as e:
         print(f"jgran {args.command}: error: {e}", file=sys.stderr)
