@@ -62,7 +62,7 @@ def test_power_as_exp_log_matches_pow_and_finite_differences():
     v = np.asarray(law(jnp.asarray(rho)))
     ref = np.power(0.501 - rho, 2.0 / 3.0)
     ulps = np.abs(v - ref) / np.spacing(ref)
-    assert ulps.max() <= 32  # exp(beta log u): error ~ |beta log u| ulp, at most ~23 here
+    assert ulps.max() <= 32  # exp(beta log u): error ~ |beta log u| ulp, 20 seen here
     assert np.all(np.asarray(law(jnp.asarray([0.501, 0.6]))) == 0.0)
 
     def v_at(beta, rho_c, r):
