@@ -133,10 +133,11 @@ def work_jgran(cfg):
     grid, state0, params, spp = _jgran_setup(cfg["n"], cfg["batch"])
     periods = cfg["periods"]
     config = SolverConfig(method="rk3", periods=periods, steps_per_period=spp, save_periods=(0, periods))
-    fn = lambda: jax.block_until_ready(solve_batch(state0, params, grid, config))  # noqa: E731
+    devices = jax.local_devices() if cfg.get("cpu_devices") else None  # split the members over them
+    fn = lambda: jax.block_until_ready(solve_batch(state0, params, grid, config, devices=devices))  # noqa: E731
     first, times = _timed(fn, cfg["repeats"])
     out = dict(first_s=first, times_s=times, steps_per_period=spp, dtype=str(state0.rho.dtype), devices=len(jax.devices()))
-    sol = solve_batch(state0, params, grid, config)
+    sol = solve_batch(state0, params, grid, config, devices=devices)
     import diffrax
 
     out["all_successful"] = bool(jax.numpy.all(sol.result == diffrax.RESULTS.successful))
@@ -145,7 +146,7 @@ def work_jgran(cfg):
         cfg200 = SolverConfig(method="rk3", periods=SWEEP_PERIODS, steps_per_period=spp,
                               save_periods=(0, SWEEP_PERIODS))
         t = time.perf_counter()
-        jax.block_until_ready(solve_batch(state0, params, grid, cfg200))
+        jax.block_until_ready(solve_batch(state0, params, grid, cfg200, devices=devices))
         out["real_sweep_first_s"] = time.perf_counter() - t
     try:  # which stepper solve uses for rk3 (it changes as the library is optimised)
         import jgran.solve as js

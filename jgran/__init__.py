@@ -16,8 +16,9 @@ if _os.environ.get("JGRAN_FLOAT32", "0") != "1":
 def use_cpu_cores(n: int | None = None) -> int:
     """Give JAX `n` CPU devices (default: one per core this process may use).
 
-    Batched solves (`jgran.solve.solve_batch`, `jgran.sweep.sweep`) then split
-    their members over the cores, one device each: on 2 cores about 1.5x the
+    Batched solves (`jgran.sweep.sweep`, and `jgran.solve.solve_batch` given
+    `devices=jax.local_devices()`) then split their members over the cores,
+    one device each: on 2 cores about 1.5x the
     throughput of one device with XLA's own threading, with bitwise the same
     numbers. JAX fixes its devices when it starts, so call this right after
     `import jgran`, before any computation. Returns `n`.

@@ -316,18 +316,22 @@ def solve_batch(state0: State, params: Params, grid: Grid, config: SolverConfig,
     broadcast over it (about 1.3x faster on the CPU); it needs one clock for
     all members, so it is used when w is shared. Otherwise `jax.vmap`.
 
-    `devices` (default: every local device): the members are split over as
-    many of them as divide the batch size (`jax.shard_map`), each device
-    running its own members; the numbers are bitwise those of one device. On
-    a CPU, `jgran.use_cpu_cores()` before any computation makes one device per
-    core (about 1.5x the throughput of XLA's own threading on 2 cores).
+    `devices` (e.g. `jax.local_devices()`; default None: the default device
+    only): the members are split over as many of them as divide the batch
+    size (`jax.shard_map`), each device running its own members; the numbers
+    are bitwise those of one device. On a CPU, `jgran.use_cpu_cores()` before
+    any computation makes one device per core (about 1.35-1.5x the throughput
+    of XLA's own threading on 2 cores). Reverse-mode `jax.grad` through a
+    split solve fails inside diffrax's checkpointed adjoint; differentiate an
+    unsplit one.
     """
     n = _batch_size(params, state0)
-    return _solve_batch_jit(state0, params, grid, config, t0, lanes, batch_mesh(n, devices))
+    mesh = None if devices is None else batch_mesh(n, devices)
+    return _solve_batch_jit(state0, params, grid, config, t0, lanes, mesh)
 
 
 def batch_mesh(n: int, devices: Sequence | None = None):
-    """A one-axis `Mesh` over as many of `devices` (default: the local ones) as divide `n`; None for one."""
+    """A one-axis `Mesh` over as many of `devices` (None: the local ones) as divide `n`; None for one."""
     devs = list(jax.local_devices() if devices is None else devices)
     k = math.gcd(int(n), len(devs))
     if k <= 1:

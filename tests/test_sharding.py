@@ -66,8 +66,8 @@ BATCH_SCRIPT = textwrap.dedent(
     for label, params, lanes in (("lanes", Params(gamma=jnp.linspace(0.5, 3.0, 6)), None),
                                  ("vmap", Params(gamma=jnp.linspace(0.5, 3.0, 6), omega=jnp.linspace(0.9, 1.1, 6)), None),
                                  ("odd batch", Params(gamma=jnp.linspace(0.5, 3.0, 5)), None)):
-        a = solve_batch(s0, params, grid, cfg, lanes=lanes)
-        b = solve_batch(s0, params, grid, cfg, lanes=lanes, devices=jax.devices()[:1])
+        a = solve_batch(s0, params, grid, cfg, lanes=lanes, devices=jax.local_devices())
+        b = solve_batch(s0, params, grid, cfg, lanes=lanes)
         la, lb = jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)
         out[label] = {"bitwise": all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(la, lb)),
                       "leaves": len(la), "shape": list(a.state.rho.shape),
