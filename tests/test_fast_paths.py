@@ -88,3 +88,20 @@ def test_an_optional_number_that_is_off_can_be_swept():
     v0 = jax.vmap(lambda law: law(rho))(b.law)
     np.testing.assert_array_equal(np.asarray(v0[0]), np.asarray(CutoffLaw()(rho)))
     np.testing.assert_allclose(np.asarray(v0[1]), np.asarray(CutoffLaw(smoothing=0.01)(rho)), rtol=1e-15)
+
+
+def test_segments_are_bitwise_step_saving():
+    """Fixed steps run as a scan of segments (the default) give exactly what one diffeqsolve saving
+    every K steps gives (the path a progress bar takes): snapshots, integrals, probes and carry."""
+    import dataclasses
+
+    from jgran.solve import SolverConfig, _solve_jit
+
+    state = initial_state(GRID, noise=2e-2, seed=5)
+    params = Params(gamma=2.25)
+    cfg = SolverConfig(method="rk3", periods=6, steps_per_period=26, save_periods=(0, 2, 4, 5, 6), probe=(2, 3),
+                       probe_per_period=8)
+    a = _solve_jit(state, params, GRID, cfg, 0.0)
+    b = _solve_jit(state, params, GRID, dataclasses.replace(cfg, progress=True), 0.0)
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
