@@ -137,32 +137,13 @@ def solve(
     y0 = (state0, integrals0)
     start = jnp.asarray(start_period)
 
-    save_periods = np.asarray(config.save_periods)
-    if config.steps_per_period > 0 and not config.progress:
-        return _solve_segments(y0, solver_state, params, grid, config, t0, start)
     if config.steps_per_period > 0:
-        n = config.periods * config.steps_per_period
-        # step times from the global step index, so that pieces of a run share them bitwise
-        k = start * config.steps_per_period + jnp.arange(n + 1)
-        step_ts = period_times(t0, period, k, config.steps_per_period)
-        t_start, t_end = step_ts[0], step_ts[-1]
-        controller = diffrax.StepTo(ts=step_ts)
-        dt0 = None
-        max_steps = n
-        # Snapshots are the integrator's own states (no interpolation, so bitwise exact):
-        # every K periods, K the gcd of the scheduled periods, then the schedule picked out.
-        every = int(np.gcd.reduce(np.append(save_periods, config.periods)))
-        snapshots = diffrax.SubSaveAt(t0=True, steps=every * config.steps_per_period)
-        pick = save_periods // every
-    else:
-        controller = diffrax.PIDController(rtol=config.rtol, atol=config.atol)
-        dt0 = period / 64
-        max_steps = config.max_steps
-        t_start = t0 + period * start
-        t_end = t0 + period * (start + config.periods)
-        snapshots = diffrax.SubSaveAt(ts=t0 + period * (start + jnp.asarray(save_periods, dtype=t0.dtype)))
-        pick = None
-
+        return _solve_segments(y0, solver_state, params, grid, config, t0, start)
+    # adaptive steps: snapshots interpolated at the scheduled period ends
+    controller = diffrax.PIDController(rtol=config.rtol, atol=config.atol)
+    t_start = t0 + period * start
+    t_end = t0 + period * (start + config.periods)
+    snapshots = diffrax.SubSaveAt(ts=t0 + period * (start + jnp.asarray(config.save_periods, dtype=t0.dtype)))
     subs = [snapshots]
     if config.probe is not None:
         i, j = config.probe
@@ -176,20 +157,18 @@ def solve(
         _SOLVERS[config.method](),
         t_start,
         t_end,
-        dt0,
+        period / 64,
         y0,
         args=(params, grid),
         saveat=diffrax.SaveAt(subs=subs, solver_state=True),
         solver_state=solver_state,
         stepsize_controller=controller,
-        max_steps=max_steps,
+        max_steps=config.max_steps,
         throw=False,
         progress_meter=meter,
         adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=config.checkpoints),
     )
     (states, integrals), ts = sol.ys[0], sol.ts[0]
-    if pick is not None:
-        states, integrals, ts = jax.tree_util.tree_map(lambda a: a[pick], (states, integrals, ts))
     if config.probe is not None:
         probe_t, probe = sol.ts[1], sol.ys[1]
     else:
@@ -206,6 +185,32 @@ def solve(
     )
 
 
+def _first_failure(results):
+    """The first result along the leading axis that is not success, else success."""
+    failed = jnp.argmax(results._value != diffrax.RESULTS.successful._value)
+    return jax.tree_util.tree_map(lambda v: v[failed], results)
+
+
+_BAR = {}
+
+
+def _progress_tick(done, total):
+    """Host side of the progress bar of a fixed-step run: `done` of `total` periods."""
+    from tqdm.auto import tqdm
+
+    done, total = int(np.max(done)), int(np.max(total))
+    bar = _BAR.get("bar")
+    if bar is None or bar.total != total or done <= bar.n - 1:
+        if bar is not None:
+            bar.close()
+        bar = _BAR["bar"] = tqdm(total=total, unit="period", leave=False)
+    if done > bar.n:
+        bar.update(done - bar.n)
+    if done >= total:
+        bar.close()
+        _BAR.pop("bar", None)
+
+
 def _solve_segments(y0, solver_state, params: Params, grid: Grid, config: SolverConfig, t0, start) -> Solution:
     """Fixed steps, saved as a `lax.scan` over segments of K periods (K the gcd of the
     schedule), one `diffeqsolve` per segment that keeps only its end (`SaveAt(t1)`).
@@ -214,12 +219,14 @@ def _solve_segments(y0, solver_state, params: Params, grid: Grid, config: Solver
     (`SubSaveAt(steps=...)`), bitwise: each segment starts from the state and
     first-same-as-last stage where the previous one stopped, on the same global
     step times. It skips the per-step save bookkeeping of step saving (a
-    conditional and a masked write of the whole state every step, ~14% of a step).
+    conditional and a masked write of the whole state every step: 1.15-1.26x
+    per step). With `config.progress` each segment runs period by period, with
+    a tick of a tqdm bar after each.
     """
     period, spp = params.period, config.steps_per_period
     save_periods = np.asarray(config.save_periods)
     every = int(np.gcd.reduce(np.append(save_periods, config.periods)))
-    seg, n_seg = every * spp, config.periods // every
+    n_seg = config.periods // every
     term, solver, args = diffrax.ODETerm(_vector_field), _SOLVERS[config.method](), (params, grid)
     adjoint = diffrax.RecursiveCheckpointAdjoint(checkpoints=config.checkpoints)
     if solver_state is None:
@@ -228,32 +235,45 @@ def _solve_segments(y0, solver_state, params: Params, grid: Grid, config: Solver
         solver_state = solver.init(term, t_first[0], t_first[1], y0, args)
     ppp = config.probe_per_period
 
-    def segment(carry, s):
-        y, state_s = carry
-        k = (start * spp + s * seg) + jnp.arange(seg + 1)
+    def piece(y, state_s, p0, m):
+        """m periods from the run's period p0: (end state, solver state, probe samples, result)."""
+        k = p0 * spp + jnp.arange(m * spp + 1)
         step_ts = period_times(t0, period, k, spp)
         subs = [diffrax.SubSaveAt(t1=True)]
         if config.probe is not None:
             i, j = config.probe
-            kp = (start * ppp + s * every * ppp) + jnp.arange(1, every * ppp + 1)
+            kp = p0 * ppp + jnp.arange(1, m * ppp + 1)
             subs.append(diffrax.SubSaveAt(ts=period_times(t0, period, kp, ppp),
                                           fn=lambda t, yy, a: cell_values(yy[0], grid, i, j)))
         sol = diffrax.diffeqsolve(
             term, solver, step_ts[0], step_ts[-1], None, y, args=args,
             saveat=diffrax.SaveAt(subs=subs, solver_state=True), solver_state=state_s,
-            stepsize_controller=diffrax.StepTo(ts=step_ts), max_steps=seg, throw=False, adjoint=adjoint,
+            stepsize_controller=diffrax.StepTo(ts=step_ts), max_steps=m * spp, throw=False, adjoint=adjoint,
         )
         y1 = jax.tree_util.tree_map(lambda a: a[-1], sol.ys[0])
-        probe = sol.ys[1] if config.probe is not None else {}
-        return (y1, sol.solver_state), (y1, probe, sol.result)
+        return y1, sol.solver_state, (sol.ys[1] if config.probe is not None else {}), sol.result
+
+    def segment(carry, s):
+        y, state_s = carry
+        p0 = start + s * every
+        if not config.progress:
+            y1, state1, probe, result = piece(y, state_s, p0, every)
+        else:  # one period at a time, a tick of the progress bar after each (the same steps)
+            def one(c, r):
+                y1, s1, pr, res = piece(*c, p0 + r, 1)
+                jax.debug.callback(_progress_tick, p0 + r + 1 - start, config.periods)
+                return (y1, s1), (pr, res)
+
+            (y1, state1), (probe, results) = jax.lax.scan(one, (y, state_s), jnp.arange(every))
+            probe = jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:]), probe)
+            result = _first_failure(results)
+        return (y1, state1), (y1, probe, result)
 
     (y_end, state_end), (ends, probes, results) = jax.lax.scan(segment, (y0, solver_state), jnp.arange(n_seg))
     # snapshots: the start and every segment end, then the schedule picked out
     snaps = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), y0, ends)
     states, integrals = jax.tree_util.tree_map(lambda a: a[save_periods // every], snaps)
-    # the first segment that did not succeed, else success
-    failed = jnp.argmax(results._value != diffrax.RESULTS.successful._value)
-    result = jax.tree_util.tree_map(lambda v: v[failed], results)
+    result = _first_failure(results)
     if config.probe is not None:
         kp = start * ppp + jnp.arange(1, config.periods * ppp + 1)
         probe_t = period_times(t0, period, kp, ppp)

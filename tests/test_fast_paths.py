@@ -90,18 +90,39 @@ def test_an_optional_number_that_is_off_can_be_swept():
     np.testing.assert_allclose(np.asarray(v0[1]), np.asarray(CutoffLaw(smoothing=0.01)(rho)), rtol=1e-15)
 
 
-def test_segments_are_bitwise_step_saving():
-    """Fixed steps run as a scan of segments (the default) give exactly what one diffeqsolve saving
-    every K steps gives (the path a progress bar takes): snapshots, integrals, probes and carry."""
+def test_segments_are_bitwise_one_long_step_saving_solve():
+    """Fixed steps run as a scan of segments give what one diffeqsolve saving every K steps gives
+    (the integrator's own states, to rounding), and the progress-bar path (period by period) gives
+    bitwise the same as the default."""
     import dataclasses
 
-    from jgran.solve import SolverConfig, _solve_jit
+    from jgran.solve import Integrals, SolverConfig, _solve_jit, _vector_field, period_times
 
     state = initial_state(GRID, noise=2e-2, seed=5)
     params = Params(gamma=2.25)
-    cfg = SolverConfig(method="rk3", periods=6, steps_per_period=26, save_periods=(0, 2, 4, 5, 6), probe=(2, 3),
+    spp, periods, saves = 26, 6, (0, 2, 4, 6)
+    cfg = SolverConfig(method="rk3", periods=periods, steps_per_period=spp, save_periods=saves, probe=(2, 3),
                        probe_per_period=8)
     a = _solve_jit(state, params, GRID, cfg, 0.0)
     b = _solve_jit(state, params, GRID, dataclasses.replace(cfg, progress=True), 0.0)
     for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+    # the reference: one diffeqsolve over the whole run, saving every 2 periods' worth of steps
+    y0 = (state, jax.tree_util.tree_map(jnp.zeros_like, Integrals(state.rho, state.vx, state.vz)))
+    ts = period_times(jnp.asarray(0.0), params.period, jnp.arange(periods * spp + 1), spp)
+    # (params and grid as arguments, as in jgran's compiled solve: constants would be folded differently)
+    ref = eqx.filter_jit(lambda y0, args, ts: diffrax.diffeqsolve(
+        diffrax.ODETerm(_vector_field), LoopedBosh3(), ts[0], ts[-1], None, y0, args=args,
+        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(t0=True, steps=2 * spp),
+                                    diffrax.SubSaveAt(ts=ts[1::13], fn=lambda t, y, a: y[0].rho[2, 3]),
+                                    diffrax.SubSaveAt(t1=True, fn=lambda t, y, a: y[1])], solver_state=True),
+        stepsize_controller=diffrax.StepTo(ts=ts), max_steps=periods * spp))(y0, (params, GRID), ts)
+    ref_states, ref_integrals = jax.tree_util.tree_map(lambda v: v[: len(saves)], ref.ys[0])
+    # The same steps: equal to the last bit or two. (jgran's step-saving solve gave bitwise these
+    # numbers; a program built differently lets XLA fuse, and so round, the right-hand side differently.)
+    for x, y in zip(jax.tree_util.tree_leaves((a.state, a.integrals)), jax.tree_util.tree_leaves((ref_states, ref_integrals))):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=0, atol=1e-13 * float(jnp.max(jnp.abs(y))))
+    for x, y in zip(jax.tree_util.tree_leaves(a.carry.solver_state), jax.tree_util.tree_leaves(ref.solver_state)):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=0, atol=1e-13 * float(jnp.max(jnp.abs(y))))
+    np.testing.assert_array_equal(np.asarray(a.t), np.asarray(ts[np.asarray(saves) * spp]))
