@@ -476,6 +476,22 @@ def _peak(r):
     return r.get("vmhwm_mb") or r.get("maxrss_mb")
 
 
+def _table(out, title, cols, rows, fmt, end=True):
+    """A markdown table of `rows` (nothing when there are none): an error row for a failed configuration."""
+    if not rows:
+        return
+    out.append(f"### {title}\n")
+    out.append("| " + " | ".join(cols) + " |")
+    out.append("|" + "---|" * len(cols))
+    for r in rows:
+        if "error" in r:
+            out.append(f"| {r['label']} | error: {r['error'][:120]} |" + " |" * (len(cols) - 2))
+        else:
+            out.append(fmt(r))
+    if end:
+        out.append("")
+
+
 def tables(results):
     out = []
     main = results.get("sections", {}).get("main", []) + results.get("sections", {}).get("pypde", [])
@@ -484,22 +500,18 @@ def tables(results):
     jg = next((r for r in main if r.get("impl") == "jgran" and "error" not in r), None)
     base = {r["label"]: r for r in main if r.get("impl") == "baseline" and "error" not in r}
     if main:
-        out.append("### Main workload: 64 x Gamma in [0.25, 3.5], 32 x 32, rk3 (Bosh3), fixed step, float64\n")
-        out.append("| implementation | cell-steps/s | x NumPy | jgran / this | cell-steps per CPU-s | compile s "
-                   "| s per 64-Gamma sweep (200 periods, extrapolated) | peak RSS MB | periods timed |")
-        out.append("|---|---|---|---|---|---|---|---|---|")
-        for r in main:
-            if r.get("impl") == "baseline":
-                continue
-            if "error" in r:
-                out.append(f"| {r['label']} | error: {r['error'][:120]} | | | | | | | |")
-                continue
+        def main_row(r):
             cs = r["cell_steps_per_s"]
             xr = cs / np_ref["cell_steps_per_s"] if np_ref else None
             jr = jg["cell_steps_per_s"] / cs if jg else None
-            out.append(f"| {r['label']} | {_fmt(cs)} | {_fmt(xr)} | {_fmt(jr)} | {_fmt(r.get('cell_steps_per_cpu_s'))} "
-                       f"| {_fmt(r['compile_s'], 1)} | "
-                       f"{_fmt(r['sweep_s_extrapolated'], 1)} | {_fmt(_peak(r), 0)} | {r['periods']} x {r['repeats']} |")
+            return (f"| {r['label']} | {_fmt(cs)} | {_fmt(xr)} | {_fmt(jr)} | {_fmt(r.get('cell_steps_per_cpu_s'))} "
+                    f"| {_fmt(r['compile_s'], 1)} | "
+                    f"{_fmt(r['sweep_s_extrapolated'], 1)} | {_fmt(_peak(r), 0)} | {r['periods']} x {r['repeats']} |")
+
+        _table(out, "Main workload: 64 x Gamma in [0.25, 3.5], 32 x 32, rk3 (Bosh3), fixed step, float64",
+               ["implementation", "cell-steps/s", "x NumPy", "jgran / this", "cell-steps per CPU-s", "compile s",
+                "s per 64-Gamma sweep (200 periods, extrapolated)", "peak RSS MB", "periods timed"],
+               [r for r in main if r.get("impl") != "baseline"], main_row, end=False)
         if jg and "real_sweep_first_s" in jg:
             out.append(f"\nOne real 200-period jgran sweep (one call): {jg['real_sweep_first_s']:.2f} s wall, "
                        f"compile included; less the compile measured above: "
@@ -510,60 +522,35 @@ def tables(results):
         for k, r in base.items():
             out.append(f"Peak RSS of {k}: {_peak(r):.0f} MB.")
         out.append("")
-    for sec, title, key in (("batch", "Scaling in batch (32 x 32)", "batch"), ("grid", "Scaling in grid size", "n")):
-        rows = results.get("sections", {}).get(sec, [])
-        if not rows:
-            continue
-        out.append(f"### {title}\n")
-        out.append("| configuration | cells x batch | periods | median s | s per (cells x batch x period) x 1e6 "
-                   "| cell-steps/s | peak RSS MB |")
-        out.append("|---|---|---|---|---|---|---|")
-        for r in rows:
-            if "error" in r:
-                out.append(f"| {r['label']} | error: {r['error'][:120]} | | | | | |")
-                continue
-            cb = r["n"] ** 2 * r["batch"]
-            per = r["median_s"] / (cb * r["periods"]) * 1e6
-            out.append(f"| {r['label']} | {cb} | {r['periods']} | {r['median_s']:.3f} | {per:.3f} | "
-                       f"{_fmt(r['cell_steps_per_s'])} | {_peak(r):.0f} |")
-        out.append("")
-    rows = results.get("sections", {}).get("threads", [])
-    if rows:
-        out.append("### XLA intra-op threading (main workload unless said)\n")
-        out.append("| configuration | cell-steps/s | cell-steps per CPU-s | compile s |")
-        out.append("|---|---|---|---|")
-        for r in rows:
-            if "error" in r:
-                out.append(f"| {r['label']} | error: {r['error'][:120]} | | |")
-                continue
-            out.append(f"| {r['label']} | {_fmt(r['cell_steps_per_s'])} | {_fmt(r.get('cell_steps_per_cpu_s'))} | "
-                       f"{r['compile_s']:.1f} |")
-        out.append("")
-    rows = results.get("sections", {}).get("dtype", [])
-    if rows:
-        out.append("### float32 vs float64 (main workload)\n")
-        out.append("| configuration | cell-steps/s | compile s | peak RSS MB |")
-        out.append("|---|---|---|---|")
-        for r in rows:
-            if "error" in r:
-                out.append(f"| {r['label']} | error: {r['error'][:120]} | | |")
-                continue
-            out.append(f"| {r['label']} ({r['dtype']}) | {_fmt(r['cell_steps_per_s'])} | {r['compile_s']:.1f} | "
-                       f"{_peak(r):.0f} |")
-        out.append("")
-    rows = results.get("sections", {}).get("grad", [])
-    if rows:
-        out.append("### Gradient: jax.grad of a scalar of the final state w.r.t. the 64 gammas\n")
-        out.append("| configuration | forward s | gradient s | gradient / forward | grad compile s | peak RSS MB |")
-        out.append("|---|---|---|---|---|---|")
-        for r in rows:
-            if "error" in r:
-                out.append(f"| {r['label']} | error: {r['error'][:120]} | | | | |")
-                continue
-            f = statistics.median(r["fwd_times_s"])
-            out.append(f"| {r['label']} | {f:.3f} | {r['median_s']:.3f} | {r['median_s'] / f:.2f} | "
-                       f"{r['compile_s']:.1f} | {_peak(r):.0f} |")
-        out.append("")
+    sections = results.get("sections", {})
+
+    def scaling_row(r):
+        cb = r["n"] ** 2 * r["batch"]
+        per = r["median_s"] / (cb * r["periods"]) * 1e6
+        return (f"| {r['label']} | {cb} | {r['periods']} | {r['median_s']:.3f} | {per:.3f} | "
+                f"{_fmt(r['cell_steps_per_s'])} | {_peak(r):.0f} |")
+
+    for sec, title in (("batch", "Scaling in batch (32 x 32)"), ("grid", "Scaling in grid size")):
+        _table(out, title, ["configuration", "cells x batch", "periods", "median s",
+                            "s per (cells x batch x period) x 1e6", "cell-steps/s", "peak RSS MB"],
+               sections.get(sec, []), scaling_row)
+    _table(out, "XLA intra-op threading (main workload unless said)",
+           ["configuration", "cell-steps/s", "cell-steps per CPU-s", "compile s"], sections.get("threads", []),
+           lambda r: (f"| {r['label']} | {_fmt(r['cell_steps_per_s'])} | {_fmt(r.get('cell_steps_per_cpu_s'))} | "
+                      f"{r['compile_s']:.1f} |"))
+    _table(out, "float32 vs float64 (main workload)", ["configuration", "cell-steps/s", "compile s", "peak RSS MB"],
+           sections.get("dtype", []),
+           lambda r: (f"| {r['label']} ({r['dtype']}) | {_fmt(r['cell_steps_per_s'])} | {r['compile_s']:.1f} | "
+                      f"{_peak(r):.0f} |"))
+
+    def grad_row(r):
+        f = statistics.median(r["fwd_times_s"])
+        return (f"| {r['label']} | {f:.3f} | {r['median_s']:.3f} | {r['median_s'] / f:.2f} | "
+                f"{r['compile_s']:.1f} | {_peak(r):.0f} |")
+
+    _table(out, "Gradient: jax.grad of a scalar of the final state w.r.t. the 64 gammas",
+           ["configuration", "forward s", "gradient s", "gradient / forward", "grad compile s", "peak RSS MB"],
+           sections.get("grad", []), grad_row)
     if jg:
         out.append("### Targets (issue 7)\n")
         if np_ref:

@@ -90,31 +90,21 @@ def plan_run(
     params: Params,
     grid: Grid,
     *,
-    periods: int = 200,
-    method: str = "rk3",
-    dt: float | None = None,
-    save_every: int = 1,
-    average_periods: int = 4,
-    probe=None,
-    probe_per_period: int = 32,
-    rtol: float = 1e-6,
-    atol: float = 1e-9,
-    progress: bool | None = None,
     max_steps: int = MAX_STEPS,
     max_bytes: int | None = None,
+    **options,
 ) -> tuple[SolverConfig, float | None]:
     """Validate a run and choose its `SolverConfig` exactly as `jgran.solve.simulate` does, host side.
 
-    Adds what a command line needs before it compiles anything: the number of
-    steps (at most `max_steps`) and the memory the run holds (at most
-    `max_bytes`, default half this machine's memory) are checked, and a
-    stability estimate that fails for out-of-range numbers is a ValueError.
+    `options` are `simulate`'s (periods, method, dt, save_every, ...; the same
+    planner, `jgran.solve.plan`). Adds what a command line needs before it
+    compiles anything: the number of steps (at most `max_steps`) and the
+    memory the run holds (at most `max_bytes`, default half this machine's
+    memory) are checked.
 
     **Returns:** `(config, dt)`, `dt` None for the adaptive tsit5.
     """
-    config, dt_used, _ = plan(state0, params, grid, periods=periods, method=method, dt=dt, save_every=save_every,
-                              average_periods=average_periods, probe=probe, probe_per_period=probe_per_period,
-                              rtol=rtol, atol=atol, progress=progress, max_steps=max_steps)
+    config, dt_used, _ = plan(state0, params, grid, max_steps=max_steps, **options)
     need = estimate_bytes(config, grid)
     if max_bytes is None:
         ram = physical_memory()

@@ -216,9 +216,11 @@ def _solve_segments(y0, solver_state, params: Params, grid: Grid, config: Solver
     schedule), one `diffeqsolve` per segment that keeps only its end (`SaveAt(t1)`).
 
     The same steps and states as one long solve saving every K periods
-    (`SubSaveAt(steps=...)`), bitwise: each segment starts from the state and
+    (`SubSaveAt(steps=...)`): each segment starts from the state and
     first-same-as-last stage where the previous one stopped, on the same global
-    step times. It skips the per-step save bookkeeping of step saving (a
+    step times (bitwise equal to jgran's earlier step-saving solve side by side;
+    to rounding against a program built differently, which XLA may fuse and
+    round differently). It skips the per-step save bookkeeping of step saving (a
     conditional and a masked write of the whole state every step: 1.15-1.26x
     per step). With `config.progress` each segment runs period by period, with
     a tick of a tqdm bar after each.

@@ -9,12 +9,10 @@ and exactly one stderr line starting 'jgran' -- never a traceback, never a
 message that says jgran hit a bug.
 """
 
-import io
 import math
 import os
 import subprocess
 import sys
-from contextlib import redirect_stderr, redirect_stdout
 
 import numpy as np
 import pytest
@@ -23,7 +21,7 @@ from hypothesis import strategies as st
 
 import jgran.checkpoint as ckm
 import jgran.solve as solve_mod
-from jgran.cli import main
+from cli_helpers import run_cli
 from jgran.solve import Integrals
 
 FAST = settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
@@ -48,14 +46,7 @@ def workdir(tmp_path_factory):
     os.chdir(old)
 
 
-def cli(argv):
-    out, err = io.StringIO(), io.StringIO()
-    with redirect_stdout(out), redirect_stderr(err):
-        try:
-            code = main(argv)
-        except SystemExit as e:
-            code = e.code
-    return code, out.getvalue(), err.getvalue()
+cli = run_cli  # the command line in this process, output captured
 
 
 def check_outcome(code, out, err):

@@ -5,14 +5,12 @@ compiles overlap; each is a small 8 x 8 box.
 """
 
 import dataclasses
-import io
 import json
 import os
 import signal
 import subprocess
 import sys
 import time
-from contextlib import redirect_stderr, redirect_stdout
 
 import numpy as np
 import pytest
@@ -20,7 +18,7 @@ import xarray as xr
 
 from jgran import Grid, Params, initial_state
 from jgran import checkpoint as ckm
-from jgran.cli import main
+from cli_helpers import run_cli
 from jgran.solve import BlowUpError, Integrals, SolverConfig, _solve_jit, check_blowup, save_schedule
 
 # 300 periods of 8 x 8: a second or two of integration in pieces of 10, after the compile
@@ -211,14 +209,7 @@ def test_plan_run_is_what_simulate_plans():
 # ------------------------------------------------------------------ blow-ups
 
 
-def _cli(argv):
-    out, err = io.StringIO(), io.StringIO()
-    with redirect_stdout(out), redirect_stderr(err):
-        try:
-            code = main(argv)
-        except SystemExit as e:
-            code = e.code
-    return code, out.getvalue(), err.getvalue()
+_cli = run_cli  # the command line in this process, output captured
 
 
 def test_blowup_names_time_and_cell_in_one_cli_line(tmp_path, monkeypatch):
