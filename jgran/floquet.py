@@ -155,7 +155,7 @@ def band(u, grid: Grid):
     pseudo-spectral scheme keeps its state (`jgran.spectral.project`); above the band the
     scheme's tendencies are zero, so those components would be frozen, each a spurious
     multiplier exactly 1. Identity in a walled box."""
-    if not getattr(grid, "periodic", False):
+    if not grid.spectral_x:
         return u
     from . import spectral
 

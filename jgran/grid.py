@@ -23,6 +23,18 @@ import numpy as np
 
 WALLS = ("no-slip", "free-slip")
 X_BOUNDARIES = WALLS + ("periodic",)
+# Spatial schemes (jgran.model for "centred", jgran.upwind for "upwind"); "robust" names the upwind one.
+SCHEMES = ("centred", "upwind")
+SCHEME_ALIASES = {"robust": "upwind", "centered": "centred"}
+
+
+def scheme_name(name) -> str:
+    """The real name of a scheme (aliases resolved), or a ValueError listing the choices."""
+    real = SCHEME_ALIASES.get(name, name) if isinstance(name, str) else name
+    if real not in SCHEMES:
+        choices = ", ".join(SCHEMES + tuple(f"{a} (= {b})" for a, b in SCHEME_ALIASES.items() if a != "centered"))
+        raise ValueError(f"scheme = {name!r}: choose one of {choices}")
+    return real
 
 
 class Grid(eqx.Module):
@@ -39,6 +51,10 @@ class Grid(eqx.Module):
       number kappa >= 1: the face density of the mass flux becomes
       min(mean of the two cells, kappa * upwind cell), so a nearly empty cell cannot
       be emptied below zero; mass stays exact (see `jgran.model.face_density`).
+      Only for the centred scheme (the upwind scheme keeps rho > 0 by itself).
+    - `scheme`: `"centred"` (default: the paper's centred differences, `jgran.model`)
+      or `"upwind"` (alias `"robust"`: well-balanced, positivity-preserving,
+      `jgran.upwind`).
     """
 
     nx: int = eqx.field(static=True)
@@ -48,8 +64,10 @@ class Grid(eqx.Module):
     x_boundary: str = eqx.field(static=True)
     z_boundary: str = eqx.field(static=True)
     flux_limit: float | None = eqx.field(static=True)
+    scheme: str = eqx.field(static=True)
 
-    def __init__(self, nx: int, nz: int, dx=1.0, dz=None, x_boundary="no-slip", z_boundary="no-slip", flux_limit=None):
+    def __init__(self, nx: int, nz: int, dx=1.0, dz=None, x_boundary="no-slip", z_boundary="no-slip", flux_limit=None,
+                 scheme="centred"):
         for name, n in (("nx", nx), ("nz", nz)):
             if isinstance(n, bool) or not isinstance(n, (int, np.integer)):
                 raise ValueError(f"{name} must be an integer number of cells, got {n!r}")
@@ -68,7 +86,11 @@ class Grid(eqx.Module):
             if not (np.isfinite(flux_limit) and flux_limit >= 1):
                 raise ValueError(f"flux_limit = {flux_limit}: must be a finite number >= 1 (None: the centred flux)")
             flux_limit = float(flux_limit)
+        scheme = scheme_name(scheme)
+        if scheme != "centred" and flux_limit is not None:
+            raise ValueError(f"flux_limit = {flux_limit}: only for the centred scheme (the {scheme} scheme limits its own fluxes); drop it")
         self.flux_limit = flux_limit
+        self.scheme = scheme
         self.nx = int(nx)
         self.nz = int(nz)
         self.dx = jnp.asarray(dx, dtype=float)
@@ -95,6 +117,12 @@ class Grid(eqx.Module):
     def periodic(self) -> bool:
         """Laterally periodic (no side walls)?"""
         return self.x_boundary == "periodic"
+
+    @property
+    def spectral_x(self) -> bool:
+        """x derivatives Fourier pseudo-spectral (the centred scheme in a periodic box), the state
+        kept in the 2/3-rule band? The upwind scheme uses finite volumes in x there too."""
+        return self.periodic and self.scheme == "centred"
 
     @property
     def shapes(self) -> dict[str, tuple[int, int]]:

@@ -44,12 +44,18 @@ def face_density(left, right, v, flux_limit=None):
     return jnp.minimum(mean, flux_limit * jnp.where(v >= 0, left, right))
 
 
-def face_fluxes(state: State, grid: Grid):
-    """Mass fluxes rho v on the stored vx and vz faces, as the scheme computes them.
+def face_fluxes(state: State, grid: Grid, dt=None):
+    """Mass fluxes rho v on the stored vx and vz faces, as the grid's scheme computes them.
 
-    Walls: face density the mean of its two cells. Periodic in x: the spectral
-    half-cell shift of rho, and the product dealiased.
+    Centred: face density the mean of its two cells (walls); periodic in x the
+    spectral half-cell shift of rho, and the product dealiased. The upwind
+    scheme: `jgran.upwind.face_fluxes` (`dt`, the integrator's step, feeds its
+    positivity limiter; the centred scheme ignores it).
     """
+    if grid.scheme == "upwind":
+        from . import upwind
+
+        return upwind.face_fluxes(state, grid, dt)
     rho, kappa = state.rho, grid.flux_limit
     if grid.periodic:
         fx = spectral.dealias(spectral.shift(rho, 0.5, grid.dx) * state.vx)
@@ -99,8 +105,16 @@ def centred_difference(a_padded, h, axis: int):
     return (a_padded[:, 2:] - a_padded[:, :-2]) / (2 * h)
 
 
-def rhs(t, state: State, params: Params, grid: Grid) -> State:
-    """Time derivative of the state, d(rho, vx, vz)/dt."""
+def rhs(t, state: State, params: Params, grid: Grid, dt=None) -> State:
+    """Time derivative of the state, d(rho, vx, vz)/dt, by the grid's scheme.
+
+    `dt`: the integrator's step, used by the upwind scheme's positivity limiter
+    (`jgran.upwind`); the centred scheme ignores it.
+    """
+    if grid.scheme == "upwind":
+        from . import upwind
+
+        return upwind.rhs(t, state, params, grid, dt)
     if grid.periodic:
         return rhs_periodic(t, state, params, grid)
     vx_walls = with_wall_faces(state.vx, axis=0)  # (nx+1, nz): zero normal velocity on the side walls

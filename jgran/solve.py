@@ -28,14 +28,21 @@ from .grid import Grid
 from .model import face_fluxes, rhs
 from .params import Params, check_params
 from .state import State, check_state
-from .stepper import LoopedBosh3
-from .timestep import describe_limit, stability_limit
+from .stepper import LoopedBosh3, LoopedSSPRK3
+from .timestep import advective_limit, describe_limit, stability_limit
 
-METHODS = ("euler", "rk3", "tsit5")
+METHODS = ("euler", "rk3", "ssprk3", "tsit5")
 # rk3 is Bogacki-Shampine with its stages in a loop (jgran.stepper): the same method as
-# diffrax.Bosh3 to rounding, about 1.5x faster on the CPU for fixed steps.
-_SOLVERS = {"euler": diffrax.Euler, "rk3": LoopedBosh3, "tsit5": diffrax.Tsit5}
+# diffrax.Bosh3 to rounding, about 1.5x faster on the CPU for fixed steps. ssprk3 is
+# Shu-Osher's strong-stability-preserving method (the upwind scheme's default: it keeps rho > 0).
+_SOLVERS = {"euler": diffrax.Euler, "rk3": LoopedBosh3, "ssprk3": LoopedSSPRK3, "tsit5": diffrax.Tsit5}
 SAFETY = 0.9
+
+
+def default_method(grid: Grid) -> str:
+    """The time integrator a scheme runs with unless told otherwise: rk3 (the paper's) for the
+    centred scheme, ssprk3 for the upwind one (its positivity needs convex Euler stages)."""
+    return "ssprk3" if grid.scheme == "upwind" else "rk3"
 
 
 class Integrals(eqx.Module):
@@ -86,10 +93,13 @@ class SolverConfig:
 
 
 def _vector_field(t, y, args):
+    """d/dt of (state, integrals); `args` = (params, grid) or (params, grid, dt), dt the fixed step
+    (the upwind scheme's positivity limiter needs it)."""
     state, _ = y
-    params, grid = args
-    d = rhs(t, state, params, grid)
-    jx, jz = face_fluxes(state, grid)
+    params, grid = args[:2]
+    dt = args[2] if len(args) > 2 else None
+    d = rhs(t, state, params, grid, dt)
+    jx, jz = face_fluxes(state, grid, dt)
     flux = Integrals(rho=state.rho, jx=jx, jz=jz)
     return d, flux
 
@@ -128,7 +138,7 @@ def solve(
     period = params.period
     t0 = jnp.asarray(t0, dtype=state0.rho.dtype)
     if carry is None:
-        if grid.periodic:  # the periodic scheme evolves the dealiased band only
+        if grid.spectral_x:  # the periodic spectral scheme evolves the dealiased band only
             state0 = spectral.project(state0)
         integrals0 = jax.tree_util.tree_map(jnp.zeros_like, Integrals(state0.rho, state0.vx, state0.vz))
         solver_state = None
@@ -229,7 +239,8 @@ def _solve_segments(y0, solver_state, params: Params, grid: Grid, config: Solver
     save_periods = np.asarray(config.save_periods)
     every = int(np.gcd.reduce(np.append(save_periods, config.periods)))
     n_seg = config.periods // every
-    term, solver, args = diffrax.ODETerm(_vector_field), _SOLVERS[config.method](), (params, grid)
+    term, solver = diffrax.ODETerm(_vector_field), _SOLVERS[config.method]()
+    args = (params, grid, period / spp)
     adjoint = diffrax.RecursiveCheckpointAdjoint(checkpoints=config.checkpoints)
     if solver_state is None:
         k = start * spp + jnp.arange(2)
@@ -443,7 +454,11 @@ def choose_steps_per_period(method, params: Params, grid: Grid, state0: State, d
     omega, tau, mu, te, vmax = (np.ravel(a) for a in leaves)
     spp, limit_min = 1, math.inf
     for m in range(omega.size):
-        lim = stability_limit(method, float(grid.dx), float(grid.dz), mu[m], tau[m], te[m], vmax[m], spectral_x=grid.periodic)
+        lim = stability_limit(method, float(grid.dx), float(grid.dz), mu[m], tau[m], te[m], vmax[m],
+                              spectral_x=grid.spectral_x)
+        if grid.scheme == "upwind":  # its upwind stencils are monotone only below a Courant number
+            lim["courant"] = advective_limit(float(grid.dx), float(grid.dz), vmax[m])
+            lim["dt_max"] = min(lim["dt_max"], lim["courant"])
         period = 2 * math.pi / omega[m]
         if dt is not None:
             if not (np.isfinite(dt) and dt > 0):
@@ -514,7 +529,7 @@ def plan(
     grid: Grid,
     *,
     periods: int = 200,
-    method: str = "rk3",
+    method: str | None = None,
     dt: float | None = None,
     save_every: int = 1,
     average_periods: int = 4,
@@ -532,6 +547,7 @@ def plan(
     `(config, dt, limit)`: the step used and the stable limit of the estimate
     (both None for the adaptive tsit5). Raises `ValueError` with what to change.
     """
+    method = default_method(grid) if method is None else method
     if method not in METHODS:
         raise ValueError(f"method = {method!r}: choose one of {', '.join(METHODS)}")
     for name, v in (("periods", periods), ("save_every", save_every), ("average_periods", average_periods)):
@@ -600,7 +616,7 @@ def simulate(
     grid: Grid,
     *,
     periods: int = 200,
-    method: str = "rk3",
+    method: str | None = None,
     dt: float | None = None,
     save_every: int = 1,
     average_periods: int = 4,
@@ -619,7 +635,9 @@ def simulate(
     - `state0`, `params`, `grid`: the initial fields, physical parameters and grid.
     - `periods`: number of forcing periods 2 pi / w to integrate.
     - `method`: `"euler"` (explicit, 1st order), `"rk3"` (Bogacki-Shampine,
-      3rd order; the paper's two methods) or `"tsit5"` (adaptive, 5th order).
+      3rd order; the paper's two methods), `"ssprk3"` (Shu-Osher SSP, 3rd
+      order) or `"tsit5"` (adaptive, 5th order). None: `default_method(grid)`,
+      rk3 for the centred scheme, ssprk3 for the upwind one.
     - `dt`: fixed step; refused if unstable; rounded down to divide the period.
       Chosen from the stability estimate (`jgran.timestep`) when None.
     - `save_every`: keep a snapshot every this many periods (and the last).

@@ -72,3 +72,56 @@ class LoopedBosh3(diffrax.AbstractSolver):
         y1, _, k4 = jax.lax.fori_loop(0, 3, body, (acc0, y2, k1))
         dense_info = dict(y0=y0, y1=y1, k0=tmap(lambda k: dt * k, k1), k1=tmap(lambda k: dt * k, k4))
         return y1, None, dense_info, k4, diffrax.RESULTS.successful
+
+
+class LoopedSSPRK3(diffrax.AbstractSolver):
+    """The strong-stability-preserving 3rd-order Runge-Kutta method of Shu & Osher, fixed steps.
+
+    In Shu-Osher form every stage is a convex combination of the step's start
+    and one forward-Euler step of the full dt from the previous stage,
+
+        u1 = y0 + dt f(y0),
+        u2 = 3/4 y0 + 1/4 (u1 + dt f(u1)),      (stage time t0 + dt)
+        y1 = 1/3 y0 + 2/3 (u2 + dt f(u2)),      (stage time t0 + dt/2)
+
+    so any property that one Euler step of dt keeps (here: rho > 0 under the
+    upwind scheme's positivity limiter) the whole step keeps. The stages run in
+    a `lax.fori_loop` with one right-hand side in its body (see
+    `LoopedBosh3`). Same stability polynomial as every 3-stage 3rd-order
+    method. Not first-same-as-last, so no solver state is carried; dense
+    output is linear between step ends.
+    """
+
+    term_structure: ClassVar = diffrax.AbstractTerm
+    interpolation_cls: ClassVar = diffrax.LocalLinearInterpolation
+
+    def order(self, terms):
+        return 3
+
+    def strong_order(self, terms):
+        return None
+
+    def init(self, terms, t0, t1, y0, args):
+        return None
+
+    def func(self, terms, t0, y0, args):
+        return terms.vf(t0, y0, args)
+
+    def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+        del solver_state, made_jump
+        dt = t1 - t0
+        dtype = jnp.result_type(dt)
+        alpha = jnp.asarray(_SSP_ALPHA, dtype=dtype)
+        c = jnp.asarray(_SSP_C, dtype=dtype)
+        tmap = jax.tree_util.tree_map
+
+        def body(i, u):
+            k = terms.vf(t0 + c[i] * dt, u, args)
+            return tmap(lambda y, ui, ki: alpha[i] * y + (1 - alpha[i]) * (ui + dt * ki), y0, u, k)
+
+        y1 = jax.lax.fori_loop(0, 3, body, y0)
+        return y1, None, dict(y0=y0, y1=y1), None, diffrax.RESULTS.successful
+
+
+_SSP_ALPHA = np.array([0.0, 0.75, 1.0 / 3.0])  # weight of y0 in each Shu-Osher stage
+_SSP_C = np.array([0.0, 1.0, 0.5])  # stage times

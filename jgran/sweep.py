@@ -43,7 +43,7 @@ from .grid import Grid
 from .laws import optional_numbers, with_optional_leaves
 from .model import rhs
 from .params import Params, check_params
-from .solve import _SOLVERS, METHODS, SolverConfig, choose_steps_per_period, solve
+from .solve import _SOLVERS, METHODS, SolverConfig, choose_steps_per_period, default_method, solve
 from .state import State, check_state, initial_state
 
 PARAM_NAMES = ("gamma", "omega", "tau", "mu", "te")
@@ -448,11 +448,12 @@ def _health_run(state, params, t0, grid, config):
     or 64 times a period (adaptive): the same solver and step times as `jgran.solve.solve`."""
     period = params.period
     t1 = t0 + config.periods * period
-    if _periodic(grid):  # as `solve` does: the periodic scheme evolves the dealiased band only
+    if grid.spectral_x:  # as `solve` does: the periodic spectral scheme evolves the dealiased band only
         from . import spectral
 
         state = spectral.project(state)
-    term = diffrax.ODETerm(lambda t, y, args: rhs(t, y, params, grid))
+    step = period / config.steps_per_period if config.steps_per_period > 0 else None  # the upwind limiter's dt
+    term = diffrax.ODETerm(lambda t, y, args: rhs(t, y, params, grid, step))
     if config.steps_per_period > 0:
         n = config.periods * config.steps_per_period
         controller = diffrax.StepTo(ts=t0 + period * (np.arange(n + 1) / config.steps_per_period))
@@ -531,7 +532,7 @@ def sweep(
     seed=0,
     periods: int = 200,
     average_periods: int = 4,
-    method: str = "rk3",
+    method: str | None = None,
     dt: float | None = None,
     steps_per_period: int | None = None,
     segments: int = 10,
@@ -579,6 +580,7 @@ def sweep(
     """
     start = time.perf_counter()
     params = Params() if params is None else params
+    method = default_method(grid) if method is None else method
     if method not in METHODS:
         raise ValueError(f"method = {method!r}: choose one of {', '.join(METHODS)}")
     for name, v in (("periods", periods), ("average_periods", average_periods), ("segments", segments)):
@@ -838,7 +840,7 @@ def continuation(
     seed=0,
     periods: int = 100,
     average_periods: int = 4,
-    method: str = "rk3",
+    method: str | None = None,
     dt: float | None = None,
     steps_per_period: int | None = None,
     down: bool = True,
@@ -862,6 +864,7 @@ def continuation(
     start = time.perf_counter()
     params = Params() if params is None else params
     g = np.unique(np.asarray(_as_values(gamma)["gamma"], dtype=float))
+    method = default_method(grid) if method is None else method
     if method != "tsit5" and steps_per_period is None:
         probe = batched_params(params, {"gamma": g}, g.size)
         check_params(probe)

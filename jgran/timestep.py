@@ -22,6 +22,7 @@ import numpy as np
 STABILITY_POLYNOMIALS = {
     "euler": lambda z: 1 + z,
     "rk3": lambda z: 1 + z + z**2 / 2 + z**3 / 6,
+    "ssprk3": lambda z: 1 + z + z**2 / 2 + z**3 / 6,  # every 3-stage 3rd-order method has this polynomial
     # tsit5 is adaptive; this is only used for its first step and as a guard
     "tsit5": lambda z: 1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24 + z**5 / 120,
 }
@@ -82,3 +83,19 @@ def stability_limit(method, dx, dz, mu, tau, te, v_max, spectral_x=False) -> dic
 def describe_limit(method: str, limits: dict) -> str:
     parts = ", ".join(f"{k} {v:.4g}" for k, v in limits.items() if k != "dt_max" and np.isfinite(v))
     return f"the stability limit of {method} here is dt <= {limits['dt_max']:.4g} (each mechanism alone: {parts})"
+
+
+# Courant number of the upwind scheme: its MUSCL advection and upwind mass flux are
+# monotone (a convex average in each Euler stage) for dt (|vx|/dx + |vz|/dz) <= 1/2.
+UPWIND_COURANT = 0.5
+
+
+def advective_limit(dx, dz, v_max) -> float:
+    """The upwind scheme's CFL step dt <= C / (v_max (1/dx + 1/dz)), C = `UPWIND_COURANT`.
+
+    At this step its advection is total-variation diminishing and its mass flux
+    needs no positivity limiting (the limiter keeps rho > 0 at any step; this
+    bound keeps it idle).
+    """
+    rate = v_max * (1.0 / dx + 1.0 / dz)
+    return math.inf if rate == 0 else UPWIND_COURANT / rate

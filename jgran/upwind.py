@@ -1,0 +1,264 @@
+"""The robust scheme (`Grid(scheme="upwind")`, alias `"robust"`): model B on the same
+staggered grid, well-balanced, positivity-preserving and upwinded.
+
+Same fields, same equations (velocity form, eqs. 1-4), same walls as `jgran.model`;
+four terms are discretised differently, each for a reason measured in
+docs/robust-scheme.md:
+
+1. **Pressure in log form.** -(T/rho) d rho = -T d ln rho, differenced as
+   -T (ln rho[k+1] - ln rho[k]) / h on the face between two cells. At rest at
+   Gamma = 0 the z equation is then the face-local balance
+
+       T (ln rho[j+1] - ln rho[j]) / dz = -V0(rho_f) / tau,      rho_f = sqrt(rho[j] rho[j+1]),
+
+   which has a discrete solution however steeply the profile falls (the
+   centred scheme's -(T / mean rho) d rho is bounded by 2T/dz and cannot hold a
+   profile falling by more than a factor 3 per cell: the long-tail law at
+   alpha = 5.1 needs a factor 13). With v = 0 every other term vanishes
+   exactly, so that state is kept to rounding (well-balanced), and it is the
+   eq. 7 profile to O(dz^2) (`jgran.fixed_bed.discrete_profile`).
+   The log difference is capped at |d ln rho| <= 2 + 2 h V* (1 + Gamma) / (tau T),
+   twice the steepest balance any face can need (V* the largest |V0| the
+   face can see): inactive at rest and where the solution is smooth, it keeps
+   the force finite at a vacuum front (rho -> 0 next to a bed), so vacuum
+   never produces non-finite velocities (the desingularisation of this scheme).
+2. **Mass flux upwinded and positivity-limited.** The face density is the
+   upwind cell's MUSCL value rho +- s/2 (van Leer slope s, so it lies between
+   the two cells and is >= 0). Given the step dt of the integrator, the
+   outflow of each cell is then scaled down, where needed, so that one Euler
+   step of dt cannot take out more than (1 - EPS) of its mass (a
+   positivity-preserving flux limiter in the manner of Hu, Adams & Shu 2013);
+   the inflow of the neighbour is scaled by the same factor, so mass stays
+   exact. With the SSP Runge-Kutta method "ssprk3" (convex combinations of
+   Euler steps of dt) rho stays > 0 for *any* state and any dt. Under the
+   planner's CFL step the limiter is inactive (tests/test_upwind.py).
+3. **Advection upwinded.** v . grad v with MUSCL-limited (van Leer) upwind
+   differences, 2nd order where smooth, monotone at fronts: the forced
+   motion of a light bed is supersonic (Mach ~ 8), where centred advection
+   oscillates.
+4. **V0 at the geometric-mean face density** rho_f above (the midpoint value of
+   an exponential profile; 2nd order like the arithmetic mean elsewhere).
+
+Viscosity (5-point Laplacian with the wall ghosts) is the centred scheme's.
+Laterally periodic boxes use the same finite volumes with periodic neighbours
+(not the centred scheme's Fourier treatment).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from .boundaries import with_ghosts, with_wall_faces
+from .grid import Grid
+from .model import second_difference, x_mean, z_mean
+from .params import Params
+from .state import State
+
+EPS = 1e-3  # a limited cell keeps at least this fraction of its mass in one Euler step
+
+
+# ----------------------------------------------------------------------------------------------
+# stencils along axis 0 (x) or 1 (z); trailing batch axes are carried along
+# ----------------------------------------------------------------------------------------------
+
+
+def _take(a, sl, axis):
+    return a[sl] if axis == 0 else a[:, sl]
+
+
+def _roll(a, shift, axis):
+    return jnp.roll(a, shift, axis=axis)
+
+
+def _pad(a, axis: int, kind: str, n: int = 2):
+    """`n` ghost rows on both ends of `axis`.
+
+    `even`: mirror image across a wall half a cell beyond the last value (zero
+    gradient: free-slip, densities); `odd`: the negative mirror image (zero at
+    the wall: no-slip); `periodic`: the other end's values.
+    """
+    first, last = _take(a, slice(0, n), axis), _take(a, slice(-n, None), axis)
+    if kind == "periodic":
+        return jnp.concatenate([last, a, first], axis=axis)
+    s = -1.0 if kind == "odd" else 1.0
+    return jnp.concatenate([s * jnp.flip(first, axis), a, s * jnp.flip(last, axis)], axis=axis)
+
+
+def _pad_normal(v, axis: int, periodic: bool = False):
+    """A wall-normal face velocity with the zero wall faces and one odd ghost beyond each wall.
+
+        -v[0] | 0 (wall) | v[0] ... v[-1] | 0 (wall) | -v[-1]
+    """
+    if periodic:
+        return _pad(v, axis, "periodic")
+    w = with_wall_faces(v, axis)
+    return jnp.concatenate([-_take(v, slice(0, 1), axis), w, -_take(v, slice(-1, None), axis)], axis=axis)
+
+
+def van_leer(a, b):
+    """The van Leer (harmonic-mean) slope of two one-sided differences: 2ab/(a + b) if ab > 0, else 0.
+
+    It lies between 0 and 2 min(|a|, |b|), so a MUSCL face value u +- s/2 lies
+    between the two cells it joins; it is smooth where ab > 0, which keeps
+    `jax.grad` finite (the double `where` keeps 0/0 out of the cotangents).
+    """
+    ab = a * b
+    pos = ab > 0
+    den = jnp.where(pos, a + b, 1.0)
+    return jnp.where(pos, 2.0 * ab / den, 0.0)
+
+
+def upwind_difference(u_padded, a, h, axis: int):
+    """MUSCL-limited upwind derivative of u at its points, for advection by speed `a`.
+
+    `u_padded` has two ghost values on both ends of `axis`; `a` has the shape
+    of the unpadded points. For a >= 0 the difference of the left-biased face
+    values (u[k] + s[k]/2) - (u[k-1] + s[k-1]/2), for a < 0 of the
+    right-biased ones; s the van Leer slopes. 2nd order where smooth; the
+    update u - dt a D is a convex average for dt |a| / h <= 1/2 (TVD).
+    """
+    n = u_padded.shape[axis] - 4
+    d = jnp.diff(u_padded, axis=axis)  # d[p] = u[p + 1] - u[p], padded indices
+    s = van_leer(_take(d, slice(0, -1), axis), _take(d, slice(1, None), axis))  # slope at padded point p + 1
+    minus = _take(d, slice(1, n + 1), axis) + 0.5 * (_take(s, slice(1, n + 1), axis) - _take(s, slice(0, n), axis))
+    plus = _take(d, slice(2, n + 2), axis) - 0.5 * (_take(s, slice(2, n + 2), axis) - _take(s, slice(1, n + 1), axis))
+    return jnp.where(a >= 0, minus, plus) / h
+
+
+# ----------------------------------------------------------------------------------------------
+# mass
+# ----------------------------------------------------------------------------------------------
+
+
+def _muscl_faces(rho, axis: int, periodic: bool):
+    """(left, right) MUSCL densities on the faces between neighbouring cells along `axis`.
+
+    Walls: the nx - 1 interior faces; periodic: nx faces, face k between cell k and k + 1 (mod nx).
+    The cells at a wall take a mirror ghost, so their slope is 0 there.
+    """
+    p = _pad(rho, axis, "periodic" if periodic else "even", n=1)
+    d = jnp.diff(p, axis=axis)
+    s = van_leer(_take(d, slice(0, -1), axis), _take(d, slice(1, None), axis))  # one slope per cell
+    up, down = rho + 0.5 * s, rho - 0.5 * s  # values at the cell's upper and lower face
+    if periodic:
+        return up, _roll(down, -1, axis)
+    return _take(up, slice(0, -1), axis), _take(down, slice(1, None), axis)
+
+
+def _outflow_scale(rho, fx_all, fz_all, grid: Grid, dt):
+    """Per cell, the factor theta in (0, 1] that caps its outflow in one Euler step of dt at (1 - EPS) rho."""
+    pos, neg = (lambda f: jnp.maximum(f, 0.0)), (lambda f: jnp.maximum(-f, 0.0))
+    if grid.periodic:
+        out_x = pos(fx_all) + neg(_roll(fx_all, 1, 0))
+    else:
+        out_x = pos(fx_all[1:]) + neg(fx_all[:-1])
+    out = out_x / grid.dx + (pos(fz_all[:, 1:]) + neg(fz_all[:, :-1])) / grid.dz
+    need = dt * out
+    cap = (1.0 - EPS) * rho
+    limited = need > cap
+    return jnp.where(limited, cap / jnp.where(limited, need, 1.0), 1.0)
+
+
+def face_fluxes(state: State, grid: Grid, dt=None):
+    """Mass fluxes rho v on the stored vx and vz faces, as the upwind scheme computes them.
+
+    Upwind MUSCL face densities; with `dt` (the integrator's step) the outflow of
+    each cell limited so that an Euler step of dt keeps rho > 0 (module docstring).
+    """
+    rho = state.rho
+    lx, rx = _muscl_faces(rho, 0, grid.periodic)
+    lz, rz = _muscl_faces(rho, 1, False)
+    fx = state.vx * jnp.where(state.vx >= 0, lx, rx)
+    fz = state.vz * jnp.where(state.vz >= 0, lz, rz)
+    if dt is None:
+        return fx, fz
+    fx_all = fx if grid.periodic else with_wall_faces(fx, 0)
+    fz_all = with_wall_faces(fz, 1)
+    theta = _outflow_scale(rho, fx_all, fz_all, grid, dt)
+    theta_x_right = _roll(theta, -1, 0) if grid.periodic else theta[1:]
+    theta_x_left = theta if grid.periodic else theta[:-1]
+    fx = fx * jnp.where(fx >= 0, theta_x_left, theta_x_right)
+    fz = fz * jnp.where(fz >= 0, theta[:, :-1], theta[:, 1:])
+    return fx, fz
+
+
+def continuity(fx, fz, grid: Grid):
+    """-div(rho v) at cell centres from the stored face fluxes (walls carry no flux)."""
+    fz = with_wall_faces(fz, 1)
+    if grid.periodic:
+        dfx = fx - _roll(fx, 1, 0)
+    else:
+        fx = with_wall_faces(fx, 0)
+        dfx = fx[1:] - fx[:-1]
+    return -dfx / grid.dx - (fz[:, 1:] - fz[:, :-1]) / grid.dz
+
+
+# ----------------------------------------------------------------------------------------------
+# momentum
+# ----------------------------------------------------------------------------------------------
+
+
+def log_density(rho):
+    """ln rho, with rho floored at the smallest normal number (a cell emptied to underflow)."""
+    return jnp.log(jnp.maximum(rho, jnp.finfo(rho.dtype).tiny))
+
+
+def _capped(dl, h, v_star, params: Params):
+    """The log difference, capped at 2 + 2 h V* (1 + Gamma) / (tau T) (module docstring, item 1)."""
+    cap = 2.0 + 2.0 * h * v_star * (1.0 + jnp.abs(params.gamma)) / (params.tau * params.te)
+    return jnp.clip(dl, -cap, cap)
+
+
+def rhs(t, state: State, params: Params, grid: Grid, dt=None) -> State:
+    """Time derivative of the state, d(rho, vx, vz)/dt, of the upwind scheme.
+
+    `dt`: the step of the integrator, for the positivity limiter of the mass
+    flux (None: no limiter; `jgran.solve` passes it for fixed steps).
+    """
+    rho, vx, vz = state.rho, state.vx, state.vz
+    dx, dz, per = grid.dx, grid.dz, grid.periodic
+    lnr = log_density(rho)
+
+    # mass
+    fx, fz = face_fluxes(state, grid, dt)
+    drho = continuity(fx, fz, grid)
+
+    # V0 at the z-faces (geometric-mean density) and the largest speed a face can need
+    v0_face = params.law(jnp.exp(z_mean(lnr)))
+    v0_vacuum = jnp.abs(params.law(jnp.zeros_like(params.gamma)))
+    dlz = _capped(lnr[:, 1:] - lnr[:, :-1], dz, jnp.maximum(jnp.abs(v0_face), v0_vacuum), params)
+    dlx = (_roll(lnr, -1, 0) - lnr) if per else (lnr[1:] - lnr[:-1])
+    dlx = _capped(dlx, dx, v0_vacuum, params)
+
+    # velocities brought to the other component's faces, as the centred scheme does
+    vx_walls = with_wall_faces(vx, 0)
+    vz_walls = with_wall_faces(vz, 1)
+    vz_c = z_mean(vz_walls)  # vz at cell centres
+    if per:
+        vz_on_x = 0.5 * (vz_c + _roll(vz_c, -1, 0))
+        vx_on_z = z_mean(0.5 * (vx + _roll(vx, 1, 0)))
+        vz_xside = _pad(vz, 0, "periodic")
+        visc_x_vx = (_roll(vx, -1, 0) - 2 * vx + _roll(vx, 1, 0)) / dx**2
+        visc_x_vz = (_roll(vz, -1, 0) - 2 * vz + _roll(vz, 1, 0)) / dx**2
+    else:
+        vz_on_x = x_mean(vz_c)
+        vx_on_z = z_mean(x_mean(vx_walls))
+        vz_xside = _pad(vz, 0, "odd" if grid.x_boundary == "no-slip" else "even")
+        visc_x_vx = second_difference(vx_walls, dx, 0)
+        visc_x_vz = second_difference(with_ghosts(vz, 0, grid.x_boundary), dx, 0)
+    vx_zside = _pad(vx, 1, "odd" if grid.z_boundary == "no-slip" else "even")
+
+    dvx = (
+        -vx * upwind_difference(_pad_normal(vx, 0, per), vx, dx, 0)
+        - vz_on_x * upwind_difference(vx_zside, vz_on_x, dz, 1)
+        - params.te * dlx / dx
+        + params.mu * (visc_x_vx + second_difference(with_ghosts(vx, 1, grid.z_boundary), dz, 1))
+    )
+    dvz = (
+        -vx_on_z * upwind_difference(vz_xside, vx_on_z, dx, 0)
+        - vz * upwind_difference(_pad_normal(vz, 1), vz, dz, 1)
+        - params.te * dlz / dz
+        + (v0_face * params.forcing(t) - vz) / params.tau
+        + params.mu * (visc_x_vz + second_difference(vz_walls, dz, 1))
+    )
+    return State(rho=drho, vx=dvx, vz=dvz)
