@@ -51,7 +51,7 @@ import optax
 
 from .boundaries import centre_vx, centre_vz
 from .diagnostics import window_mean
-from .grid import Grid
+from .grid import Grid, scheme_name
 from .laws import CutoffLaw, EnskogLaw, LongTailLaw, optional_numbers, with_optional_leaves
 from .params import Params
 from .solve import SolverConfig, choose_steps_per_period, solve_batch
@@ -130,6 +130,7 @@ def condition_from_dataset(
     checkpoints: int | None = None,
     law=None,
     steps_per_period: int | None = None,
+    scheme: str | None = None,
 ) -> Condition:
     """Rebuild the model of one run file (an xarray Dataset from `jgran.io.open_run`).
 
@@ -138,10 +139,16 @@ def condition_from_dataset(
     The initial state is the stored snapshot at period 0 (the exact state the
     run started from); without one it is rebuilt from `mean_density`, `noise`
     and `seed`. `steps_per_period` overrides the file's step (the model then no
-    longer integrates exactly as the data were).
+    longer integrates exactly as the data were). The scheme (and flux limit) is the
+    file's; a `scheme` that differs from it is refused.
     """
     a = ds.attrs
     _check_observables(observables)
+    file_scheme = scheme_name(str(a.get("scheme", "centred")))  # files from before the upwind scheme: centred
+    if scheme is not None and scheme_name(scheme) != file_scheme:
+        raise ValueError(f"{name}: written with the {file_scheme} scheme; fitting it with the {scheme_name(scheme)} scheme "
+                         "would fit a different model to its data: drop --scheme or use a file written with that scheme")
+    fl = a.get("flux_limit", "none")
     grid = Grid(
         _attr(a, "nx", name, int),
         _attr(a, "nz", name, int),
@@ -149,6 +156,8 @@ def condition_from_dataset(
         dz=float(a.get("dz", a["dx"])),
         x_boundary=str(a.get("x_boundary", "no-slip")),
         z_boundary=str(a.get("z_boundary", "no-slip")),
+        flux_limit=None if str(fl) == "none" else float(fl),
+        scheme=file_scheme,
     )
     params = Params(
         gamma=_attr(a, "gamma", name),
@@ -222,15 +231,16 @@ def _initial_state_of(ds, grid, name):
     return initial_state(grid, _attr(a, "mean_density", name), _attr(a, "noise", name), _attr(a, "seed", name, int)), 0.0
 
 
-def load_conditions(paths: Sequence, observables=("rho_mean",), probe_periods=None, checkpoints=None, law=None) -> list[Condition]:
-    """One `Condition` per run file (see `condition_from_dataset`)."""
+def load_conditions(paths: Sequence, observables=("rho_mean",), probe_periods=None, checkpoints=None, law=None,
+                    scheme=None) -> list[Condition]:
+    """One `Condition` per run file (see `condition_from_dataset`; `scheme`, if given, must be every file's)."""
     from .io import open_run
 
     out = []
     for p in paths:
         ds = open_run(p)
         try:
-            out.append(condition_from_dataset(ds, str(p), observables, probe_periods, checkpoints, law))
+            out.append(condition_from_dataset(ds, str(p), observables, probe_periods, checkpoints, law, scheme=scheme))
         finally:
             ds.close()
     return out

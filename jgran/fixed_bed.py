@@ -85,3 +85,53 @@ def locked_height(z, rho, rho_c, tol=1e-6):
     """Height of the locked layer (rho within tol of rho_c) of a profile."""
     locked = np.asarray(rho) >= float(rho_c) - tol
     return float(np.max(np.asarray(z)[locked], initial=0.0))
+
+
+@eqx.filter_jit
+def _descend_discrete(u_top, law, tau, te, dz, nz: int):
+    """ln rho of the cells from the lid down, each from the face balance with the one above it."""
+    v_bound = jnp.abs(law(jnp.zeros_like(u_top)))
+
+    def down(u_above, _):
+        lo, hi = u_above, u_above + dz * v_bound / (tau * te) + 1e-12
+
+        def h(u):  # increasing in u for a law whose V0 falls with rho
+            return te * (u - u_above) / dz - law(jnp.exp(0.5 * (u + u_above))) / tau
+
+        def bisect(_, b):
+            lo, hi = b
+            mid = 0.5 * (lo + hi)
+            return jnp.where(h(mid) < 0, mid, lo), jnp.where(h(mid) < 0, hi, mid)
+
+        lo, hi = jax.lax.fori_loop(0, 200, bisect, (lo, hi))
+        u = 0.5 * (lo + hi)
+        return u, u
+
+    _, below = jax.lax.scan(down, u_top, None, length=nz - 1)
+    return jnp.concatenate([u_top[None], below])[::-1]  # plate first
+
+
+def discrete_profile(law, tau, te, dz, nz: int, mean_density):
+    """The exact rest state (v = 0, Gamma = 0) of the upwind scheme in a column of `nz` cells.
+
+    Its z equation at rest is the face balance (`jgran.upwind`)
+
+        T (ln rho[j+1] - ln rho[j]) / dz = -V0(sqrt(rho[j] rho[j+1])) / tau,
+
+    solved cell by cell from the lid down, the lid density chosen (bisection)
+    so that the mean is `mean_density`. It is eq. 7 to O(dz^2). For laws whose
+    V0 >= 0 falls with rho (cutoff, long tail). **Returns:** rho, plate first.
+    """
+    dz, tau, te = jnp.asarray(float(dz)), jnp.asarray(float(tau)), jnp.asarray(float(te))
+    target = float(mean_density)
+
+    def mean(u_top):
+        return float(jnp.mean(jnp.exp(_descend_discrete(jnp.asarray(u_top), law, tau, te, dz, int(nz)))))
+
+    lo, hi = np.log(np.finfo(float).tiny), np.log(target)  # the lid density is below the mean
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if mean(mid) < target else (lo, mid)
+        if hi - lo < 1e-15:
+            break
+    return np.exp(np.asarray(_descend_discrete(jnp.asarray(0.5 * (lo + hi)), law, tau, te, dz, int(nz))))

@@ -59,6 +59,8 @@ from .state import State, initial_state
 _TABLEAUX = {
     "rk3": ((0.0, 0.5, 0.75), ((), (0.5,), (0.0, 0.75)), (2.0 / 9.0, 1.0 / 3.0, 4.0 / 9.0)),
     "euler": ((0.0,), ((),), (1.0,)),
+    # Shu-Osher's SSP RK3 (jgran.solve's "ssprk3") in Butcher form: the same method, equal to rounding
+    "ssprk3": ((0.0, 1.0, 0.5), ((), (1.0,), (0.25, 0.25)), (1.0 / 6.0, 1.0 / 6.0, 2.0 / 3.0)),
 }
 METHODS = tuple(_TABLEAUX)
 
@@ -76,10 +78,11 @@ def _axpy(y, h, ks, coeffs):
     return out
 
 
-def _augmented_rhs(t, y, params, grid):
+def _augmented_rhs(t, y, params, grid, h=None):
+    """rhs and face fluxes of the grid's scheme; `h`, the step, feeds the upwind scheme's positivity limiter."""
     state, _ = y
-    d = rhs(t, state, params, grid)
-    jx, jz = face_fluxes(state, grid)  # the scheme's own face fluxes (walled or periodic box)
+    d = rhs(t, state, params, grid, h)
+    jx, jz = face_fluxes(state, grid, h)  # the scheme's own face fluxes (walled or periodic box)
     flux = (state.rho, jx, jz)
     return d, flux
 
@@ -110,7 +113,7 @@ def integrate_periods(state: State, params: Params, grid: Grid, steps_per_period
     zeros = (jnp.zeros_like(state.rho), jnp.zeros_like(state.vx), jnp.zeros_like(state.vz))
 
     def f(t, y):
-        return _augmented_rhs(t, y, params, grid)
+        return _augmented_rhs(t, y, params, grid, h)
 
     def body(k, y):
         # times as t0 + period * k / spp, like jgran.solve's StepTo grid
@@ -195,7 +198,7 @@ def _iterate(y, params, grid, periods, spp, method):
     zeros = (jnp.zeros(grid.shapes["rho"]), jnp.zeros(grid.shapes["vx"]), jnp.zeros(grid.shapes["vz"]))
 
     def f(t, yy):
-        return _augmented_rhs(t, yy, params, grid)
+        return _augmented_rhs(t, yy, params, grid, h)
 
     def one_period(_, carry):
         def body(k, c):
@@ -235,7 +238,7 @@ def _trajectory(y, params, grid, spp, method):
     zeros = (jnp.zeros_like(state.rho), jnp.zeros_like(state.vx), jnp.zeros_like(state.vz))
 
     def f(t, yy):
-        return _augmented_rhs(t, yy, params, grid)
+        return _augmented_rhs(t, yy, params, grid, h)
 
     def body(carry, k):
         new = _rk_step(f, period * (k / spp), carry, h, method)
@@ -587,7 +590,7 @@ def _pairs(values, n):
 
 
 def onset(grid: Grid, params: Params, gammas: Sequence[float], *, state0: State | None = None,
-          mean_density: float = 0.35, steps_per_period: int | None = None, method: str = "rk3", k: int = 6,
+          mean_density: float = 0.35, steps_per_period: int | None = None, method: str | None = None, k: int = 6,
           spinup_periods: int = 100, bisect_tol: float = 1e-3, newton_tol: float = 1e-11,
           symmetry_classes: Sequence[str] = ("symmetric", "antisymmetric"), n_report: int = 6,
           progress=None, return_state: bool = False):
@@ -611,8 +614,9 @@ def onset(grid: Grid, params: Params, gammas: Sequence[float], *, state0: State 
     the upper end of the final bisection bracket (None without a crossing), for
     `onset_sensitivity`.
     """
-    from .solve import choose_steps_per_period
+    from .solve import choose_steps_per_period, default_method
 
+    method = default_method(grid) if method is None else method
     t_start = time.perf_counter()
     gammas = [float(g) for g in gammas]
     if not gammas or any(b <= a for a, b in zip(gammas, gammas[1:])):
@@ -673,7 +677,7 @@ def onset(grid: Grid, params: Params, gammas: Sequence[float], *, state0: State 
         "method": "floquet",
         "gammas": gammas,
         "grid": {"nx": grid.nx, "nz": grid.nz, "dx": float(grid.dx), "dz": float(grid.dz),
-                 "x_boundary": grid.x_boundary, "z_boundary": grid.z_boundary},
+                 "x_boundary": grid.x_boundary, "z_boundary": grid.z_boundary, "scheme": grid.scheme},
         "time_stepping": {"method": method, "steps_per_period": int(steps_per_period)},
         "mass_mode": "excluded: restricted to the zero-mass-perturbation subspace (neutral multiplier 1)",
         "scan": scan,

@@ -29,7 +29,7 @@ def law_attrs(law) -> dict:
 
 
 def grid_attrs(grid) -> dict:
-    """The grid's shape, spacing, walls and flux limit, flat, for file attributes."""
+    """The grid's shape, spacing, walls, flux limit and scheme, flat, for file attributes."""
     return {
         "nx": grid.nx,
         "nz": grid.nz,
@@ -38,6 +38,7 @@ def grid_attrs(grid) -> dict:
         "x_boundary": grid.x_boundary,
         "z_boundary": grid.z_boundary,
         "flux_limit": "none" if grid.flux_limit is None else grid.flux_limit,
+        "scheme": grid.scheme,
     }
 
 

@@ -41,7 +41,7 @@ import equinox as eqx
 
 from .diagnostics import mean_fields
 from .fixed_bed import fixed_bed_profile, locked_height
-from .grid import Grid
+from .grid import Grid, scheme_name
 from .laws import CutoffLaw, LongTailLaw
 from .model import rhs
 from .params import Params
@@ -104,6 +104,7 @@ class Settings:
     dt_check: tuple = (2, 4)  # Fig. 3 again with the step divided by these factors (time convergence of both methods)
     hf_resolved: bool = True  # Figs. 9: the omega = 15 case again with `hf_resolved_steps`
     alpha_fine_periods: int = 10  # Fig. 8: alpha = 5.1, omega = 1 on the finer grid for this many periods (0: skip)
+    scheme: str = "centred"  # the spatial scheme of every run (jgran.grid.SCHEMES)
 
 
 FULL = Settings(label="full")
@@ -489,8 +490,11 @@ def run_all(settings: Settings, log: Callable = print) -> dict:
     sched_hf = save_periods(settings.periods_hf, settings.dense // 2, settings.save_every_hf, settings.tail_hf, average=avg)
     results = {}
 
+    def box_grid(nx, nz, dx):
+        return Grid(nx, nz, dx=dx, scheme=settings.scheme)
+
     log("cutoff law, Gamma sweep (Figs. 1b, 2, 3, 4-5 at Nx/Nz = 1; onset)")
-    grid = Grid(n, n, dx=dx)
+    grid = box_grid(n, n, dx=dx)
     s0 = initial_state(grid, settings.mean_density, settings.noise, settings.seed)
     probe = _paper_cell(grid, settings)
     members = [Params(gamma=g, law=cutoff) for g in settings.gammas]
@@ -504,7 +508,7 @@ def run_all(settings: Settings, log: Callable = print) -> dict:
     p3 = Params(gamma=settings.gamma_convection, law=cutoff)
     results["fig3_euler"] = run_members("fig3-euler", [f"euler {n}x{n}"], grid, s0, [p3], method="euler",
                                         periods=settings.periods, schedule=sched, min_steps=settings.min_steps_per_period, log=log)
-    fine = Grid(2 * n, 2 * n, dx=dx / 2)
+    fine = box_grid(2 * n, 2 * n, dx=dx / 2)
     s0f = initial_state(fine, settings.mean_density, settings.noise, settings.seed)
     for method in ("rk3", "euler") if settings.fine_euler else ("rk3",):
         results[f"fig3_fine_{method}"] = run_members(f"fig3-{method}-fine", [f"{method} {2 * n}x{2 * n}"], fine, s0f, [p3],
@@ -523,14 +527,14 @@ def run_all(settings: Settings, log: Callable = print) -> dict:
     for ar in settings.aspects:
         if ar == 1.0:
             continue
-        g = Grid(int(round(ar * n)), n, dx=dx)
+        g = box_grid(int(round(ar * n)), n, dx=dx)
         s = initial_state(g, settings.mean_density, settings.noise, settings.seed)
         results[f"aspect_{ar:g}"] = run_members(f"aspect-{ar:g}", [f"Nx/Nz={ar:g}"], g, s, [p3], method="rk3",
                                                 periods=settings.periods, schedule=sched,
                                                 min_steps=settings.min_steps_per_period, log=log)
 
     if settings.tall_box:
-        g = Grid(n, 2 * n, dx=dx)
+        g = box_grid(n, 2 * n, dx=dx)
         s = initial_state(g, settings.mean_density, settings.noise, settings.seed)
         results["aspect_0.5_tall"] = run_members("aspect-0.5-tall", ["Nx/Nz=0.5 tall"], g, s, [p3], method="rk3",
                                                  periods=settings.periods, schedule=sched,
@@ -1486,13 +1490,13 @@ def render_report(num: dict, rows: list[dict], settings: Settings, files: list[s
     return "\n".join(L)
 
 
-def reproduce(out: str, fast: bool = False, log: Callable = print) -> dict:
+def reproduce(out: str, fast: bool = False, log: Callable = print, scheme: str = "centred") -> dict:
     """Run the reproduction, write the PNGs, `report.md` and `numbers.json` into `out`.
 
     **Returns:** a dict with `files` (PNG names), `rows` (the claims table), `numbers`
     (JSON-ready) and `wall_s`.
     """
-    settings = FAST if fast else FULL
+    settings = dataclasses.replace(FAST if fast else FULL, scheme=scheme_name(scheme))
     os.makedirs(out, exist_ok=True)
     start, cpu0 = time.perf_counter(), time.process_time()
     results = run_all(settings, log=log)
@@ -1509,6 +1513,7 @@ def reproduce(out: str, fast: bool = False, log: Callable = print) -> dict:
         f.write(report)
     public = _public(num)
     public["claims"] = rows
+    public["scheme"] = settings.scheme
     public["wall_s"] = wall
     with open(os.path.join(out, "numbers.json"), "w") as f:
         json.dump(public, f, indent=1, default=_json_default)

@@ -37,6 +37,9 @@ METHODS = ("euler", "rk3", "ssprk3", "tsit5")
 # Shu-Osher's strong-stability-preserving method (the upwind scheme's default: it keeps rho > 0).
 _SOLVERS = {"euler": diffrax.Euler, "rk3": LoopedBosh3, "ssprk3": LoopedSSPRK3, "tsit5": diffrax.Tsit5}
 SAFETY = 0.9
+# The upwind scheme's planner also resolves the forcing: at least this many steps a period
+# (its stability limit alone gives 2 at omega = 15, which does not sample sin(wt)).
+MIN_STEPS_PER_PERIOD = 16
 
 
 def default_method(grid: Grid) -> str:
@@ -470,8 +473,16 @@ def choose_steps_per_period(method, params: Params, grid: Grid, state0: State, d
                     f"Give a smaller --dt, or none to have one chosen."
                 )
             spp = max(spp, math.ceil(period / dt - 1e-9))
+            if grid.scheme == "upwind" and period / dt < MIN_STEPS_PER_PERIOD * (1 - 1e-9):
+                raise ValueError(
+                    f"dt = {dt:g} gives {period / dt:.3g} steps per forcing period, fewer than the "
+                    f"{MIN_STEPS_PER_PERIOD} the upwind scheme needs to resolve the forcing: give --dt <= "
+                    f"{period / MIN_STEPS_PER_PERIOD:.4g}, or none to have one chosen"
+                )
         else:
             spp = max(spp, math.ceil(period / (SAFETY * lim["dt_max"])))
+            if grid.scheme == "upwind":
+                spp = max(spp, MIN_STEPS_PER_PERIOD)
         limit_min = min(limit_min, lim["dt_max"])
     return spp, limit_min
 
@@ -508,13 +519,34 @@ def check_blowup(solution: Solution, grid: Grid, member: str = "") -> None:
     k = int(np.argmax(bad.any(axis=(-2, -1))))
     i, j = np.argwhere(bad[k])[0]
     t = float(np.asarray(solution.t)[k])
-    cause = "vacuum: density reached zero (near the lid?)" if np.isfinite(rho[k, i, j]) else "non-finite state"
+    cause = "vacuum: density reached zero" if np.isfinite(rho[k, i, j]) else "non-finite state"
     raise BlowUpError(
         f"run{member} blew up before t = {t:.6g} (period {int(np.asarray(solution.period_index)[k])}), "
-        f"first bad cell (i, j) = ({i}, {j}) at x = {(i + 0.5) * float(grid.dx):g}, z = {(j + 0.5) * float(grid.dz):g}: "
-        f"{cause}. Likely causes: a step too large for these parameters (try a smaller --dt or method tsit5), "
-        f"or a bed too thin near the lid for this T and Gamma."
+        f"first bad cell (i, j) = ({i}, {j}) at x = {(i + 0.5) * float(grid.dx):g}, z = {(j + 0.5) * float(grid.dz):g} "
+        f"({where_in_box(grid, i, j)}): {cause}. {blowup_advice(grid)}"
     )
+
+
+def where_in_box(grid: Grid, i: int, j: int) -> str:
+    """Plain words for where cell (i, j) sits: at the plate, the lid, a side wall, or in the interior."""
+    parts = []
+    if j == 0:
+        parts.append("at the plate")
+    elif j == grid.nz - 1:
+        parts.append("at the lid")
+    if not grid.periodic and i in (0, grid.nx - 1):
+        parts.append("at the side wall")
+    return ", ".join(parts) or "in the interior"
+
+
+def blowup_advice(grid: Grid) -> str:
+    """What helps when a run blows up, for the grid's scheme."""
+    if grid.scheme == "centred":
+        return ("The centred scheme loses positivity where the density falls steeply or a vacuum opens (strong "
+                "shaking, small T, a thin bed): rerun with --scheme robust (well-balanced, positivity-preserving; "
+                "docs/robust-scheme.md), or keep the centred scheme with --flux-limit 2.")
+    return ("The upwind scheme keeps rho > 0 at its planned step, so the velocities grew past what the step resolves: "
+            "give a smaller --dt, a finer grid, or gentler parameters.")
 
 
 def save_schedule(periods: int, save_every: int, average_periods: int) -> tuple:

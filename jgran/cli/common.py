@@ -14,6 +14,16 @@ from ..state import initial_state
 LAW_NAMES = ("cutoff", "longtail", "enskog")
 
 
+def scheme_choice(text):
+    """A --scheme value, aliases resolved (argparse error listing the choices otherwise)."""
+    from ..grid import scheme_name
+
+    try:
+        return scheme_name(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e).replace("scheme = ", "")) from None
+
+
 def positive_int(text):
     try:
         v = int(text)
@@ -67,14 +77,19 @@ def add_model_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--dx", type=finite_float, default=1.0, help="grid spacing, both directions (default %(default)s)")
     g.add_argument("--x-boundary", choices=("no-slip", "free-slip", "periodic"), default="no-slip", help="side walls (default %(default)s)")
     g.add_argument("--z-boundary", choices=("no-slip", "free-slip"), default="no-slip", help="plate and lid (default %(default)s)")
-    g.add_argument("--flux-limit", type=finite_float, default=None, metavar="KAPPA", help="limit the mass flux's face density to KAPPA x the upwind cell (>= 1) to keep rho > 0 at extreme settings (default: off, the paper's centred flux)")
+    g.add_argument("--scheme", type=scheme_choice, default="centred", metavar="NAME",
+                   help="spatial scheme: centred (the paper's centred differences) or upwind (alias robust: well-balanced, "
+                   "positivity-preserving, for strong shaking, steep profiles and vacuum; docs/robust-scheme.md) (default %(default)s)")
+    g.add_argument("--flux-limit", type=finite_float, default=None, metavar="KAPPA", help="centred scheme: limit the mass flux's face density to KAPPA x the upwind cell (>= 1) to keep rho > 0 at extreme settings (default: off, the paper's centred flux)")
     g.add_argument("--mean-density", type=finite_float, default=0.35, help="fill: mean of ρ over the box (default %(default)s)")
     g.add_argument("--noise", type=finite_float, default=1e-3, help="relative amplitude of the initial noise (default %(default)s)")
     g.add_argument("--seed", type=int, default=0, help="seed of the initial noise (default %(default)s)")
     g = p.add_argument_group("integration")
     g.add_argument("--periods", type=positive_int, default=200, help="forcing periods to integrate (default %(default)s)")
     g.add_argument("--average-periods", type=positive_int, default=4, help="periods averaged for the mean flow, at the end (default %(default)s)")
-    g.add_argument("--method", choices=("euler", "rk3", "tsit5"), default="rk3", help="euler (1st order), rk3 (3rd), tsit5 (adaptive) (default %(default)s)")
+    g.add_argument("--method", choices=("euler", "rk3", "ssprk3", "tsit5"), default=None,
+                   help="euler (1st order), rk3 (3rd, Bogacki-Shampine), ssprk3 (3rd, strong-stability-preserving), tsit5 "
+                   "(adaptive) (default: rk3 with the centred scheme, ssprk3 with the upwind one)")
     g.add_argument("--dt", type=finite_float, default=None, help="fixed time step (default: from the stability estimate)")
     g.add_argument("--config", default=None, metavar="FILE.toml", help="read any of these flags from a TOML file (keys as flag names)")
 
@@ -99,7 +114,8 @@ def make_model(args):
         raise ValueError(f"--seed {args.seed!r}: must be an integer between -2**63 and 2**63 - 1")
     if args.nx * args.nz > 4096 * 4096:
         raise ValueError(f"--nx {args.nx} --nz {args.nz}: {args.nx * args.nz} cells is more than this tool will allocate")
-    grid = Grid(args.nx, args.nz, dx=args.dx, x_boundary=args.x_boundary, z_boundary=args.z_boundary, flux_limit=getattr(args, "flux_limit", None))
+    grid = Grid(args.nx, args.nz, dx=args.dx, x_boundary=args.x_boundary, z_boundary=args.z_boundary, flux_limit=getattr(args, "flux_limit", None),
+                scheme=getattr(args, "scheme", "centred"))
     params = Params(gamma=args.gamma, omega=args.omega, tau=args.tau, mu=args.mu, te=args.te, law=make_law(args))
     state0 = initial_state(grid, args.mean_density, args.noise, args.seed)
     return grid, params, state0

@@ -10,7 +10,7 @@ import warnings
 
 
 def add_parser(subparsers):
-    from .common import finite_float, positive_int
+    from .common import finite_float, positive_int, scheme_choice
 
     p = subparsers.add_parser(
         "fit",
@@ -33,6 +33,9 @@ def add_parser(subparsers):
     p.add_argument("--weights", default=None, help="observable weights, e.g. profile=1,probe_rho=0.1 (default 1 each)")
     p.add_argument("--per-file", default=None, help="names fitted with one value per file instead of a shared one (e.g. gamma)")
     p.add_argument("--transform", default=None, help="name=log|identity overrides (default log for positive physical numbers)")
+    p.add_argument("--scheme", type=scheme_choice, default=None, metavar="NAME",
+                   help="the spatial scheme the files were written with (centred, upwind/robust); refused if a file differs "
+                   "(default: each file's own)")
     p.add_argument("--probe-periods", type=positive_int, default=None, help="periods of probe series compared, at the end (default: the averaging window)")
     g = p.add_argument_group("optimiser")
     g.add_argument("--adam-steps", type=int, default=100, help="at most this many Adam steps (default %(default)s; 0 for none)")
@@ -89,7 +92,7 @@ def main(args) -> int:
             raise ValueError(f"--data {path}: no such file")
 
     start = time.perf_counter()
-    conditions = load_conditions(args.data, observables, args.probe_periods, args.checkpoints)
+    conditions = load_conditions(args.data, observables, args.probe_periods, args.checkpoints, scheme=args.scheme)
 
     def progress(phase, it, loss, values):
         if not args.quiet:

@@ -281,7 +281,7 @@ def _main(args) -> int:
     write_dataset(ds, args.out)
     info = summary(run, args.average_periods)
     print(
-        f"wrote {args.out}: {args.periods} periods ({args.method}, dt = {run.dt if run.dt else 'adaptive'}) in {elapsed:.1f} s; "
+        f"wrote {args.out}: {args.periods} periods ({run.config.method}, dt = {run.dt if run.dt else 'adaptive'}) in {elapsed:.1f} s; "
         f"{info['n_rolls']} rolls, convection amplitude max|psi| = {info['amplitude']:.4g}, mass drift {info['mass_drift']:.1e}"
     )
     if pieces and os.path.exists(ck_path):

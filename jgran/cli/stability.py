@@ -207,11 +207,15 @@ def main(args) -> int:
 
 # --- the exact onset of the discretised PDE (jgran.floquet), behind --floquet -------------------------
 def _floquet_flags(p):
+    from .common import scheme_choice
+
     g = p.add_argument_group("exact Floquet onset of the discretised PDE (--floquet; slow)")
     g.add_argument("--floquet", action="store_true", help="also compute the exact onset of the PDE (jgran.floquet)")
     g.add_argument("--floquet-gamma", type=_float_list, default=[0.5, 2.0, 3.5], help="Γ values scanned for a crossing (default 0.5,2,3.5)")
     g.add_argument("--floquet-nx", type=int, default=16, help="cells along x and z of the PDE box of side 32 (default %(default)s)")
     g.add_argument("--floquet-mu", type=float, default=1.0, help="viscosity of the PDE model (default %(default)s)")
+    g.add_argument("--scheme", type=scheme_choice, default="centred", metavar="NAME",
+                   help="spatial scheme of the PDE model: centred or upwind (alias robust) (default %(default)s)")
 
 
 def _floquet_report(report, args):
@@ -224,7 +228,7 @@ def _floquet_report(report, args):
     n = int(args.floquet_nx)
     if n < 3:
         raise ValueError(f"--floquet-nx {n}: need at least 3 cells")
-    grid = Grid(n, n, dx=32.0 / n)
+    grid = Grid(n, n, dx=32.0 / n, scheme=args.scheme)
     rep = onset(grid, Params(mu=args.floquet_mu), list(args.floquet_gamma))
     report["floquet"] = {k: v for k, v in rep.items() if k != "scan"}
     report["floquet"]["scan_gammas"] = list(args.floquet_gamma)

@@ -163,7 +163,7 @@ def main(args) -> int:
     write_dataset(ds, args.out)
     n_fail = int(np.sum(result.status == FAILED))
     print(
-        f"wrote {args.out}: {result.size} members x {args.periods} periods ({args.method}, "
+        f"wrote {args.out}: {result.size} members x {args.periods} periods ({result.config.method}, "
         f"{result.config.steps_per_period or 'adaptive'} steps/period) on {result.devices} device(s) in {result.wall_time:.1f} s "
         f"(compile included); {n_fail} failed; max amplitude {np.nanmax(result.amplitude) if result.ok.any() else float('nan'):.4g}"
     )
@@ -182,7 +182,8 @@ def main(args) -> int:
         "periods": args.periods,
         "average_periods": args.average_periods,
         "grid": [grid.nx, grid.nz],
-        "method": args.method,
+        "method": result.config.method,
+        "scheme": grid.scheme,
         "steps_per_period": result.config.steps_per_period,
         "devices": result.devices,
         "wall_time_s": result.wall_time,
