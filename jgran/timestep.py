@@ -85,17 +85,22 @@ def describe_limit(method: str, limits: dict) -> str:
     return f"the stability limit of {method} here is dt <= {limits['dt_max']:.4g} (each mechanism alone: {parts})"
 
 
-# Courant number of the upwind scheme: its MUSCL advection and upwind mass flux are
-# monotone (a convex average in each Euler stage) for dt (|vx|/dx + |vz|/dz) <= 1/2.
-UPWIND_COURANT = 0.5
+# Courant number of the upwind scheme's planner. Its MUSCL advection and upwind mass flux are
+# provably monotone (a convex average in each Euler stage) for dt (|vx|/dx + |vz|/dz) <= 1/2;
+# linear stability of ssprk3 with these stencils reaches past 1, and rho > 0 is guaranteed at
+# any step by the positivity limiter. Measured (docs/robust-scheme.md): at 1 every hard case
+# runs, and the results differ from those at 1/2 by 0.02-0.4 % (3 % in the chaotic alpha = 5.1
+# case), far below the 32^2 grid's ~10 % discretisation error, for half the steps.
+UPWIND_COURANT = 1.0
 
 
 def advective_limit(dx, dz, v_max) -> float:
     """The upwind scheme's CFL step dt <= C / (v_max (1/dx + 1/dz)), C = `UPWIND_COURANT`.
 
-    At this step its advection is total-variation diminishing and its mass flux
-    needs no positivity limiting (the limiter keeps rho > 0 at any step; this
-    bound keeps it idle).
+    v_max is the planner's a-priori speed bound (`jgran.solve.speed_bound`). At C = 1/2
+    its advection is total-variation diminishing and its mass flux never needs the
+    positivity limiter; at the default C = 1 it is linearly stable (the limiter keeps
+    rho > 0 at any step).
     """
     rate = v_max * (1.0 / dx + 1.0 / dz)
     return math.inf if rate == 0 else UPWIND_COURANT / rate
