@@ -1,5 +1,7 @@
 """Convergence in space and time, conservation, stationarity, the fixed bed, vmap = loop."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -70,19 +72,27 @@ def exact_rhs(t, kind, xc, zc, xf, zf):
     return drho, dvx, dvz
 
 
+@functools.lru_cache(maxsize=None)
+def manufactured(kind, n, t=0.7):
+    """The manufactured fields on an n x n grid of the box L and their exact tendencies (shared
+    with tests/test_upwind.py, so they are derived once)."""
+    g = Grid(n, n, dx=L / n, x_boundary=kind, z_boundary=kind)
+    xc, zc = jnp.asarray(g.x_centres()), jnp.asarray(g.z_centres())
+    xf, zf = jnp.asarray(g.x_faces()[1:-1]), jnp.asarray(g.z_faces()[1:-1])
+    rho, vx, vz = fields(kind)
+    grid2 = lambda f, X, Z: f(X[:, None], Z[None, :])  # noqa: E731
+    s = State(rho=grid2(rho, xc, zc), vx=grid2(vx, xf, zc), vz=grid2(vz, xc, zf))
+    return s, exact_rhs(t, kind, xc, zc, xf, zf)
+
+
 @pytest.mark.parametrize("kind", ["no-slip", "free-slip"])
 def test_spatial_convergence_slope(kind):
     t = 0.7
     errs, hs = [], []
     for n in (8, 16, 32, 64):
         g = Grid(n, n, dx=L / n, x_boundary=kind, z_boundary=kind)
-        xc, zc = jnp.asarray(g.x_centres()), jnp.asarray(g.z_centres())
-        xf, zf = jnp.asarray(g.x_faces()[1:-1]), jnp.asarray(g.z_faces()[1:-1])
-        rho, vx, vz = fields(kind)
-        grid2 = lambda f, X, Z: f(X[:, None], Z[None, :])  # noqa: E731
-        s = State(rho=grid2(rho, xc, zc), vx=grid2(vx, xf, zc), vz=grid2(vz, xc, zf))
+        s, ex = manufactured(kind, n, t)
         num = rhs(t, s, PAR, g)
-        ex = exact_rhs(t, kind, xc, zc, xf, zf)
         errs.append(max(float(jnp.max(jnp.abs(a - b))) for a, b in zip((num.rho, num.vx, num.vz), ex)))
         hs.append(L / n)
     p = slope(hs, errs)

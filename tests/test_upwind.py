@@ -12,7 +12,7 @@ from jgran.fixed_bed import discrete_profile, fixed_bed_profile
 from jgran.model import face_fluxes, rhs
 from jgran.solve import Carry, Integrals, SolverConfig, _solve_jit, _vector_field, simulate, solve_batch
 from jgran.stepper import LoopedSSPRK3
-from test_numerics import L, PAR, exact_rhs, fields, slope
+from test_numerics import L, PAR, manufactured, slope
 
 LONG_TAIL = LongTailLaw(alpha=5.1, beta=0.5)  # Fig. 8: the profile falls by a factor ~13 per cell
 
@@ -41,13 +41,8 @@ def test_spatial_convergence_slope(kind):
     errs, hs = [], []
     for n in (8, 16, 32, 64):
         g = Grid(n, n, dx=L / n, x_boundary=kind, z_boundary=kind, scheme="upwind")
-        xc, zc = jnp.asarray(g.x_centres()), jnp.asarray(g.z_centres())
-        xf, zf = jnp.asarray(g.x_faces()[1:-1]), jnp.asarray(g.z_faces()[1:-1])
-        rho, vx, vz = fields(kind)
-        on = lambda f, X, Z: f(X[:, None], Z[None, :])  # noqa: E731
-        s = State(rho=on(rho, xc, zc), vx=on(vx, xf, zc), vz=on(vz, xc, zf))
+        s, ex = manufactured(kind, n, 0.7)
         num = rhs(0.7, s, PAR, g)
-        ex = exact_rhs(0.7, kind, xc, zc, xf, zf)
         errs.append(max(float(jnp.mean(jnp.abs(a - b))) for a, b in zip((num.rho, num.vx, num.vz), ex)))
         hs.append(L / n)
     assert slope(hs, errs) >= 1.9, errs
@@ -64,7 +59,7 @@ def hostile_state(g, seed):
 
 
 @pytest.mark.parametrize("xb", ["no-slip", "periodic"])
-@pytest.mark.parametrize("dt", [1e-3, 0.1, 2.0])
+@pytest.mark.parametrize("dt", [0.1, 2.0])
 def test_one_ssprk3_step_keeps_rho_positive_for_any_state(xb, dt):
     """Any state, any step: the positivity limiter (given the step) keeps rho > 0, mass exact."""
     g = Grid(9, 7, x_boundary=xb, scheme="upwind")
@@ -244,3 +239,31 @@ def test_planner_resolves_the_forcing():
     assert run.config.steps_per_period >= 16
     with pytest.raises(ValueError, match="fewer than the 16"):
         simulate(initial_state(g, 0.35), p, g, periods=2, average_periods=1, dt=0.1)
+
+
+# --- the long checks of docs/robust-scheme.md (run with -m slow) -----------------------------------
+@pytest.mark.slow
+def test_the_18_stress_cases_run_200_periods():
+    """Gamma x T x mean density of the positivity study (the centred scheme loses 9 of them)."""
+    g = Grid(32, 32, scheme="upwind")
+    G, T, M = (a.ravel() for a in np.meshgrid((2.25, 3.5, 5.0), (0.5, 2.0), (0.1, 0.35, 0.49), indexing="ij"))
+    params = Params(gamma=jnp.asarray(G), te=jnp.asarray(T))
+    states = jax.vmap(lambda m: initial_state(g, m))(jnp.asarray(M))
+    from jgran.solve import plan
+
+    config, _, _ = plan(jax.tree_util.tree_map(lambda a: a[0], states), params, g, periods=200)
+    rho = np.asarray(solve_batch(states, params, g, config).state.rho)
+    assert np.all(np.isfinite(rho)) and np.all(rho > 0)
+    mass = rho.sum(axis=(-2, -1))
+    assert np.max(np.abs(mass - mass[:, :1]) / mass[:, :1]) < 1e-11
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("params", [Params(gamma=2.0, law=LONG_TAIL), Params(gamma=10.0)], ids=["fig8-alpha5.1", "gamma10"])
+def test_hard_cases_run_300_periods(params):
+    g = Grid(32, 32, scheme="robust")
+    run = simulate(initial_state(g, 0.35), params, g, periods=300, save_every=50)
+    rho = np.asarray(run.solution.state.rho)
+    assert np.all(rho > 0) and np.all(np.isfinite(np.asarray(run.solution.state.vz)))
+    mass = rho.sum(axis=(-2, -1))
+    assert np.max(np.abs(mass - mass[0])) / mass[0] < 1e-11

@@ -87,11 +87,27 @@ def gamma10():
 
 
 def enskog():
-    out = {}
-    for scheme in ("centred", "upwind"):
+    """The Enskog law at the default Gamma: both schemes at mean 0.35, then the upwind scheme at
+    other fills and with voids=True; when the first non-finite snapshot comes and rho_max before it."""
+    law = EnskogLaw()
+    out = {"V0": {str(r): float(law(r)) for r in (0.0, 0.2, 0.269, 0.35, 0.6, 0.9, 0.99)}}
+    for scheme, mean, voids in (("centred", 0.35, False), ("upwind", 0.35, False), ("upwind", 0.2, False),
+                                ("upwind", 0.1, False), ("upwind", 0.35, True)):
         g = Grid(32, 32, scheme=scheme)
-        out[scheme] = one(g, Params(gamma=2.25, law=EnskogLaw()), periods=50)
-        print(scheme, out[scheme], flush=True)
+        t0 = time.perf_counter()
+        try:
+            run = simulate(initial_state(g, mean), Params(gamma=2.25, law=EnskogLaw(voids=voids)), g, periods=20, check=False)
+        except ValueError as e:  # refused before computing
+            out[f"{scheme} mean={mean} voids={voids}"] = {"refused": str(e)}
+            continue
+        rho = np.asarray(run.solution.state.rho)
+        ok = np.isfinite(rho).all(axis=(1, 2)) & (rho > 0).all(axis=(1, 2))
+        bad = None if ok.all() else int(np.argmin(ok))
+        out[f"{scheme} mean={mean} voids={voids}"] = {
+            "ok": bool(ok.all()), "first_bad_saved_period": bad,
+            "rho_max_by_period": [float(np.nanmax(r)) for r in rho[: (bad or len(rho)) + 1][:8]],
+            "rho_min": float(np.nanmin(rho)), "wall_s": round(time.perf_counter() - t0, 1)}
+        print(scheme, mean, voids, out[f"{scheme} mean={mean} voids={voids}"], flush=True)
     return out
 
 
