@@ -2,6 +2,7 @@
 differentiable and vmappable (docs/robust-scheme.md)."""
 
 import diffrax
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -42,7 +43,7 @@ def test_spatial_convergence_slope(kind):
     for n in (8, 16, 32, 64):
         g = Grid(n, n, dx=L / n, x_boundary=kind, z_boundary=kind, scheme="upwind")
         s, ex = manufactured(kind, n, 0.7)
-        num = rhs(0.7, s, PAR, g)
+        num = eqx.filter_jit(rhs)(0.7, s, PAR, g)  # one compile per grid beats op-by-op dispatch here
         errs.append(max(float(jnp.mean(jnp.abs(a - b))) for a, b in zip((num.rho, num.vx, num.vz), ex)))
         hs.append(L / n)
     assert slope(hs, errs) >= 1.9, errs
