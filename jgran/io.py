@@ -114,6 +114,13 @@ def run_dataset(run, average_periods: int = 4, attrs: dict | None = None) -> xr.
     return ds
 
 
+def file_mode() -> int:
+    """The mode a new file gets from this process's umask (mkstemp's temporary files are 0600)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 def write_dataset(ds: xr.Dataset, path) -> None:
     """Write atomically: to a temporary file beside `path`, then rename."""
     path = os.fspath(path)
@@ -123,6 +130,26 @@ def write_dataset(ds: xr.Dataset, path) -> None:
     os.close(fd)
     try:
         ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4")
+        os.chmod(tmp, file_mode())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+
+
+def write_json(path, obj) -> None:
+    """`obj` as indented JSON at `path`, atomically (a temporary file renamed), folders created."""
+    import json
+
+    path = os.fspath(path)
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=os.path.basename(path) + ".", suffix=".part", dir=folder)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(obj, f, indent=1)
+        os.chmod(tmp, file_mode())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

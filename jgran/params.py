@@ -6,7 +6,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from .laws import CutoffLaw
+from .laws import CutoffLaw, LongTailLaw
 
 
 class Params(eqx.Module):
@@ -83,6 +83,11 @@ def check_params(params: Params) -> None:
         v = concrete(law.rho_c)
         if v is not None and np.any(v <= 0):
             raise ValueError(f"rho_c = {v}: the locking density must be positive")
+    if isinstance(law, LongTailLaw):
+        v = concrete(law.beta)
+        if v is not None and np.any(v < 0):
+            raise ValueError(f"beta = {v}: the long-tail law needs beta >= 0 (beta < 0 makes V0 = alpha / (1 + beta rho^2) "
+                             f"infinite at rho = 1/sqrt(-beta) = {1 / np.sqrt(-np.min(v)):.3g})")
     if hasattr(law, "beta") and isinstance(law, CutoffLaw):
         v = concrete(law.beta)
         if v is not None and np.any(v <= 0):

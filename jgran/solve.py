@@ -487,6 +487,31 @@ def choose_steps_per_period(method, params: Params, grid: Grid, state0: State, d
     return spp, limit_min
 
 
+def planned_steps(method, params: Params, grid: Grid, state0: State, dt, periods: int, max_steps: int | None = None):
+    """`choose_steps_per_period` for a run of `periods` periods, refusing (ValueError, one line) numbers
+    for which no usable step exists and runs of more than `max_steps` steps. **Returns:** (spp, limit)."""
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.simplefilter("ignore")
+        try:
+            spp, limit = choose_steps_per_period(method, params, grid, state0, dt)
+        except (ArithmeticError, FloatingPointError) as e:
+            raise ValueError(
+                f"no stable time step exists for these numbers ({type(e).__name__} in the stability estimate): "
+                "some parameter, the spacing --dx or the density is outside any usable range"
+            ) from None
+    if not (math.isfinite(limit) or limit == math.inf) or limit <= 0:
+        raise ValueError(f"the stability estimate gave dt <= {limit}: some parameter is outside any usable range")
+    n_steps = periods * spp
+    if max_steps is not None and n_steps > max_steps:
+        raise ValueError(
+            f"{periods} periods at {spp if spp < 10**6 else f'{float(spp):.3g}'} steps each is {float(n_steps):.3g} steps "
+            f"(stable dt <= {limit:.3g}), "
+            f"more than the {max_steps:.0e} this tool will take on: use fewer --periods, a coarser --dx, "
+            "or gentler parameters"
+        )
+    return spp, limit
+
+
 @dataclasses.dataclass
 class Run:
     """A finished simulation: the solution plus everything needed to read it."""
@@ -609,25 +634,9 @@ def plan(
         spp, dt_used, limit = 0, None, None
         n_steps_est = periods * 64
     else:
-        with warnings.catch_warnings(), np.errstate(all="ignore"):
-            warnings.simplefilter("ignore")
-            try:
-                spp, limit = choose_steps_per_period(method, params, grid, state0, dt)
-            except (ArithmeticError, FloatingPointError) as e:
-                raise ValueError(
-                    f"no stable time step exists for these numbers ({type(e).__name__} in the stability estimate): "
-                    "some parameter, the spacing --dx or the density is outside any usable range"
-                ) from None
-        if not (math.isfinite(limit) or limit == math.inf) or limit <= 0:
-            raise ValueError(f"the stability estimate gave dt <= {limit}: some parameter is outside any usable range")
+        spp, limit = planned_steps(method, params, grid, state0, dt, periods, max_steps)
         dt_used = float(np.min(np.asarray(params.period))) / spp
         n_steps_est = periods * spp
-        if max_steps is not None and n_steps_est > max_steps:
-            raise ValueError(
-                f"{periods} periods at {spp} steps each is {n_steps_est:.3g} steps (stable dt <= {limit:.3g}), "
-                f"more than the {max_steps:.0e} this tool will take on: use fewer --periods, a coarser --dx, "
-                "or gentler parameters"
-            )
     config = SolverConfig(
         method=method,
         periods=int(periods),

@@ -43,7 +43,7 @@ from .grid import Grid
 from .laws import optional_numbers, with_optional_leaves
 from .model import rhs
 from .params import Params, check_params
-from .solve import _SOLVERS, METHODS, SolverConfig, choose_steps_per_period, default_method, solve
+from .solve import _SOLVERS, METHODS, SolverConfig, default_method, planned_steps, solve
 from .state import State, check_state, initial_state
 
 PARAM_NAMES = ("gamma", "omega", "tau", "mu", "te")
@@ -510,6 +510,38 @@ def _progress_bar(total, enabled, desc, unit="segment"):
     return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, leave=True, dynamic_ncols=True)
 
 
+MAX_STEPS = 10**9  # steps of one sweep member, as `jgran run` allows
+
+
+def _check_size(size: int, grid: Grid) -> None:
+    """Refuse, before allocating anything, a sweep whose results alone would not fit in memory."""
+    from .checkpoint import MEMORY_FRACTION, physical_memory
+
+    per_member = 8 * (4 * (grid.nx + 1) * (grid.nz + 1) + 64)  # mean fields, psi and the scalars, float64
+    ram = physical_memory()
+    if ram and size * per_member > MEMORY_FRACTION * ram:
+        raise ValueError(
+            f"{size} members on {grid.nx} x {grid.nz} cells hold {size * per_member / 2**30:.3g} GiB of results, more than "
+            f"the {MEMORY_FRACTION * ram / 2**30:.3g} GiB allowed here: sweep fewer values (or several sweeps)"
+        )
+
+
+def _check_fill(params: Params, per_member: dict, mean_density, state0) -> None:
+    """The cutoff law locks a bed filled to rho_c: refuse such fills, as `jgran run` does."""
+    cutoff = getattr(params.law, "cutoff", None)
+    if cutoff is None or np.ndim(cutoff) or "rho_c" in per_member:
+        return
+    if state0 is not None:
+        fill = np.mean(np.asarray(state0.rho), axis=(-2, -1))
+    else:
+        fill = np.asarray(per_member.get("mean_density", mean_density), dtype=float)
+    if np.any(fill >= float(cutoff)):
+        raise ValueError(
+            f"mean density {np.max(fill):g} >= rho_c = {float(cutoff):g}: the whole bed is locked (V0 = 0), "
+            "nothing can move; choose mean densities below rho_c"
+        )
+
+
 def _default_chunk(size, n_dev, grid, config, memory_limit):
     cells = sum(a * b for a, b in grid.shapes.values())
     n_saved = len(config.save_periods)
@@ -593,6 +625,8 @@ def sweep(
         if name not in STATE_NAMES:
             parameter_path(name, params)  # raises for an unknown name
     size = int(np.prod(shape))
+    _check_size(size, grid)
+    _check_fill(params, per_member, mean_density, state0)
     bparams = batched_params(params, per_member, size)
     check_params(bparams)
     bstate = batched_state(grid, state0, per_member, size, mean_density, noise, seed)
@@ -607,7 +641,7 @@ def sweep(
             raise ValueError(f"steps_per_period = {steps_per_period!r}: must be a positive integer")
         spp = int(steps_per_period)
     else:
-        spp, _ = choose_steps_per_period(method, bparams, grid, bstate, dt)
+        spp, _ = planned_steps(method, bparams, grid, bstate, dt, periods, MAX_STEPS)
     period = 2 * np.pi / np.asarray(bparams.omega)
     length = segment_length(periods, average_periods, segments)
     n_seg = periods // length
@@ -870,7 +904,7 @@ def continuation(
         check_params(probe)
         s_probe = initial_state(grid, mean_density, noise, seed) if state0 is None else state0
         check_state(s_probe, grid)
-        steps_per_period, _ = choose_steps_per_period(method, probe, grid, s_probe, dt)
+        steps_per_period, _ = planned_steps(method, probe, grid, s_probe, dt, periods, MAX_STEPS)
     fresh = initial_state(grid, mean_density, noise, seed) if state0 is None else state0
     devices = [jax.local_devices()[0] if device is None else device]
     order = list(g) + (list(g[::-1]) if down else [])
@@ -918,7 +952,7 @@ def _linear_fit(x, y):
     res = y - A @ coef
     dof = max(x.size - 2, 1)
     s2 = float(res @ res) / dof
-    cov = s2 * np.linalg.inv(A.T @ A)
+    cov = s2 * np.linalg.pinv(A.T @ A)  # pinv: an ill-conditioned range (e.g. Gamma 0.01..0.05) is not an error
     return coef, cov, res
 
 
@@ -982,6 +1016,12 @@ def onset_analysis(
         if window.size < min_points:
             window = np.nonzero(resolved)[0][:min_points]
     gw, aw = g[window], a[window]
+    if gw.size < 2 or np.count_nonzero(aw > 0) < 2:
+        out.update(verdict="unclear", summary=(
+            f"only {int(np.count_nonzero(resolved))} of {g.size} members rise above the numerical floor"
+            + (f" (10 x the Gamma = 0 amplitude {floor:.3g})" if floor_level else "")
+            + ": no mean flow to fit an onset to"))
+        return out
     out["fit_range"] = [float(gw[0]), float(gw[-1])]
     out["fit_points"] = int(gw.size)
 
@@ -1242,9 +1282,9 @@ def plot_bifurcation(ds, path, insets: int = 4, onset: dict | None = None, paper
     ax.legend(fontsize=7, loc="upper left")
 
     ax = fig.add_subplot(bottom[0, 1])
-    pos = ok & (amp > 0)
+    pos = ok & (amp > 0) & (g > 0)  # a log axis: Gamma = 0 and A = 0 members are left out of this panel
     ax.loglog(g[pos], amp[pos], "o", ms=3, label="sweep")
-    if onset and "exponent" in onset:
+    if onset and "exponent" in onset and np.count_nonzero(pos) >= 2:
         lo, hi = onset["fit_range"]
         gg = np.geomspace(g[pos].min(), g[pos].max(), 50)
         ax.loglog(gg, onset["prefactor"] * gg ** onset["exponent"], "k--", lw=0.8,
@@ -1276,6 +1316,9 @@ def plot_bifurcation(ds, path, insets: int = 4, onset: dict | None = None, paper
 def _save_small_png(fig, path, dpi):
     """Save as a 256-colour palette PNG (a few times smaller than full colour, same look for line art)."""
     import io
+    import os
+
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
 
     buf = io.BytesIO()
     fig.savefig(buf, dpi=dpi, format="png")

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
+import sys
 import tomllib
 
 from ..grid import Grid
@@ -168,3 +170,66 @@ def parse_with_config(parser: argparse.ArgumentParser, argv):
         sub.set_defaults(**defaults)
         args = parser.parse_args(argv)
     return args
+
+
+# --- outputs and errors, shared by the subcommands ---------------------------------------------
+
+
+def check_writable(path, what):
+    """Refuse, before any compile, an output that cannot be written."""
+    path = os.fspath(path)
+    if not path:
+        raise ValueError(f"{what}: give a file name")
+    if os.path.isdir(path):
+        raise ValueError(f"{what} {path}: is a folder; give a file name")
+    folder = os.path.dirname(os.path.abspath(path))
+    probe = folder
+    while not os.path.exists(probe):
+        parent = os.path.dirname(probe)
+        if parent == probe:
+            break
+        probe = parent
+    if not os.path.isdir(probe):
+        raise ValueError(f"{what} {path}: {probe} is not a folder")
+    import tempfile
+
+    try:  # try it: permissions alone do not tell (root, read-only or virtual file systems)
+        if probe == folder:
+            fd, tmp = tempfile.mkstemp(prefix=".jgran-write-test.", dir=folder)
+            os.close(fd)
+            os.remove(tmp)
+        else:
+            os.rmdir(tempfile.mkdtemp(prefix=".jgran-write-test.", dir=probe))
+    except OSError as e:
+        raise ValueError(f"{what} {path}: cannot write in {probe} ({e.strerror or e})") from None
+
+
+def one_line(e) -> str:
+    text = str(e)
+    jax_advice = "An error occurred during the runtime of your JAX program"
+    if jax_advice in text:  # equinox/diffrax runtime checks add the stack and pages of debugging advice
+        text = text.split(jax_advice)[0].rstrip(" -\n").rsplit("EquinoxRuntimeError: ", 1)[-1]
+        text += " (an internal check of the solver failed: a bug in jgran)"
+    return " ".join(text.split())
+
+
+def one_line_main(fn, args) -> int:
+    """`fn(args)`; every failure leaves as one exception with a one-line message (JGRAN_DEBUG=1: the original)."""
+    try:
+        return fn(args)
+    except (ValueError, RuntimeError, OSError) as e:
+        if os.environ.get("JGRAN_DEBUG"):
+            raise
+        kind = ValueError if isinstance(e, ValueError) else OSError if isinstance(e, OSError) else RuntimeError
+        raise kind(one_line(e)) from None
+    except Exception as e:  # noqa: BLE001 - anything else is a bug, but still one line, not a traceback
+        if os.environ.get("JGRAN_DEBUG"):
+            raise
+        raise RuntimeError(
+            f"unexpected {type(e).__name__}: {one_line(e)} (a bug in jgran; JGRAN_DEBUG=1 shows the traceback)"
+        ) from None
+
+
+def warn(message: str) -> None:
+    """One line on stderr for an analysis or picture that failed after the data were written."""
+    print(f"jgran: warning: {' '.join(str(message).split())}", file=sys.stderr)

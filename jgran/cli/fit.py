@@ -10,7 +10,7 @@ import warnings
 
 
 def add_parser(subparsers):
-    from .common import finite_float, positive_int, scheme_choice
+    from .common import finite_float, one_line_errors, positive_int, scheme_choice
 
     p = subparsers.add_parser(
         "fit",
@@ -23,7 +23,8 @@ def add_parser(subparsers):
             "from the Gauss-Newton approximation at the optimum. See docs/fit.md."
         ),
     )
-    p.add_argument("--data", nargs="+", required=True, metavar="FILE.nc", help="run files fitted together")
+    p.add_argument("--data", nargs="+", action="extend", required=True, metavar="FILE.nc",
+                   help="run files fitted together (repeat the flag or list several)")
     p.add_argument("--params", required=True, help="fitted names, comma separated (e.g. beta,rho_c; also alpha, gamma, tau, ...)")
     p.add_argument("--init", default=None, help="start values, e.g. beta=0.5,rho_c=0.55 (default: the first file's values)")
     p.add_argument(
@@ -52,6 +53,7 @@ def add_parser(subparsers):
     p.add_argument("--plot", default=None, help="PNG to write (default: --out with .png)")
     p.add_argument("--no-plot", action="store_true", help="write no picture")
     p.set_defaults(_parser=p, _main=main)
+    one_line_errors(p)
     return p
 
 
@@ -79,7 +81,15 @@ def _assignments(text, flag, cast=float):
 
 
 def main(args) -> int:
+    from .common import one_line_main
+
+    return one_line_main(_main, args)
+
+
+def _main(args) -> int:
     from ..fit import FitWarning, fit, load_conditions, peak_rss_mb, plot_fit
+    from ..io import write_json
+    from .common import check_writable, warn
 
     observables = tuple(_names(args.observables, "--observables"))
     names = _names(args.params, "--params")
@@ -90,9 +100,24 @@ def main(args) -> int:
     for path in args.data:
         if not os.path.exists(path):
             raise ValueError(f"--data {path}: no such file")
+    if len(set(map(os.path.abspath, args.data))) < len(args.data):
+        raise ValueError(f"--data {' '.join(args.data)}: a file is given twice; give each run file once")
+    if args.add_noise < 0:
+        raise ValueError(f"--add-noise {args.add_noise}: a relative noise level must be >= 0")
+    check_writable(args.out, "--out")
+    plot_path = args.plot or os.path.splitext(args.out)[0] + ".png"
+    if not args.no_plot:
+        check_writable(plot_path, "--plot")
+        if os.path.abspath(plot_path) == os.path.abspath(args.out):
+            raise ValueError(f"--plot {plot_path} is the --out file; give distinct names")
 
     start = time.perf_counter()
     conditions = load_conditions(args.data, observables, args.probe_periods, args.checkpoints, scheme=args.scheme)
+    laws = {type(c.params.law).__name__ for c in conditions}
+    shared_law_numbers = [n for n in names if n not in per_file and n not in ("gamma", "omega", "tau", "mu", "te")]
+    if len(laws) > 1 and shared_law_numbers:
+        raise ValueError(f"--params {','.join(shared_law_numbers)}: the files use different laws ({', '.join(sorted(laws))}), "
+                         "where these numbers mean different things; fit them with --per-file, or fit files of one law")
 
     def progress(phase, it, loss, values):
         if not args.quiet:
@@ -125,10 +150,7 @@ def main(args) -> int:
         out["cost"] = result.problem.cost(result.u)
     out["peak_rss_mb"] = peak_rss_mb()
     out["wall_time_s"] = time.perf_counter() - start
-    folder = os.path.dirname(os.path.abspath(args.out))
-    os.makedirs(folder, exist_ok=True)
-    with open(args.out, "w") as f:
-        json.dump(out, f, indent=2)
+    write_json(args.out, out)  # the result first: the picture below may fail alone
     for lab in result.labels:
         name = lab.split("[", 1)[0]
         v = result.values[name]
@@ -156,8 +178,10 @@ def main(args) -> int:
         print(f"warning: {w}")
     print(f"wrote {args.out}")
     if not args.no_plot:
-        path = args.plot or os.path.splitext(args.out)[0] + ".png"
         data_conditions = result.problem.conditions  # the data as fitted (noise included)
-        plot_fit(result, data_conditions, path)
-        print(f"wrote {path}")
+        try:
+            plot_fit(result, data_conditions, plot_path)
+            print(f"wrote {plot_path}")
+        except Exception as e:  # noqa: BLE001
+            warn(f"the picture {plot_path} could not be drawn ({type(e).__name__}: {e}); the fit is in {args.out}")
     return 0

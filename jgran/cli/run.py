@@ -15,6 +15,8 @@ import os
 import sys
 import time
 
+from .common import check_writable, one_line_main
+
 # flags that a resumed run may change; every other flag is the checkpoint's
 RESUME_OVERRIDES = ("out", "plot", "no_plot", "checkpoint_every", "dry_run")
 NOT_STORED = ("_parser", "_main", "command", "config", "resume", "dry_run")
@@ -147,59 +149,9 @@ def _remove_stale_parts(ck_path):
                 pass
 
 
-def _writable(path, what):
-    """Refuse, before any compile, an output that cannot be written."""
-    path = os.fspath(path)
-    if not path:
-        raise ValueError(f"{what}: give a file name")
-    if os.path.isdir(path):
-        raise ValueError(f"{what} {path}: is a folder; give a file name")
-    folder = os.path.dirname(os.path.abspath(path))
-    probe = folder
-    while not os.path.exists(probe):
-        parent = os.path.dirname(probe)
-        if parent == probe:
-            break
-        probe = parent
-    if not os.path.isdir(probe):
-        raise ValueError(f"{what} {path}: {probe} is not a folder")
-    import tempfile
-
-    try:  # try it: permissions alone do not tell (root, read-only or virtual file systems)
-        if probe == folder:
-            fd, tmp = tempfile.mkstemp(prefix=".jgran-write-test.", dir=folder)
-            os.close(fd)
-            os.remove(tmp)
-        else:
-            os.rmdir(tempfile.mkdtemp(prefix=".jgran-write-test.", dir=probe))
-    except OSError as e:
-        raise ValueError(f"{what} {path}: cannot write in {probe} ({e.strerror or e})") from None
-
-
-def _one_line(e) -> str:
-    text = str(e)
-    jax_advice = "An error occurred during the runtime of your JAX program"
-    if jax_advice in text:  # equinox/diffrax runtime checks add the stack and pages of debugging advice
-        text = text.split(jax_advice)[0].rstrip(" -\n").rsplit("EquinoxRuntimeError: ", 1)[-1]
-        text += " (an internal check of the solver failed: a bug in jgran)"
-    return " ".join(text.split())
-
-
 def main(args) -> int:
     """Run; every failure leaves as one exception with a one-line message (JGRAN_DEBUG=1: the original)."""
-    try:
-        return _main(args)
-    except (ValueError, RuntimeError, OSError) as e:
-        if os.environ.get("JGRAN_DEBUG"):
-            raise
-        kind = ValueError if isinstance(e, ValueError) else OSError if isinstance(e, OSError) else RuntimeError
-        raise kind(_one_line(e)) from None
-    except Exception as e:  # noqa: BLE001 - anything else is a bug, but still one line, not a traceback
-        if os.environ.get("JGRAN_DEBUG"):
-            raise
-        raise RuntimeError(
-            f"unexpected {type(e).__name__}: {_one_line(e)} (a bug in jgran; JGRAN_DEBUG=1 shows the traceback)"
-        ) from None
+    return one_line_main(_main, args)
 
 
 def _main(args) -> int:
@@ -217,16 +169,16 @@ def _main(args) -> int:
     config, dt = ckm.plan_run(state0, params, grid, **run_options)
     if ck is not None:
         ckm.validate_checkpoint(ck, grid, config, args.resume, params=params)
-    _writable(args.out, "--out")
+    check_writable(args.out, "--out")
     plot_path = None if args.no_plot else (args.plot or os.path.splitext(args.out)[0] + ".png")
     if plot_path:
-        _writable(plot_path, "--plot")
+        check_writable(plot_path, "--plot")
     pieces = args.checkpoint_every is not None or ck is not None
     ck_path = ckm.checkpoint_path(args.out)
     if pieces:
         if os.path.abspath(ck_path) == os.path.abspath(args.out):
             raise ValueError(f"--out {args.out}: the checkpoint would overwrite the output; name the output *.nc")
-        _writable(ck_path, "checkpoint")
+        check_writable(ck_path, "checkpoint")
     every = args.checkpoint_every or config.periods
 
     if ck is not None and not args.dry_run:

@@ -95,6 +95,9 @@ def add_parser(subparsers):
     for hook in PARSER_HOOKS:
         hook(p)
     p.set_defaults(_parser=p, _main=main)
+    from .common import one_line_errors
+
+    one_line_errors(p)
     return p
 
 
@@ -174,11 +177,60 @@ def build_report(p, *, gammas=(2.2, 2.27, 2.32), methods=("printed", "rederived"
     return _clean(report)
 
 
+# the rule each number obeys: name -> (rule, why)
+_RULES = {
+    "omega": ("positive", "the forcing frequency"), "tau": ("positive", "the relaxation time"),
+    "te": ("positive", "the squared sound speed T_e"), "mu": ("non-negative", "the viscosity"),
+    "rho0": ("positive", "the block's density"), "L": ("positive", "the box size (pihat = pi/L)"),
+    "gamma_max": ("positive", "the end of the Gamma scan"), "dgamma": ("positive", "the step of the Gamma scan"),
+    "q_max": ("positive", "the top of the q range"), "fig10_gamma": ("positive", "Gamma of Fig. 10"),
+    "v0": ("finite", "V0(rho0)"), "dv0": ("finite", "V0'(rho0)"), "epsilon": ("non-negative", "the launch offset"),
+}
+GAMMA_LIMIT = 1e6  # beyond this the bouncing block's flight time overflows; no physical case comes near
+
+
+def check_args(args) -> None:
+    """Every number of `jgran stability`, before anything is computed (one-line ValueError)."""
+    for name, (rule, what) in _RULES.items():
+        v = getattr(args, name)
+        flag = "--" + name.replace("_", "-")
+        if not math.isfinite(v):
+            raise ValueError(f"{flag} {v}: {what} must be a finite number")
+        if (rule == "positive" and v <= 0) or (rule == "non-negative" and v < 0):
+            raise ValueError(f"{flag} {v}: {what} must be {rule}")
+    if args.m < 1:
+        raise ValueError(f"--m {args.m}: the lateral mode number must be at least 1")
+    from ..stability import launch_threshold
+
+    g_launch = launch_threshold(args.omega, args.tau, args.epsilon)  # where the scan for Gamma_c starts
+    if not math.isfinite(g_launch):
+        raise ValueError(f"--omega {args.omega} --tau {args.tau} --epsilon {args.epsilon}: the block never launches (eq. 13)")
+    span = args.gamma_max - g_launch
+    if span <= 0:
+        raise ValueError(f"--gamma-max {args.gamma_max}: the scan for Gamma_c starts at the launch threshold "
+                         f"{g_launch:.6g} of eq. 13; give a larger end")
+    if args.dgamma >= span:
+        raise ValueError(f"--dgamma {args.dgamma}: larger than the scanned range {g_launch:.6g}..{args.gamma_max}; give a smaller step")
+    if span / args.dgamma > 10**6:
+        raise ValueError(f"--dgamma {args.dgamma}: {span / args.dgamma:.3g} scan points; give a step of at least {span / 10**6:.3g}")
+    for flag, values in (("--gamma", args.gamma), ("--fig10-gamma", [args.fig10_gamma]),
+                         ("--gamma-max", [args.gamma_max]), ("--floquet-gamma", getattr(args, "floquet_gamma", []))):
+        if max(values, default=0.0) > GAMMA_LIMIT:
+            raise ValueError(f"{flag} {max(values):g}: more than {GAMMA_LIMIT:g}, far outside any bouncing bed")
+
+
 def main(args) -> int:
+    from .common import one_line_main
+
+    return one_line_main(_main, args)
+
+
+def _main(args) -> int:
     import numpy as np
 
     from .. import stability as st
 
+    check_args(args)
     p = params_from_args(args)
     if not st.launch_exists(args.fig10_gamma, p.omega, p.tau, p.epsilon):
         raise ValueError(f"--fig10-gamma {args.fig10_gamma}: below the launch threshold "
@@ -232,6 +284,14 @@ def _floquet_report(report, args):
     rep = onset(grid, Params(mu=args.floquet_mu), list(args.floquet_gamma))
     report["floquet"] = {k: v for k, v in rep.items() if k != "scan"}
     report["floquet"]["scan_gammas"] = list(args.floquet_gamma)
+    if rep.get("gamma_c") is not None:
+        mode = rep.get("critical_mode", {})
+        print(f"floquet ({grid.scheme}, {n} x {n}): Γ_c = {rep['gamma_c']:.6g} (bracket {rep.get('gamma_c_bracket')}), "
+              f"{mode.get('crossing', '?')} of a {mode.get('symmetry', '?')} mode")
+    else:
+        print(f"floquet ({grid.scheme}, {n} x {n}): no multiplier leaves the unit circle on Γ = "
+              f"{', '.join(f'{g:g}' for g in args.floquet_gamma)} (largest |multiplier| {rep.get('max_modulus', float('nan')):.6g} "
+              f"at Γ = {rep.get('max_modulus_gamma')})")
 
 
 PARSER_HOOKS.append(_floquet_flags)

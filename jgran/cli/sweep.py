@@ -8,6 +8,7 @@ import math
 import os
 import sys
 
+MAX_VALUES = 100_000  # values of one swept parameter
 SWEEPABLE = ("gamma", "omega", "tau", "mu", "te", "rho_c", "beta", "alpha", "mean_density")
 
 
@@ -24,9 +25,16 @@ def value_spec(text):
             start, stop, count = float(parts[0]), float(parts[1]), int(parts[2])
             if count < 1:
                 raise argparse.ArgumentTypeError(f"{text!r}: COUNT must be at least 1")
+            if count > MAX_VALUES:
+                raise argparse.ArgumentTypeError(f"{text!r}: COUNT {count} is more than the {MAX_VALUES} values one sweep takes")
+            if not (math.isfinite(start) and math.isfinite(stop)):
+                raise argparse.ArgumentTypeError(f"{text!r}: START and STOP must be finite numbers")
             values = np.linspace(start, stop, count)
         else:
-            values = np.asarray([float(v) for v in text.split(",") if v.strip()])
+            items = text.split(",")
+            if any(not v.strip() for v in items):
+                raise argparse.ArgumentTypeError(f"{text!r}: an empty entry in the list; give numbers separated by single commas")
+            values = np.asarray([float(v) for v in items])
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r}: give START:STOP:COUNT (e.g. 0.25:3.5:64), a list a,b,c, or one number") from None
     if values.size == 0 or not np.all(np.isfinite(values)):
@@ -61,7 +69,7 @@ def add_parser(subparsers):
     p.add_argument("--gamma", type=value_spec, default=value_spec("0.25:3.5:14"),
                    help="Γ values: START:STOP:COUNT, a list a,b,c, or one number (default 0.25:3.5:14)")
     g = p.add_argument_group("sweep")
-    g.add_argument("--vary", type=vary_spec, default=None, metavar="NAME=SPEC",
+    g.add_argument("--vary", type=vary_spec, default=None, action="append", metavar="NAME=SPEC",
                    help=f"a second swept parameter ({', '.join(n for n in SWEEPABLE if n != 'gamma')}); product with --gamma unless --zip")
     g.add_argument("--zip", action="store_true", help="pair --gamma and --vary member by member instead of their product")
     g.add_argument("--segments", type=positive_int, default=10, help="check/progress points along the run (default %(default)s)")
@@ -86,8 +94,13 @@ def _values(args):
 
     values = {"gamma": np.asarray(args.gamma, dtype=float)}
     product = not args.zip
+    if isinstance(args.vary, tuple):  # one NAME=SPEC from a --config file (not appended)
+        args.vary = [args.vary]
+    if args.vary is not None and len(args.vary) > 1:
+        raise ValueError(f"--vary given {len(args.vary)} times ({', '.join(n for n, _ in args.vary)}): "
+                         "a sweep varies Γ and at most one other parameter")
     if args.vary is not None:
-        name, v = args.vary
+        name, v = args.vary[0]
         if v.size == 1 and product:
             raise ValueError(f"--vary {name}: give several values (a single one is just --{name.replace('_', '-')})")
         values[name] = v
@@ -99,14 +112,48 @@ def _values(args):
 
 
 def main(args) -> int:
+    from .common import one_line_main
+
+    return one_line_main(_main, args)
+
+
+def _check_before_computing(args, values):
+    """Every cross-flag rule and output path, before anything compiles (issue: results lost after the sweep)."""
+    from .common import check_writable
+
+    if args.continuation:
+        if list(values) != ["gamma"]:
+            raise ValueError("--continuation needs a sweep over --gamma alone (no --vary)")
+        cp = args.continuation_periods
+        if cp is not None and cp < args.average_periods:
+            raise ValueError(f"--continuation-periods {cp} is shorter than the averaging window --average-periods "
+                             f"{args.average_periods}: give at least {args.average_periods}")
+    paths = {"--out": args.out, "--json": _json_path(args)}
+    if not args.no_plot:
+        paths["--plot"] = _plot_path(args)
+    for flag, path in paths.items():
+        check_writable(path, flag)
+    resolved = {flag: os.path.abspath(path) for flag, path in paths.items()}
+    if len(set(resolved.values())) < len(resolved):
+        raise ValueError(f"{', '.join(f'{k} {v}' for k, v in paths.items())}: two outputs are the same file; give distinct names")
+
+
+def _json_path(args):
+    return args.json or os.path.splitext(args.out)[0] + ".json"
+
+
+def _plot_path(args):
+    return args.plot or os.path.splitext(args.out)[0] + ".png"
+
+
+def _main(args) -> int:
     import jax
     import numpy as np
 
     if args.distributed:
         jax.distributed.initialize()
-    from ..io import write_dataset
-    from ..sweep import FAILED, continuation, onset_analysis, plot_bifurcation, subset, sweep, sweep_dataset
-    from .common import make_model
+    from ..sweep import FAILED, continuation, onset_analysis, subset, sweep
+    from .common import make_model, warn
 
     values, product = _values(args)
     gammas = values.get("gamma")
@@ -124,6 +171,7 @@ def main(args) -> int:
         raise ValueError(f"--vary alpha needs --law longtail (the {args.law} law has no alpha)")
     if args.law == "enskog" and "beta" in values:
         raise ValueError("--vary beta needs --law cutoff or longtail")
+    _check_before_computing(args, values)
     floor = not args.no_floor and list(values) == ["gamma"] and not np.any(values["gamma"] == 0)
     run_values = {"gamma": np.concatenate([values["gamma"], [0.0]])} if floor else values
     common = dict(
@@ -144,38 +192,69 @@ def main(args) -> int:
         result = subset(result, np.arange(result.size - 1))
     onset = None
     if "gamma" in result.names and len(result.names) == 1:
-        onset = onset_analysis(result.values["gamma"], result.amplitude, result.ok, floor=floor_amp)
+        try:  # an analysis of the data: if it fails, the data are still written
+            onset = onset_analysis(result.values["gamma"], result.amplitude, result.ok, floor=floor_amp)
+        except Exception as e:  # noqa: BLE001
+            warn(f"onset analysis failed ({type(e).__name__}: {e}); the sweep's data are written without it")
+    leader = jax.process_index() == 0
+    if leader:  # the data first
+        _write_files(args, grid, result, onset, None, floor_amp, md)
+        n_fail = int(np.sum(result.status == FAILED))
+        print(
+            f"wrote {args.out}: {result.size} members x {args.periods} periods ({result.config.method}, "
+            f"{result.config.steps_per_period or 'adaptive'} steps/period) on {result.devices} device(s) in {result.wall_time:.1f} s "
+            f"(compile included); {n_fail} failed; max amplitude {np.nanmax(result.amplitude) if result.ok.any() else float('nan'):.4g}"
+        )
+        print(f"wrote {_json_path(args)}")
+        for line in result.failures():
+            print("  " + line)
+        if onset is not None:
+            print("onset: " + onset["summary"])
     cont = None
     if args.continuation:
-        if list(result.names) != ["gamma"]:
-            raise ValueError("--continuation needs a sweep over --gamma alone")
-        cont = continuation(
-            grid, params, result.axes["gamma"], state0=state0, periods=args.continuation_periods or max(args.periods // 2, args.average_periods),
-            average_periods=args.average_periods, method=args.method, dt=args.dt,
-            steps_per_period=result.config.steps_per_period or None, chunk_size=args.chunk_size, progress=show,
-        )
-    if jax.process_index() != 0:
-        return 0
+        try:
+            cont = continuation(
+                grid, params, result.axes["gamma"], state0=state0,
+                periods=args.continuation_periods or max(args.periods // 2, args.average_periods),
+                average_periods=args.average_periods, method=args.method, dt=args.dt,
+                steps_per_period=result.config.steps_per_period or None, chunk_size=args.chunk_size, progress=show,
+            )
+        except Exception as e:  # noqa: BLE001
+            warn(f"continuation failed ({type(e).__name__}: {e}); {args.out} holds the sweep without it")
+        if cont is not None and leader:
+            _write_files(args, grid, result, onset, cont, floor_amp, md)
+            h = cont.hysteresis()
+            settled = cont.periods >= 4 * args.average_periods
+            print(f"continuation ({cont.periods} periods a step, {cont.wall_time:.1f} s): max |A_up - A_down| / max A = "
+                  f"{h['max_rel_difference']:.3g}; hysteresis: "
+                  f"{'yes, at Γ = ' + ', '.join(f'{x:.3g}' for x in h['gamma_split']) if h['hysteresis'] else 'none'}"
+                  + ("" if settled else f" (caveat: {cont.periods} periods a step may not let a state settle; "
+                                        "give --continuation-periods of several times the averaging window)"))
+            print(f"wrote {args.out} and {_json_path(args)} again, with the continuation")
+    if leader and not args.no_plot:
+        if "gamma" not in result.names:
+            warn("no diagram: the plot needs Γ among the swept parameters")
+        else:
+            from ..sweep import plot_bifurcation, sweep_dataset
+
+            path = _plot_path(args)
+            try:  # a picture of the data: if it fails, the files stay
+                plot_bifurcation(sweep_dataset(result, onset=onset, cont=cont), path, insets=args.insets, onset=onset)
+                print(f"wrote {path}")
+            except Exception as e:  # noqa: BLE001
+                warn(f"the diagram {path} could not be drawn ({type(e).__name__}: {e}); the data are in {args.out}")
+    return 0
+
+
+def _write_files(args, grid, result, onset, cont, floor_amp, md):
+    """The sweep's netCDF file and its JSON numbers (atomic writes)."""
+    from ..io import write_dataset, write_json
+    from ..sweep import sweep_dataset
+
     extra = {"mean_density": args.mean_density if md is None else "swept", "noise": args.noise, "seed": args.seed}
     if floor_amp is not None:
         extra["amplitude_at_gamma_0"] = floor_amp
-    ds = sweep_dataset(result, onset=onset, cont=cont, attrs=extra)
-    write_dataset(ds, args.out)
-    n_fail = int(np.sum(result.status == FAILED))
-    print(
-        f"wrote {args.out}: {result.size} members x {args.periods} periods ({result.config.method}, "
-        f"{result.config.steps_per_period or 'adaptive'} steps/period) on {result.devices} device(s) in {result.wall_time:.1f} s "
-        f"(compile included); {n_fail} failed; max amplitude {np.nanmax(result.amplitude) if result.ok.any() else float('nan'):.4g}"
-    )
-    for line in result.failures():
-        print("  " + line)
-    if onset is not None:
-        print("onset: " + onset["summary"])
-    if cont is not None:
-        h = cont.hysteresis()
-        print(f"continuation ({cont.periods} periods a step, {cont.wall_time:.1f} s): max |A_up - A_down| / max A = "
-              f"{h['max_rel_difference']:.3g}; hysteresis: {'yes, at Γ = ' + ', '.join(f'{x:.3g}' for x in h['gamma_split']) if h['hysteresis'] else 'none'}")
-    json_path = args.json or os.path.splitext(args.out)[0] + ".json"
+    write_dataset(sweep_dataset(result, onset=onset, cont=cont, attrs=extra), args.out)
     numbers = {
         "swept": list(result.names),
         "members": [result.member(k) for k in range(result.size)],
@@ -194,17 +273,7 @@ def main(args) -> int:
         gc, up, down = cont.branches()
         numbers["continuation"] = {"gamma": gc.tolist(), "amplitude_up": up.tolist(), "amplitude_down": down.tolist(),
                                    "periods_per_step": cont.periods, "wall_time_s": cont.wall_time, **cont.hysteresis()}
-    with open(json_path, "w") as f:
-        json.dump(_clean(numbers), f, indent=1)
-    print(f"wrote {json_path}")
-    if not args.no_plot:
-        if "gamma" not in ds.dims:
-            print("no diagram: the plot needs Γ among the swept parameters", file=sys.stderr)
-        else:
-            path = args.plot or os.path.splitext(args.out)[0] + ".png"
-            plot_bifurcation(ds, path, insets=args.insets, onset=onset)
-            print(f"wrote {path}")
-    return 0
+    write_json(_json_path(args), _clean(numbers))
 
 
 def _clean(obj):
