@@ -121,40 +121,38 @@ def file_mode() -> int:
     return 0o666 & ~mask
 
 
-def write_dataset(ds: xr.Dataset, path) -> None:
-    """Write atomically: to a temporary file beside `path`, then rename."""
+def atomic_write(path, write, suffix=".part") -> None:
+    """`write(tmp)` to a temporary file beside `path` (folders created), given the umask's mode,
+    then renamed onto `path`: a reader never sees half a file, and a failure leaves none."""
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".nc.part", dir=folder)
+    fd, tmp = tempfile.mkstemp(prefix=os.path.basename(path) + ".", suffix=suffix, dir=folder)
     os.close(fd)
     try:
-        ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4")
+        write(tmp)
         os.chmod(tmp, file_mode())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.remove(tmp)
         raise
+
+
+def write_dataset(ds: xr.Dataset, path) -> None:
+    """Write atomically: to a temporary file beside `path`, then rename."""
+    atomic_write(path, lambda tmp: ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4"), suffix=".nc.part")
 
 
 def write_json(path, obj) -> None:
     """`obj` as indented JSON at `path`, atomically (a temporary file renamed), folders created."""
     import json
 
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=os.path.basename(path) + ".", suffix=".part", dir=folder)
-    try:
-        with os.fdopen(fd, "w") as f:
+    def write(tmp):
+        with open(tmp, "w") as f:
             json.dump(obj, f, indent=1)
-        os.chmod(tmp, file_mode())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+
+    atomic_write(path, write)
 
 
 def open_run(path) -> xr.Dataset:
