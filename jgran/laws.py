@@ -153,3 +153,16 @@ class FunctionLaw(eqx.Module):
 
 
 LAWS = {"cutoff": CutoffLaw, "longtail": LongTailLaw, "enskog": EnskogLaw}
+
+# The paper's close packing: its cutoff law locks the grains at rho_c = 0.501 (eq. 6).
+CLOSE_PACKING = 0.501
+
+
+def density_bound(law) -> float:
+    """The densest a bed of this law can physically be: its locking density if it has one (a
+    cutoff), else the paper's close packing `CLOSE_PACKING`. Model B itself has no packing bound
+    (pressure T grad rho alone resists compression), so runs can exceed it; jgran warns then."""
+    cutoff = getattr(law, "cutoff", None)
+    if cutoff is not None and np.ndim(cutoff) == 0:
+        return float(cutoff)
+    return CLOSE_PACKING

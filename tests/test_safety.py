@@ -192,3 +192,16 @@ def test_fit_takes_every_data_flag(two_laws, monkeypatch):
     run_cli(["fit", "--data", str(two_laws / "c.nc"), "--data", str(two_laws / "l.nc"), "--params", "gamma",
              "--per-file", "gamma"])
     assert seen["n"] == 2
+
+
+def test_run_warns_beyond_the_packing_bound(tmp_path):
+    out = tmp_path / "lt.nc"
+    code, _, err = run_cli(["run", "--scheme", "robust", "--law", "longtail", "--alpha", "5.1", "--beta", "0.5",
+                            "--gamma", "2", "--periods", "2", "--average-periods", "1", "--nx", "12", "--nz", "12",
+                            "--out", str(out), "--no-plot"])
+    assert code == 0, err
+    assert err.count("\n") == 1 and "times the packing bound 0.501" in err, err
+    import xarray as xr
+
+    with xr.open_dataset(out) as ds:
+        assert "packing bound" in ds.attrs["rho_bound_warning"]

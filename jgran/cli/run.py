@@ -15,7 +15,7 @@ import os
 import sys
 import time
 
-from .common import check_writable, one_line_main
+from .common import check_writable, one_line_main, warn
 
 # flags that a resumed run may change; every other flag is the checkpoint's
 RESUME_OVERRIDES = ("out", "plot", "no_plot", "checkpoint_every", "dry_run")
@@ -230,7 +230,12 @@ def _main(args) -> int:
             return 130
         elapsed = run.elapsed
     ds = run_dataset(run, args.average_periods, attrs={"mean_density": args.mean_density, "noise": args.noise, "seed": args.seed, "wall_time_s": elapsed})
+    dense = _packing_warning(run, params)
+    if dense:
+        ds.attrs["rho_bound_warning"] = dense
     write_dataset(ds, args.out)
+    if dense:
+        warn(dense)
     info = summary(run, args.average_periods)
     print(
         f"wrote {args.out}: {args.periods} periods ({run.config.method}, dt = {run.dt if run.dt else 'adaptive'}) in {elapsed:.1f} s; "
@@ -247,8 +252,29 @@ def _main(args) -> int:
             fixed = fixed_bed_profile(params.law, args.tau, args.te, grid.lz, args.mean_density)
         except ValueError:
             pass
-        plot_run(ds, plot_path, fixed_bed=fixed)
-        print(f"wrote {plot_path}")
+        try:  # a picture of the data: if it fails, the file stays
+            plot_run(ds, plot_path, fixed_bed=fixed)
+            print(f"wrote {plot_path}")
+        except Exception as e:  # noqa: BLE001
+            warn(f"the picture {plot_path} could not be drawn ({type(e).__name__}: {e}); the data are in {args.out}")
     print(json.dumps({k: v for k, v in info.items() if k != "rolls"}))
     return 0
 
+
+
+PACKING_TOLERANCE = 2.0  # warn beyond twice the packing bound (the default case reaches 1.15 x rho_c)
+
+
+def _packing_warning(run, params) -> str | None:
+    """A sentence if the density went beyond what a granular bed can be (`jgran.laws.density_bound`), else None."""
+    import numpy as np
+
+    from ..laws import density_bound
+
+    rho_max = float(np.nanmax(np.asarray(run.solution.state.rho)))
+    bound = density_bound(params.law)
+    if not rho_max > PACKING_TOLERANCE * bound:  # impacts compress a bed a little past rho_c in the paper's case too
+        return None
+    return (f"the density reached rho_max = {rho_max:.4g}, {rho_max / bound:.3g} times the packing bound {bound:g} "
+            f"of {'this law (its rho_c)' if getattr(params.law, 'cutoff', None) is not None else 'the paper (close packing)'}: "
+            "model B has no packing bound, so such a state is not a granular bed (docs/robust-scheme.md)")
