@@ -442,7 +442,7 @@ def run_in_pieces(
         n = min(int(every), config.periods - p)
         sol = _solve_jit(state, params, grid, piece_config(config, n), t0, jnp.asarray(p), carry)
         if check:
-            check_blowup(sol, grid)
+            check_blowup(sol, grid, law=params.law)
             if not bool(np.asarray(sol.result == diffrax.RESULTS.successful)):
                 raise BlowUpError(f"the solver stopped early in periods {p}..{p + n}: {sol.result}")
         host = jax.tree_util.tree_map(np.asarray, (sol.t, sol.state, sol.integrals))

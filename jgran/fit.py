@@ -939,10 +939,16 @@ def fit(
     loss = float(r @ r)
     if not history:
         record("start", 0, loss, u)
-    lam, n_lm, converged, message = 1e-3, 0, False, "iteration limit reached"
+    lam, n_lm, n_try, converged, message = 1e-3, 0, 0, False, "iteration limit reached"
     n_res, n_par = len(r), len(u)
-    while n_lm < lm_steps:
-        n_lm += 1
+    # residuals are relative to each observable's scale, so a loss at this level is rounding: a
+    # perfect fit (noise-free data at the truth), where no step can lower the loss any more
+    rounding_loss = n_res * (1e3 * np.finfo(float).eps) ** 2
+    while n_try < lm_steps:
+        if loss <= rounding_loss:
+            converged, message = True, "converged (the model matches the data to rounding)"
+            break
+        n_try += 1
         A, b = J.T @ J, J.T @ r
         d = np.maximum(np.diag(A), 1e-12 * max(np.max(np.diag(A)), 1e-300))
         try:
@@ -962,6 +968,7 @@ def fit(
                 or (loss - loss_new) <= 1e-14 * loss  # noise-free data: rounding level
             )
             u, lam = u_new, max(lam / 3, 1e-12)
+            n_lm += 1  # accepted steps: the ones logged
             r, J, ok = problem.jacobian(u, jacobian)
             loss = float(r @ r)
             record("lm", n_lm, loss, u)

@@ -532,7 +532,7 @@ class BlowUpError(RuntimeError):
     """The state became non-finite or the density left (0, inf)."""
 
 
-def check_blowup(solution: Solution, grid: Grid, member: str = "") -> None:
+def check_blowup(solution: Solution, grid: Grid, member: str = "", law=None) -> None:
     """Raise BlowUpError naming when and where a solution first went bad (host side)."""
     rho = np.asarray(solution.state.rho)
     bad = ~np.isfinite(rho) | (rho <= 0)
@@ -548,7 +548,7 @@ def check_blowup(solution: Solution, grid: Grid, member: str = "") -> None:
     raise BlowUpError(
         f"run{member} blew up before t = {t:.6g} (period {int(np.asarray(solution.period_index)[k])}), "
         f"first bad cell (i, j) = ({i}, {j}) at x = {(i + 0.5) * float(grid.dx):g}, z = {(j + 0.5) * float(grid.dz):g} "
-        f"({where_in_box(grid, i, j)}): {cause}. {blowup_advice(grid)}"
+        f"({where_in_box(grid, i, j)}): {cause}. {blowup_advice(grid, law)}"
     )
 
 
@@ -564,8 +564,15 @@ def where_in_box(grid: Grid, i: int, j: int) -> str:
     return ", ".join(parts) or "in the interior"
 
 
-def blowup_advice(grid: Grid) -> str:
-    """What helps when a run blows up, for the grid's scheme."""
+def blowup_advice(grid: Grid, law=None) -> str:
+    """What helps when a run blows up, for the grid's scheme (and the law, where the law is the cause)."""
+    from .laws import EnskogLaw
+
+    if isinstance(law, EnskogLaw) and not law.voids:
+        return ("The Enskog law V0 = (g/gamma)(4 - 17 rho + 8 rho^2)/(4 (1 - rho)^2) is negative above rho = 0.269 "
+                "(the forcing pushes dense grains up) and infinite at rho = 1, which a bed filled above about 0.27 is "
+                "driven into: no scheme can integrate past it. Use a fill below 0.27 (e.g. --mean-density 0.2 "
+                "with --scheme robust runs).")
     if grid.scheme == "centred":
         return ("The centred scheme loses positivity where the density falls steeply or a vacuum opens (strong "
                 "shaking, small T, a thin bed): rerun with --scheme robust (well-balanced, positivity-preserving; "
@@ -699,7 +706,7 @@ def simulate(
     if check:
         res = solution.result
         if not _batched(params):
-            check_blowup(solution, grid)
+            check_blowup(solution, grid, law=params.law)
             if not bool(np.asarray(res == diffrax.RESULTS.successful)):
                 raise BlowUpError(f"the solver stopped early: {res}")
     return run

@@ -205,3 +205,16 @@ def test_run_warns_beyond_the_packing_bound(tmp_path):
 
     with xr.open_dataset(out) as ds:
         assert "packing bound" in ds.attrs["rho_bound_warning"]
+
+
+def test_noise_free_fit_at_the_truth_converges(two_laws, tmp_path):
+    """Once: 'iteration limit reached, converged: False' at loss 6e-33 (no step can lower a rounding-level loss)."""
+    out = tmp_path / "fit.json"
+    code, stdout, err = run_cli(["fit", "--data", str(two_laws / "c.nc"), "--params", "beta", "--adam-steps", "0",
+                                 "--out", str(out), "--no-plot", "--quiet"])
+    assert code == 0, err
+    import json
+
+    res = json.loads(out.read_text())
+    assert res["converged"] is True and "to rounding" in res["message"], res["message"]
+    assert "0 LM iterations" in stdout
