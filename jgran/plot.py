@@ -9,8 +9,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
-def draw_mean_flow(ax, ds, title=None, contours=True):
-    """Streamlines of the period-averaged mass flux, normalised by its maximum (as the paper draws them)."""
+def draw_mean_flow(ax, ds, title=None, contours=True, colorbars=False):
+    """Streamlines of the period-averaged mass flux, normalised by its maximum (as the paper draws them).
+
+    The background is psi / max|psi| (red > 0: counter-clockwise rolls, since J = (d_z psi, -d_x psi));
+    the streamline colour is |J| / max|J|. `colorbars` draws a labelled bar for each."""
     x, z = ds["x"].values, ds["z"].values
     jx, jz = ds["jx_mean"].values.T, ds["jz_mean"].values.T  # (z, x) for matplotlib
     speed = np.hypot(jx, jz)
@@ -18,8 +21,16 @@ def draw_mean_flow(ax, ds, title=None, contours=True):
     if contours:
         psi = ds["psi"].values.T
         lim = np.abs(psi).max() or 1.0
-        ax.contourf(ds["x_corner"].values, ds["z_corner"].values, psi / lim, levels=np.linspace(-1, 1, 21), cmap="RdBu_r", alpha=0.35)
-    ax.streamplot(x, z, jx / smax, jz / smax, color=speed / smax, cmap="viridis", density=1.2, linewidth=0.8, arrowsize=0.8)
+        cf = ax.contourf(ds["x_corner"].values, ds["z_corner"].values, psi / lim, levels=np.linspace(-1, 1, 21), cmap="RdBu_r", alpha=0.35)
+        if colorbars:
+            cb = ax.figure.colorbar(cf, ax=ax, fraction=0.046, pad=0.02, ticks=[-1, -0.5, 0, 0.5, 1])
+            cb.set_label("ψ / max|ψ|  (red: counter-clockwise, blue: clockwise)", fontsize=7)
+            cb.ax.tick_params(labelsize=7)
+    sp = ax.streamplot(x, z, jx / smax, jz / smax, color=speed / smax, cmap="viridis", density=1.2, linewidth=0.8, arrowsize=0.8)
+    if colorbars:
+        cb = ax.figure.colorbar(sp.lines, ax=ax, location="bottom", fraction=0.046, pad=0.13, aspect=40)
+        cb.set_label("streamline colour: |mean mass flux| / its maximum", fontsize=7)
+        cb.ax.tick_params(labelsize=7)
     ax.set_xlim(0, float(ds["x_corner"].values[-1]))
     ax.set_ylim(0, float(ds["z_corner"].values[-1]))
     ax.set_aspect("equal")
@@ -46,8 +57,9 @@ def draw_profile(ax, ds, column=None, fixed_bed=None):
 def plot_run(ds, path, fixed_bed=None):
     """The PNG of `jgran run`: mean-flow streamlines beside the density profile."""
     aspect = ds.sizes["x"] / ds.sizes["z"]
-    fig, (a, b) = plt.subplots(1, 2, figsize=(4.2 * min(max(aspect, 0.6), 3) + 3.2, 4.2), gridspec_kw={"width_ratios": [min(max(aspect, 0.6), 3), 0.8]})
-    draw_mean_flow(a, ds)
+    w = min(max(aspect, 0.6), 3)
+    fig, (a, b) = plt.subplots(1, 2, figsize=(4.2 * w + 4.2, 5.0), gridspec_kw={"width_ratios": [w * 1.2, 0.8]})
+    draw_mean_flow(a, ds, colorbars=True)
     draw_profile(b, ds, fixed_bed=fixed_bed)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
