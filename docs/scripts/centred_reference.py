@@ -1,0 +1,27 @@
+"""Reference outputs of the centred scheme (3 wall kinds, integrals, the flux limit), to compare bitwise across a change:
+
+    python docs/scripts/centred_reference.py before.npz   # on the old commit
+    python docs/scripts/centred_reference.py after.npz    # on the new one, then compare the arrays with numpy
+"""
+import sys, numpy as np, jax
+jax.config.update("jax_enable_x64", True)
+import jgran
+from jgran.grid import Grid
+from jgran.params import Params
+from jgran.state import initial_state
+from jgran.solve import simulate
+from jgran.laws import LongTailLaw
+out = {}
+for xb in ("no-slip", "free-slip", "periodic"):
+    g = Grid(12, 10, x_boundary=xb)
+    p = Params(gamma=2.25)
+    s0 = initial_state(g, 0.35, noise=1e-2, seed=1)
+    run = simulate(s0, p, g, periods=3, average_periods=1)
+    for k in ("rho", "vx", "vz"):
+        out[f"{xb}_{k}"] = np.asarray(getattr(run.solution.state, k))
+    out[f"{xb}_jx"] = np.asarray(run.solution.integrals.jx)
+g = Grid(12, 10, flux_limit=2.0)
+run = simulate(initial_state(g, 0.2, noise=1e-2), Params(gamma=3.0, law=LongTailLaw(alpha=1.0)), g, periods=2, average_periods=1)
+out["fl_rho"] = np.asarray(run.solution.state.rho)
+np.savez(sys.argv[1], **out)
+print(len(out), "arrays")
