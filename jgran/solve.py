@@ -37,8 +37,9 @@ METHODS = ("euler", "rk3", "ssprk3", "tsit5")
 # Shu-Osher's strong-stability-preserving method (the upwind scheme's default: it keeps rho > 0).
 _SOLVERS = {"euler": diffrax.Euler, "rk3": LoopedBosh3, "ssprk3": LoopedSSPRK3, "tsit5": diffrax.Tsit5}
 SAFETY = 0.9
-# The upwind scheme's planner also resolves the forcing: at least this many steps a period
-# (its stability limit alone gives 2 at omega = 15, which does not sample sin(wt)).
+# A run's planner also resolves the forcing: at least this many steps a period (the stability
+# limit alone gives 2 at omega = 15, which does not sample sin(wt)). `choose_steps_per_period`
+# applies it for the upwind scheme; `planned_steps` (run, sweep) for every scheme.
 MIN_STEPS_PER_PERIOD = 16
 
 
@@ -493,12 +494,19 @@ def planned_steps(method, params: Params, grid: Grid, state0: State, dt, periods
     with warnings.catch_warnings(), np.errstate(all="ignore"):
         warnings.simplefilter("ignore")
         try:
-            spp, limit = choose_steps_per_period(method, params, grid, state0, dt)
+            spp, limit = choose_steps_per_period(method, params, grid, state0, dt)  # refuses an unstable dt
         except (ArithmeticError, FloatingPointError) as e:
             raise ValueError(
                 f"no stable time step exists for these numbers ({type(e).__name__} in the stability estimate): "
                 "some parameter, the spacing --dx or the density is outside any usable range"
             ) from None
+    periods_of = np.ravel(2 * np.pi / np.asarray(params.omega, dtype=float))
+    if dt is not None and np.min(periods_of) / dt < MIN_STEPS_PER_PERIOD * (1 - 1e-9):
+        raise ValueError(
+            f"dt = {dt:g} gives {np.min(periods_of) / dt:.3g} steps per forcing period, fewer than the {MIN_STEPS_PER_PERIOD} "
+            f"that resolve the forcing sin(wt): give --dt <= {np.min(periods_of) / MIN_STEPS_PER_PERIOD:.4g}, or none to have one chosen"
+        )
+    spp = max(spp, MIN_STEPS_PER_PERIOD)
     if not (math.isfinite(limit) or limit == math.inf) or limit <= 0:
         raise ValueError(f"the stability estimate gave dt <= {limit}: some parameter is outside any usable range")
     n_steps = periods * spp

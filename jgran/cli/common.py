@@ -92,7 +92,8 @@ def add_model_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--method", choices=("euler", "rk3", "ssprk3", "tsit5"), default=None,
                    help="euler (1st order), rk3 (3rd, Bogacki-Shampine), ssprk3 (3rd, strong-stability-preserving), tsit5 "
                    "(adaptive) (default: rk3 with the centred scheme, ssprk3 with the upwind one)")
-    g.add_argument("--dt", type=finite_float, default=None, help="fixed time step (default: from the stability estimate)")
+    g.add_argument("--dt", type=finite_float, default=None, help="fixed time step (default: from the stability estimate, "
+                   "and at least 16 steps per forcing period so that sin(ωt) is resolved; a --dt giving fewer is refused)")
     g.add_argument("--config", default=None, metavar="FILE.toml", help="read any of these flags from a TOML file (keys as flag names)")
 
 
