@@ -214,6 +214,10 @@ def condition_from_dataset(
             data[k] = np.stack([np.asarray(ds["jx_mean"].values), np.asarray(ds["jz_mean"].values)])
         else:
             data[k] = np.asarray(ds[k].values)[-n_probe:]
+        bad = np.count_nonzero(~np.isfinite(data[k]))
+        if bad:
+            raise ValueError(f"{name}: the observable {k} holds {bad} non-finite values (NaN or inf): a run that went bad "
+                             "cannot be fitted; rerun it (or fit other observables)")
     values = {n: float(v) for n, v in zip(*_leaf_table(params))}
     return Condition(name, grid, params, state0, config, data, t0=t0, probe_periods=n_probe, file_values=values)
 

@@ -799,6 +799,7 @@ def plot_fig10(path, gamma=2.0, *, omega=1.0, tau=1.0, v0=0.5, epsilon=0.0):
         ax.axvline(x, color="gray", lw=0.5)
         ax.annotate(lab, (x, ax.get_ylim()[1]), ha="center", va="bottom")
     ax.set_xlabel("t")
+    ax.set_ylabel(r"gap $\Delta$ and speed $w_0$ (dimensionless)")
     ax.set_title(rf"Bouncing block, $\Gamma$={gamma}, $T_f$={d['tf']:.4f}")
     ax.legend(fontsize=8)
     fig.tight_layout()

@@ -1274,7 +1274,7 @@ def plot_bifurcation(ds, path, insets: int = 4, onset: dict | None = None, paper
         ax.text(paper_gamma_c, 0.03, f" paper's Γc ≈ {paper_gamma_c:g}", fontsize=7, color="0.4", va="bottom",
                 transform=ax.get_xaxis_transform())
     ax.set_xlabel("Γ")
-    ax.set_ylabel("max |ψ| (mean mass-flux streamfunction)")
+    ax.set_ylabel("max |ψ| of the mean mass flux")
     title = f"bifurcation diagram: {ds.attrs.get('nx')}×{ds.attrs.get('nz')}, {ds.attrs.get('periods')} periods, mean over last {ds.attrs.get('average_periods')}"
     ax.set_title(title, fontsize=9)
     cb = fig.colorbar(sc, ax=ax, pad=0.01, ticks=range(r_lo, r_hi + 1))

@@ -218,3 +218,15 @@ def test_noise_free_fit_at_the_truth_converges(two_laws, tmp_path):
     res = json.loads(out.read_text())
     assert res["converged"] is True and "to rounding" in res["message"], res["message"]
     assert "0 LM iterations" in stdout
+
+
+def test_fit_refuses_nan_data(two_laws, tmp_path):
+    """Once reported as a bad initial guess."""
+    import xarray as xr
+
+    with xr.open_dataset(two_laws / "c.nc") as ds:
+        bad = ds.load()
+    bad["rho_mean"].values[0, 0] = np.nan
+    bad.to_netcdf(tmp_path / "nan.nc")
+    code, _, err = run_cli(["fit", "--data", str(tmp_path / "nan.nc"), "--params", "beta", "--out", str(tmp_path / "f.json")])
+    one_line_error(code, err, "non-finite values")
