@@ -79,9 +79,10 @@ def add_model_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--dx", type=finite_float, default=1.0, help="grid spacing, both directions (default %(default)s)")
     g.add_argument("--x-boundary", choices=("no-slip", "free-slip", "periodic"), default="no-slip", help="side walls (default %(default)s)")
     g.add_argument("--z-boundary", choices=("no-slip", "free-slip"), default="no-slip", help="plate and lid (default %(default)s)")
-    g.add_argument("--scheme", type=scheme_choice, default="centred", metavar="NAME",
+    # default None (= centred), so that an explicit --scheme is told apart from the default (--resume refuses a change)
+    g.add_argument("--scheme", type=scheme_choice, default=None, metavar="NAME",
                    help="spatial scheme: centred (the paper's centred differences) or upwind (alias robust: well-balanced, "
-                   "positivity-preserving, for strong shaking, steep profiles and vacuum; docs/robust-scheme.md) (default %(default)s)")
+                   "positivity-preserving, for strong shaking, steep profiles and vacuum; docs/robust-scheme.md) (default centred)")
     g.add_argument("--flux-limit", type=finite_float, default=None, metavar="KAPPA", help="centred scheme: limit the mass flux's face density to KAPPA x the upwind cell (>= 1) to keep rho > 0 at extreme settings (default: off, the paper's centred flux)")
     g.add_argument("--mean-density", type=finite_float, default=0.35, help="fill: mean of ρ over the box (default %(default)s)")
     g.add_argument("--noise", type=finite_float, default=1e-3, help="relative amplitude of the initial noise (default %(default)s)")
@@ -118,7 +119,7 @@ def make_model(args):
     if args.nx * args.nz > 4096 * 4096:
         raise ValueError(f"--nx {args.nx} --nz {args.nz}: {args.nx * args.nz} cells is more than this tool will allocate")
     grid = Grid(args.nx, args.nz, dx=args.dx, x_boundary=args.x_boundary, z_boundary=args.z_boundary, flux_limit=getattr(args, "flux_limit", None),
-                scheme=getattr(args, "scheme", "centred"))
+                scheme=getattr(args, "scheme", None) or "centred")
     params = Params(gamma=args.gamma, omega=args.omega, tau=args.tau, mu=args.mu, te=args.te, law=make_law(args))
     state0 = initial_state(grid, args.mean_density, args.noise, args.seed)
     return grid, params, state0

@@ -128,8 +128,9 @@ def merge_resume_flags(args, ck, path):
             if given == default:
                 setattr(args, k, v)
         elif given != default and given != v:
+            theirs = "default" if v is None else repr(v)
             raise ValueError(
-                f"{_flag(k)} {given} differs from the checkpoint's {v!r}: a resumed run keeps its flags "
+                f"{_flag(k)} {given} differs from the checkpoint's {theirs}: a resumed run keeps its flags "
                 f"(only {', '.join(_flag(f) for f in RESUME_OVERRIDES if f != 'dry_run')} may be given with --resume)"
             )
         else:
