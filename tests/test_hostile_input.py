@@ -355,6 +355,16 @@ def test_resume_refuses_other_flags_and_a_config(workdir, good_checkpoint):
     assert code == 0 and "elsewhere.ckpt.nc" in out and "every 1 periods" in out
 
 
+def test_resume_refuses_another_scheme(workdir, good_checkpoint):
+    """A checkpoint of one scheme is not continued with another, whichever is named."""
+    path, ck = good_checkpoint
+    line = check_outcome(*cli(["run", "--resume", str(path), "--scheme", "robust", "--dry-run"]))
+    assert "--scheme upwind differs from the checkpoint's default" in line, line
+    upwind = _rewrite(workdir / "upwind.ckpt.nc", ck, flags={**ck.flags, "scheme": "upwind"})
+    line = check_outcome(*cli(["run", "--resume", str(upwind), "--scheme", "centred", "--dry-run"]))
+    assert "--scheme centred differs from the checkpoint's 'upwind'" in line, line
+
+
 def test_a_real_process_prints_one_line_for_a_corrupt_checkpoint(workdir, good_checkpoint):
     """The interpreter itself: no traceback, no HDF5 noise on stderr, exit status 2."""
     path, _ = good_checkpoint
