@@ -13,6 +13,26 @@ if _os.environ.get("JGRAN_FLOAT32", "0") != "1":
 
 
 
+PRECISIONS = ("float64", "float32")
+
+
+def set_precision(name: str) -> str:
+    """Compute in `name` ("float64", jgran's default, or "float32") from here on.
+
+    JAX's `jax_enable_x64` is one switch for the whole process: call this before building
+    any `Grid`, `Params` or `State` (arrays made before keep their dtype). Returns `name`.
+    """
+    if name not in PRECISIONS:
+        raise ValueError(f"precision = {name!r}: choose one of {', '.join(PRECISIONS)}")
+    _jax.config.update("jax_enable_x64", name == "float64")
+    return name
+
+
+def precision() -> str:
+    """The precision new arrays get now: "float64" or "float32"."""
+    return "float64" if _jax.config.jax_enable_x64 else "float32"
+
+
 def use_cpu_cores(n: int | None = None) -> int:
     """Give JAX `n` CPU devices (default: one per core this process may use).
 

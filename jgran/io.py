@@ -39,6 +39,7 @@ def grid_attrs(grid) -> dict:
         "z_boundary": grid.z_boundary,
         "flux_limit": "none" if grid.flux_limit is None else grid.flux_limit,
         "scheme": grid.scheme,
+        "precision": str(np.asarray(grid.dx).dtype),  # the dtype every array of the run was made in
     }
 
 

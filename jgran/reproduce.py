@@ -1514,6 +1514,7 @@ def reproduce(out: str, fast: bool = False, log: Callable = print, scheme: str =
     public = _public(num)
     public["claims"] = rows
     public["scheme"] = settings.scheme
+    public["precision"] = str(np.asarray(jnp.zeros(())).dtype)
     public["wall_s"] = wall
     with open(os.path.join(out, "numbers.json"), "w") as f:
         json.dump(public, f, indent=1, default=_json_default)

@@ -365,6 +365,13 @@ def test_resume_refuses_another_scheme(workdir, good_checkpoint):
     assert "--scheme centred differs from the checkpoint's 'upwind'" in line, line
 
 
+def test_resume_refuses_another_precision(workdir, good_checkpoint):
+    path, ck = good_checkpoint
+    f32 = _rewrite(workdir / "f32.ckpt.nc", ck, flags={**ck.flags, "precision": "float32"})
+    line = check_outcome(*cli(["run", "--resume", str(f32), "--precision", "float64", "--dry-run"]))
+    assert "--precision float64 differs from the checkpoint's 'float32'" in line, line
+
+
 def test_a_real_process_prints_one_line_for_a_corrupt_checkpoint(workdir, good_checkpoint):
     """The interpreter itself: no traceback, no HDF5 noise on stderr, exit status 2."""
     path, _ = good_checkpoint

@@ -230,3 +230,21 @@ def test_fit_refuses_nan_data(two_laws, tmp_path):
     bad.to_netcdf(tmp_path / "nan.nc")
     code, _, err = run_cli(["fit", "--data", str(tmp_path / "nan.nc"), "--params", "beta", "--out", str(tmp_path / "f.json")])
     one_line_error(code, err, "non-finite values")
+
+
+def test_float32_is_an_option_recorded_in_the_files(tmp_path):
+    """In a subprocess: the precision is one switch for the whole process."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "f32.nc"
+    p = subprocess.run([sys.executable, "-m", "jgran.cli", "run", "--precision", "float32", "--nx", "8", "--nz", "8",
+                        "--periods", "2", "--average-periods", "1", "--out", str(out), "--no-plot"],
+                       capture_output=True, text=True, timeout=600, env={**os.environ, "JGRAN_CPU_DEVICES": "1"})
+    assert p.returncode == 0, p.stderr
+    import xarray as xr
+
+    with xr.open_dataset(out) as ds:
+        assert ds.attrs["precision"] == "float32" and ds["rho"].dtype == np.float32
+    code, _, err = run_cli(["run", "--precision", "float16"])
+    one_line_error(code, err, "float16")

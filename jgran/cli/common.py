@@ -93,9 +93,25 @@ def add_model_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--method", choices=("euler", "rk3", "ssprk3", "tsit5"), default=None,
                    help="euler (1st order), rk3 (3rd, Bogacki-Shampine), ssprk3 (3rd, strong-stability-preserving), tsit5 "
                    "(adaptive) (default: rk3 with the centred scheme, ssprk3 with the upwind one)")
+    add_precision_flag(g)
     g.add_argument("--dt", type=finite_float, default=None, help="fixed time step (default: from the stability estimate, "
                    "and at least 16 steps per forcing period so that sin(ωt) is resolved; a --dt giving fewer is refused)")
     g.add_argument("--config", default=None, metavar="FILE.toml", help="read any of these flags from a TOML file (keys as flag names)")
+
+
+def add_precision_flag(p) -> None:
+    """--precision: float64 (jgran's default) or float32 (docs/precision.md says what it costs)."""
+    p.add_argument("--precision", choices=("float64", "float32"), default=None,
+                   help="floating-point precision of the computation (default float64; JGRAN_FLOAT32=1 in the "
+                   "environment makes float32 the default); recorded in every output file")
+
+
+def apply_precision(args) -> str:
+    """Switch JAX to the precision the flags ask for, before any array is made; returns it."""
+    import jgran
+
+    name = getattr(args, "precision", None)
+    return jgran.set_precision(name) if name else jgran.precision()
 
 
 def make_law(args):
@@ -118,6 +134,7 @@ def make_model(args):
         raise ValueError(f"--seed {args.seed!r}: must be an integer between -2**63 and 2**63 - 1")
     if args.nx * args.nz > 4096 * 4096:
         raise ValueError(f"--nx {args.nx} --nz {args.nz}: {args.nx * args.nz} cells is more than this tool will allocate")
+    apply_precision(args)
     grid = Grid(args.nx, args.nz, dx=args.dx, x_boundary=args.x_boundary, z_boundary=args.z_boundary, flux_limit=getattr(args, "flux_limit", None),
                 scheme=getattr(args, "scheme", None) or "centred")
     params = Params(gamma=args.gamma, omega=args.omega, tau=args.tau, mu=args.mu, te=args.te, law=make_law(args))

@@ -10,7 +10,7 @@ import warnings
 
 
 def add_parser(subparsers):
-    from .common import finite_float, one_line_errors, positive_int, scheme_choice
+    from .common import add_precision_flag, finite_float, one_line_errors, positive_int, scheme_choice
 
     p = subparsers.add_parser(
         "fit",
@@ -37,6 +37,7 @@ def add_parser(subparsers):
     p.add_argument("--scheme", type=scheme_choice, default=None, metavar="NAME",
                    help="the spatial scheme the files were written with (centred, upwind/robust); refused if a file differs "
                    "(default: each file's own)")
+    add_precision_flag(p)
     p.add_argument("--probe-periods", type=positive_int, default=None, help="periods of probe series compared, at the end (default: the averaging window)")
     g = p.add_argument_group("optimiser")
     g.add_argument("--adam-steps", type=int, default=100, help="at most this many Adam steps (default %(default)s; 0 for none)")
@@ -89,7 +90,7 @@ def main(args) -> int:
 def _main(args) -> int:
     from ..fit import FitWarning, fit, load_conditions, peak_rss_mb, plot_fit
     from ..io import write_json
-    from .common import check_writable, warn
+    from .common import apply_precision, check_writable, warn
 
     observables = tuple(_names(args.observables, "--observables"))
     names = _names(args.params, "--params")
@@ -111,6 +112,7 @@ def _main(args) -> int:
         if os.path.abspath(plot_path) == os.path.abspath(args.out):
             raise ValueError(f"--plot {plot_path} is the --out file; give distinct names")
 
+    apply_precision(args)
     start = time.perf_counter()
     conditions = load_conditions(args.data, observables, args.probe_periods, args.checkpoints, scheme=args.scheme)
     laws = {type(c.params.law).__name__ for c in conditions}

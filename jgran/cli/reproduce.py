@@ -4,7 +4,7 @@ from __future__ import annotations
 
 
 def add_parser(subparsers):
-    from .common import scheme_choice
+    from .common import add_precision_flag, scheme_choice
 
     p = subparsers.add_parser(
         "reproduce",
@@ -18,6 +18,7 @@ def add_parser(subparsers):
     p.add_argument("--out", required=True, metavar="DIR", help="folder to write into (created if missing)")
     p.add_argument("--fast", action="store_true", help="16x16 cells and short runs: checks that everything runs, numbers not for comparison")
     p.add_argument("--quiet", action="store_true", help="print only the final line")
+    add_precision_flag(p)
     p.add_argument("--scheme", type=scheme_choice, default="centred", metavar="NAME",
                    help="spatial scheme of every run: centred (the paper's) or upwind (alias robust) (default %(default)s)")
     p.set_defaults(_parser=p, _main=main)
@@ -32,6 +33,9 @@ def main(args) -> int:
     if os.path.exists(args.out) and not os.path.isdir(args.out):
         raise ValueError(f"--out {args.out}: exists and is not a folder; give a folder to write the figures into")
     log = (lambda *a, **k: None) if args.quiet else (lambda *a, **k: print(*a, flush=True, **k))
+    from .common import apply_precision
+
+    apply_precision(args)
     res = reproduce(args.out, fast=args.fast, log=log, scheme=args.scheme)
     tally = {}
     for r in res["rows"]:

@@ -231,6 +231,9 @@ def _main(args) -> int:
     from .. import stability as st
 
     check_args(args)
+    from .common import apply_precision
+
+    apply_precision(args)
     p = params_from_args(args)
     if not st.launch_exists(args.fig10_gamma, p.omega, p.tau, p.epsilon):
         raise ValueError(f"--fig10-gamma {args.fig10_gamma}: below the launch threshold "
@@ -259,13 +262,14 @@ def _main(args) -> int:
 
 # --- the exact onset of the discretised PDE (jgran.floquet), behind --floquet -------------------------
 def _floquet_flags(p):
-    from .common import scheme_choice
+    from .common import add_precision_flag, scheme_choice
 
     g = p.add_argument_group("exact Floquet onset of the discretised PDE (--floquet; slow)")
     g.add_argument("--floquet", action="store_true", help="also compute the exact onset of the PDE (jgran.floquet)")
     g.add_argument("--floquet-gamma", type=_float_list, default=[0.5, 2.0, 3.5], help="Γ values scanned for a crossing (default 0.5,2,3.5)")
     g.add_argument("--floquet-nx", type=int, default=16, help="cells along x and z of the PDE box of side 32 (default %(default)s)")
     g.add_argument("--floquet-mu", type=float, default=1.0, help="viscosity of the PDE model (default %(default)s)")
+    add_precision_flag(g)
     g.add_argument("--scheme", type=scheme_choice, default="centred", metavar="NAME",
                    help="spatial scheme of the PDE model: centred or upwind (alias robust) (default %(default)s)")
 

@@ -248,6 +248,8 @@ def _main(args) -> int:
 
 def _write_files(args, grid, result, onset, cont, floor_amp, md):
     """The sweep's netCDF file and its JSON numbers (atomic writes)."""
+    import numpy as np
+
     from ..io import write_dataset, write_json
     from ..sweep import sweep_dataset
 
@@ -263,6 +265,7 @@ def _write_files(args, grid, result, onset, cont, floor_amp, md):
         "grid": [grid.nx, grid.nz],
         "method": result.config.method,
         "scheme": grid.scheme,
+        "precision": str(np.asarray(grid.dx).dtype),
         "steps_per_period": result.config.steps_per_period,
         "devices": result.devices,
         "wall_time_s": result.wall_time,
