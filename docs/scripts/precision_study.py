@@ -51,8 +51,35 @@ def child(precision: str, path: str) -> None:
                      "jz_mean": np.asarray(m.jz, np.float64).tolist(), "amplitude": float(convection_amplitude(psi)),
                      "rolls": len(find_rolls(psi, g)), "mass_drift": float(np.max(np.abs(mass - mass[0])) / mass[0]),
                      "wall_s": time.perf_counter() - t0}
+    out["gradient"] = fit_gradient()
     with open(path, "w") as f:
         json.dump(out, f)
+
+
+def fit_gradient():
+    """d/d(beta, rho_c) of a fit's loss: the squared misfit of the period-mean density (last 4 of 20
+    periods, 16 x 16) to data made at beta = 0.7, rho_c = 0.49, taken at the defaults."""
+    import jax
+    import jax.numpy as jnp
+
+    from jgran import CutoffLaw, Grid, Params, initial_state
+    from jgran.solve import SolverConfig, _solve_jit
+
+    g = Grid(16, 16, dx=2.0)
+    s0 = initial_state(g, 0.35)
+    cfg = SolverConfig(method="rk3", periods=20, steps_per_period=26, save_periods=(0, 16, 20))
+
+    def rho_mean(beta, rho_c):
+        sol = _solve_jit(s0, Params(law=CutoffLaw(rho_c=rho_c, beta=beta)), g, cfg)
+        return (sol.integrals.rho[2] - sol.integrals.rho[1]) / (4 * 2 * jnp.pi)
+
+    data = rho_mean(0.7, 0.49)
+
+    def loss(beta, rho_c):
+        return jnp.sum((rho_mean(beta, rho_c) - data) ** 2)
+
+    gb, gr = jax.grad(loss, argnums=(0, 1))(2.0 / 3.0, 0.501)
+    return {"dloss_dbeta": float(gb), "dloss_drho_c": float(gr), "loss": float(loss(2.0 / 3.0, 0.501))}
 
 
 def main(path_out=None):
@@ -66,6 +93,8 @@ def main(path_out=None):
                            env={**os.environ, "JGRAN_CPU_DEVICES": "1"})
             res[prec] = json.load(open(p))
     table = {}
+    ga, gb = res["float64"]["gradient"], res["float32"]["gradient"]
+    table["fit gradient"] = {k: {"float64": ga[k], "float32": gb[k], "rel_diff": abs(gb[k] - ga[k]) / abs(ga[k])} for k in ga}
     for name in CASES:
         a, b = res["float64"][name], res["float32"][name]
 
