@@ -474,18 +474,36 @@ def choose_steps_per_period(method, params: Params, grid: Grid, state0: State, d
                     f"Give a smaller --dt, or none to have one chosen."
                 )
             spp = max(spp, math.ceil(period / dt - 1e-9))
-            if grid.scheme == "upwind" and period / dt < MIN_STEPS_PER_PERIOD * (1 - 1e-9):
-                raise ValueError(
-                    f"dt = {dt:g} gives {period / dt:.3g} steps per forcing period, fewer than the "
-                    f"{MIN_STEPS_PER_PERIOD} the upwind scheme needs to resolve the forcing: give --dt <= "
-                    f"{period / MIN_STEPS_PER_PERIOD:.4g}, or none to have one chosen"
-                )
+            if grid.scheme == "upwind":
+                resolving_steps(period, dt)
         else:
             spp = max(spp, math.ceil(period / (SAFETY * lim["dt_max"])))
             if grid.scheme == "upwind":
                 spp = max(spp, MIN_STEPS_PER_PERIOD)
         limit_min = min(limit_min, lim["dt_max"])
     return spp, limit_min
+
+
+def check_fill(law, fill) -> None:
+    """Refuse fills (mean densities, any shape) at or above a cutoff law's rho_c: such a bed is locked."""
+    cutoff = getattr(law, "cutoff", None)
+    if cutoff is None or np.ndim(cutoff):
+        return
+    fill = np.asarray(fill, dtype=float)
+    if np.any(fill >= float(cutoff)):
+        raise ValueError(
+            f"mean density {np.max(fill):g} >= rho_c = {float(cutoff):g}: the whole bed is locked (V0 = 0), "
+            "nothing can move; choose a mean density below rho_c"
+        )
+
+
+def resolving_steps(period: float, dt: float) -> None:
+    """Refuse a step that samples the forcing sin(wt) fewer than `MIN_STEPS_PER_PERIOD` times a period."""
+    if period / dt < MIN_STEPS_PER_PERIOD * (1 - 1e-9):
+        raise ValueError(
+            f"dt = {dt:g} gives {period / dt:.3g} steps per forcing period, fewer than the {MIN_STEPS_PER_PERIOD} "
+            f"that resolve the forcing sin(wt): give --dt <= {period / MIN_STEPS_PER_PERIOD:.4g}, or none to have one chosen"
+        )
 
 
 def planned_steps(method, params: Params, grid: Grid, state0: State, dt, periods: int, max_steps: int | None = None):
@@ -500,12 +518,8 @@ def planned_steps(method, params: Params, grid: Grid, state0: State, dt, periods
                 f"no stable time step exists for these numbers ({type(e).__name__} in the stability estimate): "
                 "some parameter, the spacing --dx or the density is outside any usable range"
             ) from None
-    periods_of = np.ravel(2 * np.pi / np.asarray(params.omega, dtype=float))
-    if dt is not None and np.min(periods_of) / dt < MIN_STEPS_PER_PERIOD * (1 - 1e-9):
-        raise ValueError(
-            f"dt = {dt:g} gives {np.min(periods_of) / dt:.3g} steps per forcing period, fewer than the {MIN_STEPS_PER_PERIOD} "
-            f"that resolve the forcing sin(wt): give --dt <= {np.min(periods_of) / MIN_STEPS_PER_PERIOD:.4g}, or none to have one chosen"
-        )
+    if dt is not None:
+        resolving_steps(float(np.min(2 * np.pi / np.asarray(params.omega, dtype=float))), dt)
     spp = max(spp, MIN_STEPS_PER_PERIOD)
     if not (math.isfinite(limit) or limit == math.inf) or limit <= 0:
         raise ValueError(f"the stability estimate gave dt <= {limit}: some parameter is outside any usable range")
@@ -629,14 +643,8 @@ def plan(
         raise ValueError(f"average_periods = {average_periods} exceeds periods = {periods}")
     check_params(params)
     check_state(state0, grid)
-    cutoff = getattr(params.law, "cutoff", None)
-    if cutoff is not None and not _batched(params):
-        mean = float(np.mean(np.asarray(state0.rho)))
-        if mean >= float(cutoff):
-            raise ValueError(
-                f"mean density {mean:g} >= rho_c = {float(cutoff):g}: the whole bed is locked (V0 = 0), "
-                "nothing can move; choose a mean density below rho_c"
-            )
+    if not _batched(params):
+        check_fill(params.law, np.mean(np.asarray(state0.rho)))
     if probe is not None:
         i, j = (int(v) for v in probe)
         if not (0 <= i < grid.nx and 0 <= j < grid.nz):

@@ -43,7 +43,7 @@ from .grid import Grid
 from .laws import optional_numbers, with_optional_leaves
 from .model import rhs
 from .params import Params, check_params
-from .solve import _SOLVERS, METHODS, SolverConfig, default_method, planned_steps, solve
+from .solve import _SOLVERS, METHODS, SolverConfig, check_fill, default_method, planned_steps, solve
 from .state import State, check_state, initial_state
 
 PARAM_NAMES = ("gamma", "omega", "tau", "mu", "te")
@@ -527,19 +527,14 @@ def _check_size(size: int, grid: Grid) -> None:
 
 
 def _check_fill(params: Params, per_member: dict, mean_density, state0) -> None:
-    """The cutoff law locks a bed filled to rho_c: refuse such fills, as `jgran run` does."""
-    cutoff = getattr(params.law, "cutoff", None)
-    if cutoff is None or np.ndim(cutoff) or "rho_c" in per_member:
+    """The members' fills, checked as `jgran run` checks one (`jgran.solve.check_fill`)."""
+    if "rho_c" in per_member:
         return
     if state0 is not None:
         fill = np.mean(np.asarray(state0.rho), axis=(-2, -1))
     else:
-        fill = np.asarray(per_member.get("mean_density", mean_density), dtype=float)
-    if np.any(fill >= float(cutoff)):
-        raise ValueError(
-            f"mean density {np.max(fill):g} >= rho_c = {float(cutoff):g}: the whole bed is locked (V0 = 0), "
-            "nothing can move; choose mean densities below rho_c"
-        )
+        fill = per_member.get("mean_density", mean_density)
+    check_fill(params.law, fill)
 
 
 def _default_chunk(size, n_dev, grid, config, memory_limit):

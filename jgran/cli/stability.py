@@ -14,7 +14,6 @@ adding the flag and a report hook filling ``report["floquet"]``.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 
@@ -249,11 +248,9 @@ def _main(args) -> int:
                           gamma_max=args.gamma_max, dgamma=args.dgamma, q_max=args.q_max)
     for hook in REPORT_HOOKS:
         hook(report, args)
-    path = os.path.join(args.out, "stability.json")
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(report, f, indent=1)
-    os.replace(tmp, path)
+    from ..io import write_json
+
+    write_json(os.path.join(args.out, "stability.json"), report)
     for meth, r in report["methods"].items():
         print(f"{meth:10s} Γ_c = {r['gamma_c']}  q_c = {r['q_c']}  ({r['kind']}, criterion {r['criterion']})")
     print(f"wrote {args.out}/fig10.png, fig11.png, stability.json")
