@@ -9,7 +9,9 @@ import os
 import sys
 
 MAX_VALUES = 100_000  # values of one swept parameter
-SWEEPABLE = ("gamma", "omega", "tau", "mu", "te", "rho_c", "beta", "alpha", "mean_density")
+from ..params import NUMBERS
+
+SWEEPABLE = NUMBERS + ("rho_c", "beta", "alpha", "mean_density")
 
 
 def value_spec(text):
@@ -81,7 +83,7 @@ def add_parser(subparsers):
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     g = p.add_argument_group("output")
     g.add_argument("--out", default="sweep.nc", help="netCDF file to write (default %(default)s)")
-    g.add_argument("--plot", default=None, help="bifurcation diagram PNG (default: --out with .png)")
+    g.add_argument("--plot", default=None, help="bifurcation diagram PNG, or the regime map of a two-name product (default: --out with .png)")
     g.add_argument("--no-plot", action="store_true", help="write no picture")
     g.add_argument("--json", default=None, help="JSON of the per-member numbers and the onset analysis (default: --out with .json)")
     g.add_argument("--insets", type=int, default=4, help="mean-flow insets in the diagram (default %(default)s)")
@@ -232,7 +234,20 @@ def _main(args) -> int:
                                         "give --continuation-periods of several times the averaging window)"))
             print(f"wrote {args.out} and {_json_path(args)} again, with the continuation")
     if leader and not args.no_plot:
-        if "gamma" not in result.names:
+        if _is_map(result):  # two product names: a regime map instead of the bifurcation diagram
+            from ..regime_map import plot_regime_map
+            from ..sweep import sweep_dataset
+
+            path = _plot_path(args)
+            try:  # a picture of the data: if it fails, the files stay
+                plot_regime_map(sweep_dataset(result, onset=onset, cont=cont), path)
+                print(f"wrote {path} (regime map: {result.names[0]} x {result.names[1]})")
+            except Exception as e:  # noqa: BLE001
+                warn(f"the regime map {path} could not be drawn ({type(e).__name__}: {e}); the data are in {args.out}")
+        elif result.product and len(result.names) > 2:
+            print(f"no picture: the regime map needs two swept names, this sweep has {len(result.names)} "
+                  f"({', '.join(result.names)})")
+        elif "gamma" not in result.names:
             warn("no diagram: the plot needs Γ among the swept parameters")
         else:
             from ..sweep import plot_bifurcation, sweep_dataset
@@ -256,7 +271,8 @@ def _write_files(args, grid, result, onset, cont, floor_amp, md):
     extra = {"mean_density": args.mean_density if md is None else "swept", "noise": args.noise, "seed": args.seed}
     if floor_amp is not None:
         extra["amplitude_at_gamma_0"] = floor_amp
-    write_dataset(sweep_dataset(result, onset=onset, cont=cont, attrs=extra), args.out)
+    ds = sweep_dataset(result, onset=onset, cont=cont, attrs=extra)
+    write_dataset(ds, args.out)
     numbers = {
         "swept": list(result.names),
         "members": [result.member(k) for k in range(result.size)],
@@ -276,7 +292,21 @@ def _write_files(args, grid, result, onset, cont, floor_amp, md):
         gc, up, down = cont.branches()
         numbers["continuation"] = {"gamma": gc.tolist(), "amplitude_up": up.tolist(), "amplitude_down": down.tolist(),
                                    "periods_per_step": cont.periods, "wall_time_s": cont.wall_time, **cont.hysteresis()}
+    if _is_map(result):
+        from ..regime_map import regime_summary
+
+        try:  # an analysis of the data: if it fails, the numbers are still written
+            numbers["regime_summary"] = regime_summary(ds)
+        except Exception as e:  # noqa: BLE001
+            from .common import warn
+
+            warn(f"regime summary failed ({type(e).__name__}: {e}); {_json_path(args)} is written without it")
     write_json(_json_path(args), _clean(numbers))
+
+
+def _is_map(result):
+    """A product of exactly two names: drawn as a regime map (`jgran.regime_map`)."""
+    return result.product and len(result.names) == 2
 
 
 def _clean(obj):
