@@ -8,6 +8,13 @@ so it is imposed through a ghost value (JAX-Fluids' convention)::
 
     no-slip   u_ghost = 2 u_wall - u_interior = -u_interior   (u_wall = 0)
     free-slip u_ghost = u_interior                              (du/dn = 0: no stress)
+    slip      u_ghost = s u_interior, s = (2b - h)/(2b + h)      (Navier: u_wall = b du/dn)
+
+The Navier condition u_wall = b du/dn (n into the bed, b the slip length) with
+the wall halfway between ghost g and interior u reads (g + u)/2 = b (u - g)/h,
+hence s above: b = 0 gives s = -1 (no-slip) and b = inf gives s = 1
+(free-slip), both exactly. Each wall's factor s is a number (array leaf of
+Params for "slip"), so a slip length can be swept, differentiated and fitted.
 """
 
 from __future__ import annotations
@@ -17,6 +24,28 @@ import jax.numpy as jnp
 _SIGN = {"no-slip": -1.0, "free-slip": 1.0}
 
 
+def ghost_factor(kind: str, b=None, h=None):
+    """u_ghost / u_interior of a velocity tangential to a wall of this kind (slip length b, spacing h)."""
+    if kind != "slip":
+        return _SIGN[kind]
+    b = jnp.asarray(b)
+    finite = jnp.isfinite(b)
+    b_safe = jnp.where(finite, b, 1.0)  # keeps inf/inf (and its NaN cotangent) out of the untaken branch
+    return jnp.where(finite, (2 * b_safe - h) / (2 * b_safe + h), 1.0)
+
+
+def side_factors(grid, params):
+    """(left, right) ghost factors of vz at the side walls."""
+    s = ghost_factor(grid.x_boundary, params.side_slip, grid.dx) if grid.x_boundary != "periodic" else None
+    return s, s
+
+
+def plate_lid_factors(grid, params):
+    """(plate, lid) ghost factors of vx."""
+    return (ghost_factor(grid.z_boundary, params.plate_slip, grid.dz),
+            ghost_factor(grid.lid_boundary, params.lid_slip, grid.dz))
+
+
 def with_wall_faces(v, axis: int):
     """Pad an interior-face velocity with its zero normal velocity on both walls of `axis`."""
     pad = [(0, 0)] * v.ndim  # trailing batch axes, if any, are left alone
@@ -24,12 +53,15 @@ def with_wall_faces(v, axis: int):
     return jnp.pad(v, pad)
 
 
-def with_ghosts(v, axis: int, kind: str):
-    """Add one ghost row on both ends of `axis` for a velocity tangential to those walls."""
-    s = _SIGN[kind]
+def with_ghosts(v, axis: int, factors):
+    """Add one ghost row on both ends of `axis` for a velocity tangential to those walls.
+
+    `factors`: (first, last) ghost factors of the two walls (`side_factors`, `plate_lid_factors`).
+    """
+    lo, hi = factors
     if axis == 0:
-        return jnp.concatenate([s * v[:1], v, s * v[-1:]], axis=0)
-    return jnp.concatenate([s * v[:, :1], v, s * v[:, -1:]], axis=1)
+        return jnp.concatenate([lo * v[:1], v, hi * v[-1:]], axis=0)
+    return jnp.concatenate([lo * v[:, :1], v, hi * v[:, -1:]], axis=1)
 
 
 def all_x_faces(a, grid):

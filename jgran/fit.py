@@ -53,7 +53,7 @@ from .boundaries import centre_vx, centre_vz
 from .diagnostics import window_mean
 from .grid import Grid, scheme_name
 from .laws import CutoffLaw, EnskogLaw, LongTailLaw, optional_numbers, with_optional_leaves
-from .params import Params
+from .params import NUMBERS, SLIP_LENGTHS, Params
 from .solve import SolverConfig, choose_steps_per_period, solve_batch
 from .state import State, initial_state
 
@@ -67,7 +67,7 @@ OBSERVABLES = ("profile", "rho_mean", "flux", "probe_rho", "probe_vx", "probe_vz
   `probe_periods` periods (default: the averaging window).
 """
 
-TOP_LEVEL = ("gamma", "omega", "tau", "mu", "te")
+TOP_LEVEL = NUMBERS
 POSITIVE = {"gamma", "omega", "tau", "mu", "te", "rho_c", "beta", "alpha", "smoothing", "g_over_gamma"}
 TRANSFORMS = ("log", "identity")
 _LAWS = {"CutoffLaw": CutoffLaw, "LongTailLaw": LongTailLaw, "EnskogLaw": EnskogLaw}
@@ -156,6 +156,7 @@ def condition_from_dataset(
         dz=float(a.get("dz", a["dx"])),
         x_boundary=str(a.get("x_boundary", "no-slip")),
         z_boundary=str(a.get("z_boundary", "no-slip")),
+        lid_boundary=str(a.get("lid_boundary", a.get("z_boundary", "no-slip"))),
         flux_limit=None if str(fl) == "none" else float(fl),
         scheme=file_scheme,
     )
@@ -165,6 +166,7 @@ def condition_from_dataset(
         tau=_attr(a, "tau", name),
         mu=_attr(a, "mu", name),
         te=_attr(a, "te", name),
+        **{k: float(a.get(k, 0.0)) for k in SLIP_LENGTHS},  # files from before slip walls: 0
         law=law_from_attrs(a, name) if law is None else law,
     )
     periods = _attr(a, "periods", name, int)

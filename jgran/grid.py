@@ -21,7 +21,8 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-WALLS = ("no-slip", "free-slip")
+# "slip": Navier partial slip, its length b the Params leaf side_slip / plate_slip / lid_slip
+WALLS = ("no-slip", "free-slip", "slip")
 X_BOUNDARIES = WALLS + ("periodic",)
 # Spatial schemes (jgran.model for "centred", jgran.upwind for "upwind"); "robust" names the upwind one.
 SCHEMES = ("centred", "upwind")
@@ -46,7 +47,10 @@ class Grid(eqx.Module):
     - `dx`, `dz`: grid spacing (array leaves; `dz` defaults to `dx`).
     - `x_boundary`: the side walls, `"no-slip"` (the paper's) or `"free-slip"`;
       or `"periodic"`: no side walls, x derivatives Fourier pseudo-spectral.
-    - `z_boundary`: the plate and the rigid lid, `"no-slip"` or `"free-slip"`.
+    - `z_boundary`: the plate and the rigid lid, `"no-slip"`, `"free-slip"` or `"slip"`.
+      `"slip"` (also on the side walls): Navier partial slip u_t = b du_t/dn, the
+      slip length b being the Params leaf `side_slip` / `plate_slip` / `lid_slip`.
+    - `lid_boundary`: the lid alone, when it differs from the plate (default: `z_boundary`).
     - `flux_limit`: None (default: the centred mass flux of the paper's scheme) or a
       number kappa >= 1: the face density of the mass flux becomes
       min(mean of the two cells, kappa * upwind cell), so a nearly empty cell cannot
@@ -65,9 +69,10 @@ class Grid(eqx.Module):
     z_boundary: str = eqx.field(static=True)
     flux_limit: float | None = eqx.field(static=True)
     scheme: str = eqx.field(static=True)
+    lid_boundary: str = eqx.field(static=True)
 
     def __init__(self, nx: int, nz: int, dx=1.0, dz=None, x_boundary="no-slip", z_boundary="no-slip", flux_limit=None,
-                 scheme="centred"):
+                 scheme="centred", lid_boundary=None):
         for name, n in (("nx", nx), ("nz", nz)):
             if isinstance(n, bool) or not isinstance(n, (int, np.integer)):
                 raise ValueError(f"{name} must be an integer number of cells, got {n!r}")
@@ -77,7 +82,9 @@ class Grid(eqx.Module):
         for name, h in (("dx", dx), ("dz", dz)):
             if isinstance(h, (int, float, np.floating, np.integer)) and not (np.isfinite(h) and h > 0):
                 raise ValueError(f"{name} = {h}: the grid spacing must be a positive finite number")
-        for name, b, allowed in (("x_boundary", x_boundary, X_BOUNDARIES), ("z_boundary", z_boundary, WALLS)):
+        lid_boundary = z_boundary if lid_boundary is None else lid_boundary
+        for name, b, allowed in (("x_boundary", x_boundary, X_BOUNDARIES), ("z_boundary", z_boundary, WALLS),
+                                 ("lid_boundary", lid_boundary, WALLS)):
             if b not in allowed:
                 raise ValueError(f"{name} = {b!r}: choose one of {', '.join(allowed)}")
         if flux_limit is not None:
@@ -97,6 +104,7 @@ class Grid(eqx.Module):
         self.dz = jnp.asarray(dz, dtype=float)
         self.x_boundary = x_boundary
         self.z_boundary = z_boundary
+        self.lid_boundary = lid_boundary
 
     @property
     def lx(self):

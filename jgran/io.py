@@ -37,6 +37,7 @@ def grid_attrs(grid) -> dict:
         "dz": float(grid.dz),
         "x_boundary": grid.x_boundary,
         "z_boundary": grid.z_boundary,
+        "lid_boundary": grid.lid_boundary,
         "flux_limit": "none" if grid.flux_limit is None else grid.flux_limit,
         "scheme": grid.scheme,
         "precision": str(np.asarray(grid.dx).dtype),  # the dtype every array of the run was made in
@@ -44,7 +45,9 @@ def grid_attrs(grid) -> dict:
 
 
 def params_attrs(params) -> dict:
-    out = {k: float(getattr(params, k)) for k in ("gamma", "omega", "tau", "mu", "te")}
+    from .params import NUMBERS
+
+    out = {k: float(getattr(params, k)) for k in NUMBERS}
     out.update(law_attrs(params.law))
     return out
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from . import spectral
-from .boundaries import with_ghosts, with_wall_faces
+from .boundaries import plate_lid_factors, side_factors, with_ghosts, with_wall_faces
 from .grid import Grid
 from .params import Params
 from .state import State
@@ -119,8 +119,8 @@ def rhs(t, state: State, params: Params, grid: Grid, dt=None) -> State:
         return rhs_periodic(t, state, params, grid)
     vx_walls = with_wall_faces(state.vx, axis=0)  # (nx+1, nz): zero normal velocity on the side walls
     vz_walls = with_wall_faces(state.vz, axis=1)  # (nx, nz+1): zero on the plate and the lid
-    vx_ghosts = with_ghosts(state.vx, axis=1, kind=grid.z_boundary)  # tangential at plate and lid
-    vz_ghosts = with_ghosts(state.vz, axis=0, kind=grid.x_boundary)  # tangential at the side walls
+    vx_ghosts = with_ghosts(state.vx, axis=1, factors=plate_lid_factors(grid, params))  # tangential at plate and lid
+    vz_ghosts = with_ghosts(state.vz, axis=0, factors=side_factors(grid, params))  # tangential at the side walls
 
     fx, fz = mass_fluxes(state, grid)
     drho = continuity(fx, fz, grid)
@@ -159,7 +159,7 @@ def rhs_periodic(t, state: State, params: Params, grid: Grid) -> State:
     dx, dz = grid.dx, grid.dz
     rho, vx, vz = state.rho, state.vx, state.vz
     vz_walls = with_wall_faces(vz, axis=1)
-    vx_ghosts = with_ghosts(vx, axis=1, kind=grid.z_boundary)
+    vx_ghosts = with_ghosts(vx, axis=1, factors=plate_lid_factors(grid, params))
 
     rho_xf = spectral.shift(rho, 0.5, dx)  # rho on the vx faces
     fx, fz = face_fluxes(state, grid)

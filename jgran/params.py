@@ -8,6 +8,12 @@ import numpy as np
 
 from .laws import CutoffLaw, LongTailLaw
 
+#: The model's own numbers (the fields of Params besides the law), in the order files list them:
+#: the one list that sweeps, fits, Floquet and the files resolve top-level names from.
+NUMBERS = ("gamma", "omega", "tau", "mu", "te", "side_slip", "plate_slip", "lid_slip")
+#: Navier slip lengths, and the wall each belongs to (used where the Grid's wall kind is "slip").
+SLIP_LENGTHS = {"side_slip": "x_boundary", "plate_slip": "z_boundary", "lid_slip": "lid_boundary"}
+
 
 class Params(eqx.Module):
     """Parameters of eqs. 1-4 (dimensionless, as in the paper).
@@ -20,6 +26,10 @@ class Params(eqx.Module):
     - `mu`: viscosity.
     - `te`: T (c0^2, T_e in the paper), the squared sound speed.
     - `law`: the mean-speed law V0(rho) (`CutoffLaw`, `LongTailLaw`, ...).
+    - `side_slip`, `plate_slip`, `lid_slip`: Navier slip lengths b of the side walls,
+      the plate and the lid (u_t = b du_t/dn at the wall, n into the bed), used where
+      the Grid's wall kind is `"slip"`: b = 0 is no-slip, b = inf free-slip.
+      Default 0; a nonzero value for a wall of another kind is refused by `check_walls`.
 
     Defaults are the paper's "for pure numerical reasons" values with the
     Fig. 3 vibration strength Gamma = 2.25.
@@ -31,14 +41,21 @@ class Params(eqx.Module):
     mu: jnp.ndarray
     te: jnp.ndarray
     law: eqx.Module
+    side_slip: jnp.ndarray
+    plate_slip: jnp.ndarray
+    lid_slip: jnp.ndarray
 
-    def __init__(self, gamma=2.25, omega=1.0, tau=1.0, mu=1.0, te=2.0, law=None):
+    def __init__(self, gamma=2.25, omega=1.0, tau=1.0, mu=1.0, te=2.0, law=None, side_slip=0.0, plate_slip=0.0,
+                 lid_slip=0.0):
         self.gamma = jnp.asarray(gamma, dtype=float)
         self.omega = jnp.asarray(omega, dtype=float)
         self.tau = jnp.asarray(tau, dtype=float)
         self.mu = jnp.asarray(mu, dtype=float)
         self.te = jnp.asarray(te, dtype=float)
         self.law = CutoffLaw() if law is None else law
+        self.side_slip = jnp.asarray(side_slip, dtype=float)
+        self.plate_slip = jnp.asarray(plate_slip, dtype=float)
+        self.lid_slip = jnp.asarray(lid_slip, dtype=float)
 
     @property
     def period(self):
@@ -50,8 +67,23 @@ class Params(eqx.Module):
         return -1.0 + self.gamma * jnp.sin(self.omega * t)
 
 
-def check_params(params: Params) -> None:
-    """Raise ValueError for values no run can use (works on concrete, possibly batched, leaves)."""
+def negative_slip_limit(mu, tau, length):
+    """The least |b| of a stable negative slip length on walls a distance `length` apart, where the
+    tangential velocity relaxes at rate 1/tau (the side walls' vz).
+
+    With b < 0 the wall condition w = b dw/dn lets the viscous operator grow a wall mode
+    w = cosh(k (x - L/2)) with rate mu k^2 - 1/tau, k the root of |b| k = coth(k L/2); it
+    decays iff |b| >= sqrt(mu tau) coth(L / (2 sqrt(mu tau))). Without relaxation (vx at the
+    plate and lid) some mode grows for every b < 0.
+    """
+    ell = np.sqrt(np.asarray(mu, dtype=float) * np.asarray(tau, dtype=float))
+    with np.errstate(divide="ignore", over="ignore"):
+        return ell / np.tanh(np.asarray(length, dtype=float) / (2 * ell))
+
+
+def check_walls(params: Params, grid) -> None:
+    """Raise ValueError for slip lengths the grid's walls cannot use: nonzero on a wall of another
+    kind, negative on the plate or lid, or negative and unstable (`negative_slip_limit`) on the side walls."""
 
     def concrete(x):
         try:
@@ -59,11 +91,52 @@ def check_params(params: Params) -> None:
         except Exception:  # traced: cannot check here
             return None
 
-    for name in ("gamma", "omega", "tau", "mu", "te"):
+    flags = {"x_boundary": "--x-boundary", "z_boundary": "--z-boundary", "lid_boundary": "--lid-boundary"}
+    walls = {"x_boundary": "side walls", "z_boundary": "plate", "lid_boundary": "lid"}
+    for name, attr in SLIP_LENGTHS.items():
+        b = concrete(getattr(params, name))
+        if b is None:
+            continue
+        kind = getattr(grid, attr)
+        if kind != "slip":
+            if np.any(b != 0):
+                raise ValueError(f"{name} = {b}: the {walls[attr]} are {kind}, so a slip length has no meaning there; "
+                                 f"make them slip walls ({attr}='slip', CLI {flags[attr]} slip=B) or drop {name}")
+            continue
+        if not np.any(b < 0):
+            continue
+        if name != "side_slip":
+            raise ValueError(f"{name} = {b}: a negative slip length on the {walls[attr]} is unstable (vx has no relaxation "
+                             "there, so a wall mode grows for every b < 0); use b >= 0")
+        limit = negative_slip_limit(concrete(params.mu), concrete(params.tau), float(grid.lx))
+        bad = (b < 0) & (-b < limit)
+        if np.any(bad):
+            raise ValueError(f"side_slip = {b[bad] if b.ndim else b}: a negative side-wall slip length must have |b| >= "
+                             f"sqrt(mu tau) coth(Lx / (2 sqrt(mu tau))) = {np.min(limit):.4g} here, else a wall mode of "
+                             "the viscous term grows faster than vz relaxes (jgran.params.negative_slip_limit); "
+                             "use b >= 0 or b <= -that")
+
+
+def check_params(params: Params, grid=None) -> None:
+    """Raise ValueError for values no run can use (works on concrete, possibly batched, leaves);
+    with the `grid`, also the slip lengths against its walls (`check_walls`)."""
+    if grid is not None:
+        check_walls(params, grid)
+
+    def concrete(x):
+        try:
+            return np.asarray(x, dtype=float)
+        except Exception:  # traced: cannot check here
+            return None
+
+    for name in NUMBERS:
         v = concrete(getattr(params, name))
         if v is None:
             continue
-        if not np.all(np.isfinite(v)):
+        if name in SLIP_LENGTHS:  # inf is free-slip
+            if np.any(np.isnan(v)) or np.any(v == -np.inf):
+                raise ValueError(f"{name} = {v}: a slip length must be a number >= 0 or inf (free-slip)")
+        elif not np.all(np.isfinite(v)):
             raise ValueError(f"{name} = {v}: must be finite")
     rules = {"omega": "positive", "tau": "positive", "te": "positive", "mu": "non-negative", "gamma": "non-negative"}
     for name, rule in rules.items():

@@ -641,7 +641,7 @@ def plan(
             raise ValueError(f"{name} = {v!r}: must be a positive integer")
     if average_periods > periods:
         raise ValueError(f"average_periods = {average_periods} exceeds periods = {periods}")
-    check_params(params)
+    check_params(params, grid)
     check_state(state0, grid)
     if not _batched(params):
         check_fill(params.law, np.mean(np.asarray(state0.rho)))

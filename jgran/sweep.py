@@ -42,11 +42,11 @@ from .diagnostics import convection_amplitude, count_rolls, lid_residual, stream
 from .grid import Grid
 from .laws import optional_numbers, with_optional_leaves
 from .model import rhs
-from .params import Params, check_params
+from .params import NUMBERS, Params, check_params
 from .solve import _SOLVERS, METHODS, SolverConfig, check_fill, default_method, planned_steps, solve
 from .state import State, check_state, initial_state
 
-PARAM_NAMES = ("gamma", "omega", "tau", "mu", "te")
+PARAM_NAMES = NUMBERS  # the model's own numbers; law leaves are resolved from the law
 STATE_NAMES = ("mean_density",)
 FINISHED, FAILED = 0, 1
 STATUS_MEANINGS = ("finished", "failed")
@@ -623,7 +623,7 @@ def sweep(
     _check_size(size, grid)
     _check_fill(params, per_member, mean_density, state0)
     bparams = batched_params(params, per_member, size)
-    check_params(bparams)
+    check_params(bparams, grid)
     bstate = batched_state(grid, state0, per_member, size, mean_density, noise, seed)
     check_state(State(*(np.asarray(getattr(bstate, f)) for f in ("rho", "vx", "vz"))), grid)
 
@@ -896,7 +896,7 @@ def continuation(
     method = default_method(grid) if method is None else method
     if method != "tsit5" and steps_per_period is None:
         probe = batched_params(params, {"gamma": g}, g.size)
-        check_params(probe)
+        check_params(probe, grid)
         s_probe = initial_state(grid, mean_density, noise, seed) if state0 is None else state0
         check_state(s_probe, grid)
         steps_per_period, _ = planned_steps(method, probe, grid, s_probe, dt, periods, MAX_STEPS)
@@ -1120,7 +1120,10 @@ def sweep_dataset(result: SweepResult, onset: dict | None = None, cont: Continua
     flags), `failed_time`, `failed_after`, `failed_cell_i`, `failed_cell_j`,
     `failure_reason`, `lid_residual`, `dt`, `amplitude_history` (per segment),
     the mean fields `rho_mean`, `jx_mean`, `jz_mean` (cell centres) and `psi`
-    (corners); `amplitude_up`/`amplitude_down` of a continuation. Attributes:
+    (corners); the state at the end, t = periods * period (where a movie or a longer run
+    starts; NaN for failed members), `rho_final` on (x, z), `vx_final` on its faces
+    (x_face, z) and `vz_final` on (x, z_face), as in a run file's `vx_face`, `vz_face`;
+    `amplitude_up`/`amplitude_down` of a continuation. Attributes:
     every shared parameter, the run's settings, the onset analysis.
     """
     import xarray as xr
@@ -1130,6 +1133,7 @@ def sweep_dataset(result: SweepResult, onset: dict | None = None, cont: Continua
     dims = tuple(result.names) if one_axis_per_name else ("member",)
     shape = tuple(result.shape)
     coords = {"x": grid.x_centres(), "z": grid.z_centres(), "x_corner": grid.x_faces(), "z_corner": grid.z_faces()}
+    coords.update(x_face=grid.x_vx(), z_face=grid.z_faces()[1:-1])  # the staggered faces of vx, vz (interior)
     if one_axis_per_name:
         for n in result.names:
             coords[n] = (n, np.asarray(result.axes[n]))
@@ -1158,6 +1162,9 @@ def sweep_dataset(result: SweepResult, onset: dict | None = None, cont: Continua
         "jx_mean": var(_centre_x(result.jx_mean, _periodic(grid)), ("x", "z")),
         "jz_mean": var(_centre_z(result.jz_mean), ("x", "z")),
         "psi": var(result.psi, ("x_corner", "z_corner")),
+        "rho_final": var(np.asarray(result.final_state.rho), ("x", "z")),
+        "vx_final": var(np.asarray(result.final_state.vx), ("x_face", "z")),
+        "vz_final": var(np.asarray(result.final_state.vz), ("x", "z_face")),
     }
     ds = xr.Dataset(data, coords=coords)
     ds["amplitude"].attrs = {"long_name": "convection amplitude max|psi| of the period-averaged mass flux", "window_periods": result.average_periods}
@@ -1165,6 +1172,8 @@ def sweep_dataset(result: SweepResult, onset: dict | None = None, cont: Continua
     ds["failed_time"].attrs = {"long_name": "first step at which the state was non-finite or had rho <= 0 (NaN: finished)"}
     ds["psi"].attrs = {"long_name": "streamfunction of the period-averaged mass flux", "convention": "Jx = dpsi/dz, Jz = -dpsi/dx"}
     ds["amplitude_history"].attrs = {"long_name": "amplitude over the last window of each segment"}
+    for f in ("rho", "vx", "vz"):
+        ds[f"{f}_final"].attrs = {"long_name": f"{f} at the end of the run, t = periods * period (NaN: failed member)"}
     if cont is not None:
         gc, up, down = cont.branches()
         if dims == ("gamma",) and np.array_equal(gc, np.asarray(result.axes["gamma"])):

@@ -48,7 +48,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from .boundaries import with_ghosts, with_wall_faces
+from .boundaries import plate_lid_factors, side_factors, with_ghosts, with_wall_faces
 from .grid import Grid
 from .model import second_difference, x_mean, z_mean
 from .params import Params
@@ -82,6 +82,14 @@ def _pad(a, axis: int, kind: str, n: int = 2):
         return jnp.concatenate([last, a, first], axis=axis)
     s = -1.0 if kind == "odd" else 1.0
     return jnp.concatenate([s * jnp.flip(first, axis), a, s * jnp.flip(last, axis)], axis=axis)
+
+
+def _pad_wall(a, axis: int, factors, n: int = 2):
+    """`n` ghost rows of a wall-tangential velocity: the mirror image times each wall's ghost
+    factor (`jgran.boundaries.ghost_factor`: -1 no-slip, 1 free-slip, between or beyond for slip)."""
+    lo, hi = factors
+    first, last = _take(a, slice(0, n), axis), _take(a, slice(-n, None), axis)
+    return jnp.concatenate([lo * jnp.flip(first, axis), a, hi * jnp.flip(last, axis)], axis=axis)
 
 
 def _pad_normal(v, axis: int, periodic: bool = False):
@@ -243,16 +251,16 @@ def rhs(t, state: State, params: Params, grid: Grid, dt=None) -> State:
     else:
         vz_on_x = x_mean(vz_c)
         vx_on_z = z_mean(x_mean(vx_walls))
-        vz_xside = _pad(vz, 0, "odd" if grid.x_boundary == "no-slip" else "even")
+        vz_xside = _pad_wall(vz, 0, side_factors(grid, params))
         visc_x_vx = second_difference(vx_walls, dx, 0)
-        visc_x_vz = second_difference(with_ghosts(vz, 0, grid.x_boundary), dx, 0)
-    vx_zside = _pad(vx, 1, "odd" if grid.z_boundary == "no-slip" else "even")
+        visc_x_vz = second_difference(with_ghosts(vz, 0, side_factors(grid, params)), dx, 0)
+    vx_zside = _pad_wall(vx, 1, plate_lid_factors(grid, params))
 
     dvx = (
         -vx * upwind_difference(_pad_normal(vx, 0, per), vx, dx, 0)
         - vz_on_x * upwind_difference(vx_zside, vz_on_x, dz, 1)
         - params.te * dlx / dx
-        + params.mu * (visc_x_vx + second_difference(with_ghosts(vx, 1, grid.z_boundary), dz, 1))
+        + params.mu * (visc_x_vx + second_difference(with_ghosts(vx, 1, plate_lid_factors(grid, params)), dz, 1))
     )
     dvz = (
         -vx_on_z * upwind_difference(vz_xside, vx_on_z, dx, 0)

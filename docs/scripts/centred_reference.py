@@ -1,4 +1,4 @@
-"""Reference outputs of the centred scheme (3 wall kinds, integrals, the flux limit), to compare bitwise across a change:
+"""Reference outputs of the centred scheme (3 wall kinds, integrals, the flux limit) and of both schemes with free-slip walls, to compare bitwise across a change:
 
     python docs/scripts/centred_reference.py before.npz   # on the old commit
     python docs/scripts/centred_reference.py after.npz    # on the new one, then compare the arrays with numpy
@@ -23,5 +23,12 @@ for xb in ("no-slip", "free-slip", "periodic"):
 g = Grid(12, 10, flux_limit=2.0)
 run = simulate(initial_state(g, 0.2, noise=1e-2), Params(gamma=3.0, law=LongTailLaw(alpha=1.0)), g, periods=2, average_periods=1)
 out["fl_rho"] = np.asarray(run.solution.state.rho)
+# the upwind scheme and a free-slip plate/lid too (both schemes' wall ghosts)
+for scheme in ("centred", "upwind"):
+    for xb, zb in (("no-slip", "free-slip"), ("free-slip", "no-slip"), ("no-slip", "no-slip")):
+        g = Grid(12, 10, x_boundary=xb, z_boundary=zb, scheme=scheme)
+        run = simulate(initial_state(g, 0.35, noise=1e-2, seed=2), Params(gamma=2.25), g, periods=2, average_periods=1)
+        for k in ("rho", "vx", "vz"):
+            out[f"{scheme}_{xb}_{zb}_{k}"] = np.asarray(getattr(run.solution.state, k))
 np.savez(sys.argv[1], **out)
 print(len(out), "arrays")

@@ -26,6 +26,35 @@ def scheme_choice(text):
         raise argparse.ArgumentTypeError(str(e).replace("scheme = ", "")) from None
 
 
+def boundary_spec(allowed):
+    """The type of a wall flag: one of `allowed`, or slip=B (Navier slip length B >= 0, inf = free-slip)."""
+
+    def parse(text):
+        kind, b = split_boundary(text)
+        if kind not in allowed and kind != "slip":
+            raise argparse.ArgumentTypeError(f"{text!r}: choose one of {', '.join(allowed)} or slip=B (B the slip length)")
+        return text if kind != "slip" else f"slip={b:g}"
+
+    return parse
+
+
+def split_boundary(text) -> tuple[str, float]:
+    """'no-slip' -> ('no-slip', 0.0); 'slip=2.5' -> ('slip', 2.5). Bad lengths: argparse errors."""
+    text = str(text).strip()
+    if not text.startswith("slip"):
+        return text, 0.0
+    name, sep, value = text.partition("=")
+    if name != "slip" or not sep:
+        raise argparse.ArgumentTypeError(f"{text!r}: give slip=B with B the slip length (e.g. slip=2, slip=inf)")
+    try:
+        b = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: the slip length {value!r} is not a number") from None
+    if math.isnan(b) or b == -math.inf:
+        raise argparse.ArgumentTypeError(f"{text!r}: the slip length must be a number >= 0 or inf (free-slip)")
+    return "slip", b
+
+
 def positive_int(text):
     try:
         v = int(text)
@@ -77,8 +106,13 @@ def add_model_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--nx", type=positive_int, default=32, help="cells along x (default %(default)s)")
     g.add_argument("--nz", type=positive_int, default=32, help="cells along z (default %(default)s)")
     g.add_argument("--dx", type=finite_float, default=1.0, help="grid spacing, both directions (default %(default)s)")
-    g.add_argument("--x-boundary", choices=("no-slip", "free-slip", "periodic"), default="no-slip", help="side walls (default %(default)s)")
-    g.add_argument("--z-boundary", choices=("no-slip", "free-slip"), default="no-slip", help="plate and lid (default %(default)s)")
+    g.add_argument("--x-boundary", type=boundary_spec(("no-slip", "free-slip", "periodic")), default="no-slip", metavar="KIND",
+                   help="side walls: no-slip, free-slip, periodic, or slip=B (Navier slip, u = B du/dn; B = 0 no-slip, inf "
+                   "free-slip; B < 0 only below -sqrt(mu tau) coth(Lx/2 sqrt(mu tau)), see docs/regimes.md) (default %(default)s)")
+    g.add_argument("--z-boundary", type=boundary_spec(("no-slip", "free-slip")), default="no-slip", metavar="KIND",
+                   help="plate and lid: no-slip, free-slip or slip=B (B >= 0) (default %(default)s)")
+    g.add_argument("--lid-boundary", type=boundary_spec(("no-slip", "free-slip")), default=None, metavar="KIND",
+                   help="the lid alone, when it differs from the plate: no-slip, free-slip or slip=B (default: as --z-boundary)")
     # default None (= centred), so that an explicit --scheme is told apart from the default (--resume refuses a change)
     g.add_argument("--scheme", type=scheme_choice, default=None, metavar="NAME",
                    help="spatial scheme: centred (the paper's centred differences) or upwind (alias robust: well-balanced, "
@@ -135,9 +169,15 @@ def make_model(args):
     if args.nx * args.nz > 4096 * 4096:
         raise ValueError(f"--nx {args.nx} --nz {args.nz}: {args.nx * args.nz} cells is more than this tool will allocate")
     apply_precision(args)
-    grid = Grid(args.nx, args.nz, dx=args.dx, x_boundary=args.x_boundary, z_boundary=args.z_boundary, flux_limit=getattr(args, "flux_limit", None),
-                scheme=getattr(args, "scheme", None) or "centred")
-    params = Params(gamma=args.gamma, omega=args.omega, tau=args.tau, mu=args.mu, te=args.te, law=make_law(args))
+    (xb, side), (zb, plate) = split_boundary(args.x_boundary), split_boundary(args.z_boundary)
+    lb, lid = (zb, plate) if getattr(args, "lid_boundary", None) is None else split_boundary(args.lid_boundary)
+    grid = Grid(args.nx, args.nz, dx=args.dx, x_boundary=xb, z_boundary=zb, lid_boundary=lb,
+                flux_limit=getattr(args, "flux_limit", None), scheme=getattr(args, "scheme", None) or "centred")
+    params = Params(gamma=args.gamma, omega=args.omega, tau=args.tau, mu=args.mu, te=args.te, law=make_law(args),
+                    side_slip=side, plate_slip=plate, lid_slip=lid)
+    from ..params import check_walls
+
+    check_walls(params, grid)  # a negative slip length: one line, before any compile
     state0 = initial_state(grid, args.mean_density, args.noise, args.seed)
     return grid, params, state0
 

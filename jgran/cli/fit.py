@@ -116,7 +116,9 @@ def _main(args) -> int:
     start = time.perf_counter()
     conditions = load_conditions(args.data, observables, args.probe_periods, args.checkpoints, scheme=args.scheme)
     laws = {type(c.params.law).__name__ for c in conditions}
-    shared_law_numbers = [n for n in names if n not in per_file and n not in ("gamma", "omega", "tau", "mu", "te")]
+    from ..params import NUMBERS
+
+    shared_law_numbers = [n for n in names if n not in per_file and n not in NUMBERS]
     if len(laws) > 1 and shared_law_numbers:
         raise ValueError(f"--params {','.join(shared_law_numbers)}: the files use different laws ({', '.join(sorted(laws))}), "
                          "where these numbers mean different things; fit them with --per-file, or fit files of one law")
