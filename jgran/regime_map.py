@@ -33,6 +33,8 @@ SYMBOLS = {
     "mean_density": "mean ρ",
     "side_slip": "side-wall slip length b",
     "plate_slip": "plate slip length b",
+    "lid_slip": "lid slip length b",
+    "aspect_ratio": "aspect ratio Nx/Nz",
 }
 
 NO_FLOW_COLOUR = "#efe9dc"  # a pale neutral, outside the colour map, so "no flow" never reads as "weak flow"

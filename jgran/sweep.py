@@ -42,7 +42,7 @@ from .diagnostics import convection_amplitude, count_rolls, lid_residual, stream
 from .grid import Grid
 from .laws import optional_numbers, with_optional_leaves
 from .model import rhs
-from .params import NUMBERS, Params, check_params
+from .params import NUMBERS, SLIP_LENGTHS, Params, check_params
 from .solve import _SOLVERS, METHODS, SolverConfig, check_fill, default_method, planned_steps, solve
 from .state import State, check_state, initial_state
 
@@ -216,7 +216,8 @@ def _as_values(values) -> dict:
             a = a[None]
         if a.ndim != 1 or a.size == 0:
             raise ValueError(f"sweep values of {name!r} must be a non-empty 1-D sequence (got shape {a.shape})")
-        if not np.all(np.isfinite(a)):
+        key = str(name).replace("-", "_")
+        if not np.all(np.isfinite(a) | ((a == np.inf) & (key in SLIP_LENGTHS))):  # a slip length may be inf: free-slip
             raise ValueError(f"sweep values of {name!r} must be finite (got {a})")
         out[str(name).replace("-", "_")] = a
     return out

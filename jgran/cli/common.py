@@ -119,6 +119,9 @@ def add_model_flags(p: argparse.ArgumentParser) -> None:
                    "positivity-preserving, for strong shaking, steep profiles and vacuum; docs/robust-scheme.md) (default centred)")
     g.add_argument("--flux-limit", type=finite_float, default=None, metavar="KAPPA", help="centred scheme: limit the mass flux's face density to KAPPA x the upwind cell (>= 1) to keep rho > 0 at extreme settings (default: off, the paper's centred flux)")
     g.add_argument("--mean-density", type=finite_float, default=0.35, help="fill: mean of ρ over the box (default %(default)s)")
+    g.add_argument("--mass", type=finite_float, default=None, metavar="M",
+                   help="amount of grains, the integral of ρ over the box (per unit depth); sets the fill to M / (Lx Lz), "
+                   "so that boxes of other heights (--nz) hold the same bed, e.g. to move the lid (overrides --mean-density)")
     g.add_argument("--noise", type=finite_float, default=1e-3, help="relative amplitude of the initial noise (default %(default)s)")
     g.add_argument("--seed", type=int, default=0, help="seed of the initial noise (default %(default)s)")
     g = p.add_argument_group("integration")
@@ -158,6 +161,10 @@ def make_law(args):
 
 def make_model(args):
     """Grid, Params and initial State from parsed flags (validated before any compile)."""
+    if getattr(args, "mass", None) is not None:
+        if args.mass <= 0:
+            raise ValueError(f"--mass {args.mass}: must be positive")
+        args.mean_density = args.mass / (args.nx * args.nz * args.dx**2)  # recorded as the run's fill
     if args.mean_density <= 0:
         raise ValueError(f"--mean-density {args.mean_density}: must be positive")
     if args.law == "enskog" and args.mean_density >= 1:
