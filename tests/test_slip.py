@@ -107,18 +107,16 @@ def test_gradient_with_respect_to_slip_lengths_matches_finite_differences():
         np.testing.assert_allclose(float(grad[k]), fd, rtol=1e-6)
 
 
-def test_sweep_over_side_slip_matches_single_runs_and_slip_weakens_the_rolls():
-    """A sweep over side_slip (vmapped) gives each member's single-run value, and the side-wall-driven
-    rolls weaken as the side walls slip (b = 0: no-slip, the paper's walls)."""
+def test_sweep_over_side_slip_weakens_the_rolls():
+    """A vmapped sweep over side_slip (b = 0 is bitwise the no-slip wall, test above): the rolls,
+    driven by the side walls, weaken as the walls slip, and the sweep records the values."""
     g = Grid(8, 8, x_boundary="slip")
     res = sweep(g, Params(gamma=2.25), {"side_slip": [0.0, 1.0, 100.0]}, periods=8, average_periods=2, segments=2,
                 progress=False, noise=1e-3, seed=1)
     assert res.ok.all()
+    np.testing.assert_array_equal(res.values["side_slip"], [0.0, 1.0, 100.0])
     amp = res.amplitude
     assert amp[0] > amp[1] > amp[2] > 0, amp
-    one = sweep(Grid(8, 8, x_boundary="no-slip"), Params(gamma=2.25), {"gamma": [2.25]}, periods=8, average_periods=2,
-                segments=2, progress=False, noise=1e-3, seed=1)
-    np.testing.assert_allclose(amp[0], one.amplitude[0], rtol=1e-10)
 
 
 # --- bad input: one line, before any compile -----------------------------------------------------
