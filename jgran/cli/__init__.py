@@ -7,7 +7,7 @@ import importlib
 import os
 import sys
 
-SUBCOMMANDS = ("run", "sweep", "stability", "fit", "reproduce")
+SUBCOMMANDS = ("run", "sweep", "stability", "fit", "reproduce", "movie")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -5,7 +5,9 @@ after each piece a checkpoint (`OUT.ckpt.nc`, beside the output) is written
 atomically; `--resume FILE` continues a run from its checkpoint and writes the
 same outputs as an uninterrupted run (bitwise in the fields for euler and rk3).
 `--dry-run` checks the flags, the config file and the checkpoint, prints the
-plan, and exits without compiling anything.
+plan, and exits without compiling anything. `--movie FILE.gif` (or .mp4) draws
+the last `--movie-periods` periods, re-integrated from the snapshot at their
+start (`jgran.movie`), after the output file and the picture are written.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import time
 from .common import check_writable, one_line_main, warn
 
 # flags that a resumed run may change; every other flag is the checkpoint's
-RESUME_OVERRIDES = ("out", "plot", "no_plot", "checkpoint_every", "dry_run")
+RESUME_OVERRIDES = ("out", "plot", "no_plot", "checkpoint_every", "dry_run", "movie", "movie_periods", "frames_per_period")
 NOT_STORED = ("_parser", "_main", "command", "config", "resume", "dry_run")
 
 
@@ -44,9 +46,18 @@ def add_parser(subparsers):
     )
     g.add_argument(
         "--resume", default=None, metavar="FILE",
-        help="continue the run of this checkpoint (its flags are used; --out, --plot, --no-plot, --checkpoint-every may be given)",
+        help="continue the run of this checkpoint (its flags are used; --out, --plot, --no-plot, --checkpoint-every "
+        "and the movie's flags may be given)",
     )
     g.add_argument("--dry-run", action="store_true", help="check the flags (and --resume FILE), print the plan, run nothing")
+    g = p.add_argument_group("movie")
+    g.add_argument("--movie", default=None, metavar="FILE.gif",
+                   help="after the run, a movie of its last --movie-periods periods: density, mass flux, plate position "
+                   "(.gif with Pillow, or .mp4 with ffmpeg on PATH)")
+    g.add_argument("--movie-periods", type=positive_int, default=2, metavar="N",
+                   help="periods the movie shows, re-integrated from the saved snapshot at their start (default %(default)s)")
+    g.add_argument("--frames-per-period", "--movie-fps", dest="frames_per_period", type=positive_int, default=24, metavar="N",
+                   help="movie frames per forcing period, at least 2; it plays one period a second (default %(default)s)")
     p.set_defaults(_parser=p, _main=main)
     return p
 
@@ -77,7 +88,7 @@ def stored_flags(args) -> dict:
             continue
         if v is None or isinstance(v, (bool, int, float, str)):
             out[k] = v
-    for k in ("out", "plot"):  # absolute: a resumed run writes where the run would have, from any folder
+    for k in ("out", "plot", "movie"):  # absolute: a resumed run writes where the run would have, from any folder
         if isinstance(out.get(k), str) and out[k]:
             out[k] = os.path.abspath(out[k])
     return out
@@ -181,6 +192,7 @@ def _main(args) -> int:
             raise ValueError(f"--out {args.out}: the checkpoint would overwrite the output; name the output *.nc")
         check_writable(ck_path, "checkpoint")
     every = args.checkpoint_every or config.periods
+    movie_start = _check_movie_flags(args, config, plot_path, ck_path if pieces else None)
 
     if ck is not None and not args.dry_run:
         _remove_stale_parts(ck_path)
@@ -194,6 +206,9 @@ def _main(args) -> int:
             plan += f"; resumes at period {ck.period}"
         if pieces:
             plan += f"; checkpoints every {every} periods to {ck_path}"
+        if args.movie:
+            plan += (f"; then a movie of periods {movie_start}..{config.periods} "
+                     f"({args.movie_periods * args.frames_per_period} frames) -> {args.movie}")
         print(plan)
         return 0
 
@@ -258,8 +273,58 @@ def _main(args) -> int:
             print(f"wrote {plot_path}")
         except Exception as e:  # noqa: BLE001
             warn(f"the picture {plot_path} could not be drawn ({type(e).__name__}: {e}); the data are in {args.out}")
+    if args.movie:
+        _make_movie(args, run, movie_start)
     print(json.dumps({k: v for k, v in info.items() if k != "rolls"}))
     return 0
+
+
+def _check_movie_flags(args, config, plot_path, ck_path):
+    """The movie's flags, checked before any compile; returns the period it starts at (None: no movie).
+
+    The movie starts from the run's snapshot at period `periods - movie_periods`, so that
+    snapshot must be in the save schedule (every --save-every periods, the averaging window, the end).
+    """
+    if not args.movie:
+        return None
+    from ..movie import check_movie
+
+    if args.frames_per_period < 2:
+        raise ValueError(f"--frames-per-period {args.frames_per_period}: a movie needs at least 2 frames a period "
+                         "(with one, every frame shows the same phase)")
+    check_movie(args.movie, args.movie_periods, args.frames_per_period, what="--movie")
+    if args.movie_periods > config.periods:
+        raise ValueError(f"--movie-periods {args.movie_periods}: the run has only {config.periods} periods")
+    start = config.periods - args.movie_periods
+    if start not in config.save_periods:
+        fits = sorted(config.periods - p for p in config.save_periods if p < config.periods)
+        near = min(fits, key=lambda n: (abs(n - args.movie_periods), n))
+        raise ValueError(
+            f"--movie-periods {args.movie_periods} starts the movie at period {start}, which --save-every {args.save_every} "
+            f"does not save: give a --save-every that divides {start} (e.g. 1), or --movie-periods {near}")
+    others = {"--out": args.out, "--plot": plot_path, "checkpoint": ck_path}
+    for flag, path in others.items():
+        if path and os.path.abspath(path) == os.path.abspath(args.movie):
+            raise ValueError(f"--movie {args.movie} is the same file as {flag}: give the movie its own name")
+    return start
+
+
+def _make_movie(args, run, start):
+    """The movie of the last periods, from the run's snapshot at `start` (after the data are written)."""
+    import jax
+    import numpy as np
+
+    from ..movie import write_movie
+
+    k = int(np.flatnonzero(np.asarray(run.solution.period_index) == start)[0])
+    state = jax.tree_util.tree_map(lambda a: a[k], run.solution.state)
+    try:  # a picture of the data: if it fails, the file stays
+        n = write_movie(args.movie, state, run.params, run.grid, float(np.asarray(run.solution.t)[k]), args.movie_periods,
+                        args.frames_per_period, method=run.config.method, steps_per_period=run.config.steps_per_period,
+                        rtol=run.config.rtol, atol=run.config.atol)
+        print(f"wrote {args.movie}: {n} frames, periods {start}..{run.config.periods}")
+    except Exception as e:  # noqa: BLE001
+        warn(f"the movie {args.movie} could not be made ({type(e).__name__}: {e}); the data are in {args.out}")
 
 
 
