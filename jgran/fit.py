@@ -52,8 +52,8 @@ import optax
 from .boundaries import centre_vx, centre_vz
 from .diagnostics import window_mean
 from .grid import Grid, scheme_name
-from .laws import CutoffLaw, EnskogLaw, LongTailLaw, optional_numbers, with_optional_leaves
-from .params import NUMBERS, SLIP_LENGTHS, Params
+from .laws import CutoffLaw, EnskogLaw, LongTailLaw, with_optional_leaves
+from .params import NUMBERS, SLIP_LENGTHS, Params, numbers
 from .solve import SolverConfig, choose_steps_per_period, solve_batch
 from .state import State, initial_state
 
@@ -67,7 +67,7 @@ OBSERVABLES = ("profile", "rho_mean", "flux", "probe_rho", "probe_vx", "probe_vz
   `probe_periods` periods (default: the averaging window).
 """
 
-TOP_LEVEL = NUMBERS
+TOP_LEVEL = NUMBERS  # the model's own numbers (jgran.params); law leaves come from the law
 POSITIVE = {"gamma", "omega", "tau", "mu", "te", "rho_c", "beta", "alpha", "smoothing", "g_over_gamma"}
 TRANSFORMS = ("log", "identity")
 _LAWS = {"CutoffLaw": CutoffLaw, "LongTailLaw": LongTailLaw, "EnskogLaw": EnskogLaw}
@@ -280,33 +280,10 @@ def _check_observables(observables):
 # ----------------------------------------------------------------------------------------------
 
 
-def _law_paths(law):
-    """(name, getter) of each scalar array leaf of a law (dict-valued fields give `field.key`)."""
-    out = []
-    for f in dataclasses.fields(law):
-        v = getattr(law, f.name)
-        if isinstance(v, Mapping):
-            for key in v:
-                if eqx.is_array_like(v[key]):
-                    out.append((f"{f.name}.{key}", lambda p, n=f.name, k=key: getattr(p.law, n)[k]))
-        elif eqx.is_array(v) or (v is None and f.name in optional_numbers(law)):  # None: off, settable
-            out.append((f.name, lambda p, n=f.name: getattr(p.law, n)))
-    return out
-
-
 def fittable(params: Params) -> dict[str, Callable]:
-    """Names a fit may choose for these Params, each with its getter (`p -> leaf`).
-
-    Top-level numbers (`gamma`, `omega`, `tau`, `mu`, `te`) and the law's leaves
-    (`rho_c`, `beta`, `smoothing` of the cutoff law; `alpha`, `beta` of the long
-    tail; `g_over_gamma`; a FunctionLaw's `theta` or `theta.<key>`), also
-    reachable as `law.<name>`.
-    """
-    out = {k: (lambda p, k=k: getattr(p, k)) for k in TOP_LEVEL}
-    for name, get in _law_paths(params.law):
-        out.setdefault(name, get)
-        out[f"law.{name}"] = get
-    return out
+    """Names a fit may choose for these Params, each with its getter (`p -> leaf`): the names
+    of `jgran.params.numbers` (the model's numbers, the law's leaves, also as `law.<name>`)."""
+    return numbers(params)
 
 
 def _leaf_table(params):

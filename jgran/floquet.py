@@ -777,19 +777,10 @@ def dataclasses_replace(params: Params, **changes) -> Params:
 
 
 def _set_param(params: Params, name: str, value) -> Params:
-    """`params` with one number changed: a Params field (`jgran.params.NUMBERS`) or a law leaf."""
-    import equinox as eqx
+    """`params` with one number changed (`jgran.params.with_number`)."""
+    from .params import with_number
 
-    from .params import NUMBERS
-
-    if name in NUMBERS:
-        return eqx.tree_at(lambda p: getattr(p, name), params, jnp.asarray(value, dtype=float))
-    if hasattr(params.law, name):
-        from .laws import with_optional_leaves
-
-        params = eqx.tree_at(lambda p: p.law, params, with_optional_leaves(params.law, [name]))
-        return eqx.tree_at(lambda p: getattr(p.law, name), params, jnp.asarray(value, dtype=float))
-    raise ValueError(f"unknown parameter {name!r}: use {', '.join(NUMBERS)} or a leaf of the law")
+    return with_number(params, name, value)
 
 
 def onset_sensitivity(grid: Grid, params: Params, gamma_c: float, y_c, names: Sequence[str] = ("tau",), *,

@@ -6,7 +6,11 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from .laws import CutoffLaw, LongTailLaw
+import dataclasses
+import functools
+from collections.abc import Callable, Mapping
+
+from .laws import CutoffLaw, LongTailLaw, optional_numbers, with_optional_leaves
 
 #: The model's own numbers (the fields of Params besides the law), in the order files list them:
 #: the one list that sweeps, fits, Floquet and the files resolve top-level names from.
@@ -65,6 +69,73 @@ class Params(eqx.Module):
     def forcing(self, t):
         """The factor (-1 + Gamma sin wt) of eq. 4: effective gravity in the box frame."""
         return -1.0 + self.gamma * jnp.sin(self.omega * t)
+
+
+# ----------------------------------------------------------------------------------------------
+# names -> leaves: the one resolver of sweeps, fits, Floquet and the command line
+# ----------------------------------------------------------------------------------------------
+
+
+def _get(obj, k):
+    return obj[k] if isinstance(obj, Mapping) else getattr(obj, k)
+
+
+def law_paths(law) -> dict[str, tuple]:
+    """name -> path (inside the law) of each number of a law: its array fields, the keys of
+    dict-valued fields (`theta.a`), and optional numbers that are off (None, settable)."""
+    out = {}
+    for f in dataclasses.fields(law):
+        v = getattr(law, f.name)
+        if isinstance(v, Mapping):
+            for key in v:
+                if eqx.is_array_like(v[key]):
+                    out[f"{f.name}.{key}"] = (f.name, key)
+        elif eqx.is_array(v) or (v is None and f.name in optional_numbers(law)):
+            out[f.name] = (f.name,)
+    return out
+
+
+def numbers(params: Params) -> dict[str, Callable]:
+    """Every name a sweep, fit or Floquet scan can set, each with its getter (`p -> leaf`):
+    the model's own numbers (`NUMBERS`) and the law's (`rho_c`, `beta`, `alpha`, `theta.a`, ...),
+    the latter also as `law.<name>`."""
+    out = {k: (lambda p, k=k: getattr(p, k)) for k in NUMBERS}
+    for name, path in law_paths(params.law).items():
+        get = (lambda p, path=path: functools.reduce(_get, path, p.law))
+        out.setdefault(name, get)
+        out[f"law.{name}"] = get
+    return out
+
+
+def number_path(name: str, params: Params, scalar: bool = True) -> Callable:
+    """The getter (`where` of `eqx.tree_at`) of a named number of `params`, or a ValueError
+    listing the names there are. Dashes are read as underscores; a dotted path
+    (`law.theta.a`) reaches into a law's Module or dict fields."""
+    key = name.replace("-", "_")
+    table = numbers(params)
+    get = table.get(key)
+    if get is None:
+        path = key[4:].split(".") if key.startswith("law.") else key.split(".")
+        try:
+            functools.reduce(_get, path, params.law)
+            get = lambda p: functools.reduce(_get, path, p.law)  # noqa: E731  (a nested Module's leaf)
+        except (AttributeError, KeyError, TypeError):
+            get = None
+    value = None if get is None else get(params)
+    is_off = get is not None and value is None and key.split(".")[-1] in optional_numbers(params.law)
+    if get is None or (not is_off and not (eqx.is_array(value) and (not scalar or np.ndim(value) == 0))):
+        known = [n for n in table if not n.startswith("law.")]
+        raise ValueError(f"{name!r} is not a {'scalar ' if scalar else ''}number of this model (law "
+                         f"{type(params.law).__name__}); choose one of {', '.join(known)}")
+    return get
+
+
+def with_number(params: Params, name: str, value) -> Params:
+    """`params` with one named number set (an optional law number that is off is switched on)."""
+    get = number_path(name, params)
+    if get(params) is None:
+        params = eqx.tree_at(lambda p: p.law, params, with_optional_leaves(params.law, [name.split(".")[-1]]))
+    return eqx.tree_at(get, params, jnp.asarray(value, dtype=float))
 
 
 def negative_slip_limit(mu, tau, length):

@@ -40,9 +40,9 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .diagnostics import convection_amplitude, count_rolls, lid_residual, streamfunction, window_mean
 from .grid import Grid
-from .laws import optional_numbers, with_optional_leaves
+from .laws import with_optional_leaves
 from .model import rhs
-from .params import NUMBERS, SLIP_LENGTHS, Params, check_params
+from .params import NUMBERS, SLIP_LENGTHS, Params, check_params, number_path, numbers
 from .solve import _SOLVERS, METHODS, SolverConfig, check_fill, default_method, planned_steps, solve
 from .state import State, check_state, initial_state
 
@@ -167,41 +167,16 @@ class SweepResult:
 # --------------------------------------------------------------------------------------------------
 
 
-def _law_leaf_names(law) -> list[str]:
-    names = [k for k, v in vars(law).items() if eqx.is_array(v) and np.ndim(v) == 0]
-    return names + [k for k in optional_numbers(law) if getattr(law, k) is None]  # off, settable
-
-
 def parameter_path(name: str, params: Params) -> Callable:
-    """`where` function (for `eqx.tree_at`) of a swept name: a Params field or a leaf of its law.
-
-    Accepts `gamma`, `omega`, `tau`, `mu`, `te`, a law leaf by its name
-    (`beta`, `rho_c`, `alpha`, ...) or dotted (`law.beta`, `law.theta.a` for a
-    `FunctionLaw` whose theta is a Module or dict).
-    """
-    key = name.replace("-", "_")
-    if key in PARAM_NAMES:
-        return lambda p: getattr(p, key)
-    path = key[4:].split(".") if key.startswith("law.") else key.split(".")
-
-    def get(obj, k):
-        return obj[k] if isinstance(obj, Mapping) else getattr(obj, k)
-
-    obj = params.law
+    """`where` function (for `eqx.tree_at`) of a swept name: `jgran.params.number_path` (a Params
+    number, a law leaf by its name or dotted path; optional law numbers that are off included,
+    `batched_params` makes them leaves), with the sweep's own names in the error."""
     try:
-        for k in path:
-            obj = get(obj, k)
-    except (AttributeError, KeyError, TypeError):
-        obj = None
-    if obj is None and len(path) == 1 and path[0] in optional_numbers(params.law):
-        obj = jnp.zeros(())  # an optional number that is off: batched_params makes it a leaf
-    if obj is None or not eqx.is_array(obj) or np.ndim(obj) != 0:
-        known = list(PARAM_NAMES) + list(STATE_NAMES) + _law_leaf_names(params.law)
-        raise ValueError(
-            f"cannot sweep {name!r}: not a scalar parameter of this model (law {type(params.law).__name__}); "
-            f"choose one of {', '.join(known)}"
-        )
-    return lambda p: functools.reduce(get, path, p.law)
+        return number_path(name, params)
+    except ValueError:
+        known = list(STATE_NAMES) + [n for n in numbers(params) if not n.startswith("law.")]
+        raise ValueError(f"cannot sweep {name!r}: not a scalar parameter of this model (law {type(params.law).__name__}); "
+                         f"choose one of {', '.join(known)}") from None
 
 
 def _as_values(values) -> dict:
