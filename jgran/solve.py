@@ -450,13 +450,20 @@ def choose_steps_per_period(method, params: Params, grid: Grid, state0: State, d
 
     A given `dt` is checked against the stability limit (a ValueError names the
     limit) and rounded down so that a whole number of steps fits one period.
-    Batched parameters get the step of their most demanding member.
+    Batched parameters get the step of their most demanding member (`member_steps`).
     """
+    spp, limit = member_steps(method, params, grid, state0, dt)
+    return max(1, int(spp.max())), float(limit.min())
+
+
+def member_steps(method, params: Params, grid: Grid, state0: State, dt=None) -> tuple[np.ndarray, np.ndarray]:
+    """Each member's own steps per period and stable limit (arrays over the members of batched
+    `params`; one entry if unbatched), as `choose_steps_per_period` reckons them."""
     leaves = np.broadcast_arrays(
         *(np.asarray(getattr(params, k), dtype=float) for k in ("omega", "tau", "mu", "te")), speed_bound(state0, params)
     )
     omega, tau, mu, te, vmax = (np.ravel(a) for a in leaves)
-    spp, limit_min = 1, math.inf
+    spp, limits = np.ones(omega.size, dtype=int), np.empty(omega.size)
     for m in range(omega.size):
         lim = stability_limit(method, float(grid.dx), float(grid.dz), mu[m], tau[m], te[m], vmax[m],
                               spectral_x=grid.spectral_x)
@@ -473,15 +480,15 @@ def choose_steps_per_period(method, params: Params, grid: Grid, state0: State, d
                     f"dt = {dt:g} is unstable{which}: {describe_limit(method, lim)}. "
                     f"Give a smaller --dt, or none to have one chosen."
                 )
-            spp = max(spp, math.ceil(period / dt - 1e-9))
+            spp[m] = max(1, math.ceil(period / dt - 1e-9))
             if grid.scheme == "upwind":
                 resolving_steps(period, dt)
         else:
-            spp = max(spp, math.ceil(period / (SAFETY * lim["dt_max"])))
+            spp[m] = max(1, math.ceil(period / (SAFETY * lim["dt_max"])))
             if grid.scheme == "upwind":
-                spp = max(spp, MIN_STEPS_PER_PERIOD)
-        limit_min = min(limit_min, lim["dt_max"])
-    return spp, limit_min
+                spp[m] = max(spp[m], MIN_STEPS_PER_PERIOD)
+        limits[m] = lim["dt_max"]
+    return spp, limits
 
 
 def check_fill(law, fill) -> None:
@@ -506,18 +513,21 @@ def resolving_steps(period: float, dt: float) -> None:
         )
 
 
-def planned_steps(method, params: Params, grid: Grid, state0: State, dt, periods: int, max_steps: int | None = None):
+def planned_steps(method, params: Params, grid: Grid, state0: State, dt, periods: int, max_steps: int | None = None,
+                  per_member: bool = False):
     """`choose_steps_per_period` for a run of `periods` periods, refusing (ValueError, one line) numbers
-    for which no usable step exists and runs of more than `max_steps` steps. **Returns:** (spp, limit)."""
+    for which no usable step exists and runs of more than `max_steps` steps. **Returns:** (spp, limit);
+    with `per_member`, (spp, limit, each member's own spp) (`member_steps`, floor included)."""
     with warnings.catch_warnings(), np.errstate(all="ignore"):
         warnings.simplefilter("ignore")
         try:
-            spp, limit = choose_steps_per_period(method, params, grid, state0, dt)  # refuses an unstable dt
+            member_spp, limits = member_steps(method, params, grid, state0, dt)  # refuses an unstable dt
         except (ArithmeticError, FloatingPointError) as e:
             raise ValueError(
                 f"no stable time step exists for these numbers ({type(e).__name__} in the stability estimate): "
                 "some parameter, the spacing --dx or the density is outside any usable range"
             ) from None
+    spp, limit = int(member_spp.max()), float(limits.min())
     if dt is not None:
         resolving_steps(float(np.min(2 * np.pi / np.asarray(params.omega, dtype=float))), dt)
     spp = max(spp, MIN_STEPS_PER_PERIOD)
@@ -531,6 +541,8 @@ def planned_steps(method, params: Params, grid: Grid, state0: State, dt, periods
             f"more than the {max_steps:.0e} this tool will take on: use fewer --periods, a coarser --dx, "
             "or gentler parameters"
         )
+    if per_member:
+        return spp, limit, np.maximum(member_spp, MIN_STEPS_PER_PERIOD)
     return spp, limit
 
 

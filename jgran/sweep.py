@@ -84,7 +84,8 @@ class SweepResult:
       (members, nx, nz-1) on the staggered grid, `psi` (members, nx+1, nz+1).
     - `final_state`: the State at the end, batched (NaN for failed members; their fields and
       amplitude too, while `history` keeps the segments before the failure).
-    - `grid`, `params` (every leaf batched), `config` (the segment's), `dt`
+    - `grid`, `params` (every leaf batched), `config` (the segment's; of the finest-stepped
+      group where members run in groups of their own step), `dt` and `steps_per_period`
       (members,), `periods`, `average_periods`, `wall_time`, `devices`.
     """
 
@@ -116,6 +117,7 @@ class SweepResult:
     wall_time: float
     devices: int
     product: bool = True
+    steps_per_period: np.ndarray | None = None
 
     @property
     def size(self) -> int:
@@ -523,6 +525,25 @@ def _default_chunk(size, n_dev, grid, config, memory_limit):
     return chunk
 
 
+#: Members whose own planned steps per period differ by more than this factor run in separate
+#: groups (one compile each), so that a member is not stepped at another's much finer step.
+STEP_GROUP_RATIO = 2.0
+
+
+def step_groups(member_spp, ratio: float = STEP_GROUP_RATIO) -> list[np.ndarray]:
+    """Members (indices) grouped by their steps per period: sorted, a new group begins where a
+    member needs more than `ratio` times the steps of its group's first. One group (all
+    members, in order) when they are all within the ratio."""
+    member_spp = np.asarray(member_spp)
+    order = np.argsort(member_spp, kind="stable")
+    groups, start = [], 0
+    for k in range(1, order.size + 1):
+        if k == order.size or member_spp[order[k]] > ratio * member_spp[order[start]]:
+            groups.append(np.sort(order[start:k]))
+            start = k
+    return groups if len(groups) > 1 else [np.arange(member_spp.size)]
+
+
 def sweep(
     grid: Grid,
     params: Params | None = None,
@@ -603,6 +624,7 @@ def sweep(
     bstate = batched_state(grid, state0, per_member, size, mean_density, noise, seed)
     check_state(State(*(np.asarray(getattr(bstate, f)) for f in ("rho", "vx", "vz"))), grid)
 
+    member_spp = None  # each member's own planned steps, where the plan is jgran's
     if method == "tsit5":
         if dt is not None or steps_per_period:
             raise ValueError("method tsit5 chooses its own steps; give dt or steps_per_period only with euler or rk3")
@@ -612,11 +634,15 @@ def sweep(
             raise ValueError(f"steps_per_period = {steps_per_period!r}: must be a positive integer")
         spp = int(steps_per_period)
     else:
-        spp, _ = planned_steps(method, bparams, grid, bstate, dt, periods, MAX_STEPS)
+        spp, _, member_spp = planned_steps(method, bparams, grid, bstate, dt, periods, MAX_STEPS, per_member=True)
+    # members far apart in their own step (e.g. a map over omega and Gamma) run in groups of their own
+    groups = step_groups(member_spp) if member_spp is not None else [np.arange(size)]
+    group_spp = [spp] if len(groups) == 1 else [int(member_spp[g].max()) for g in groups]
     period = 2 * np.pi / np.asarray(bparams.omega)
     length = segment_length(periods, average_periods, segments)
     n_seg = periods // length
-    config = segment_config(method, length, spp, average_periods, rtol, atol, max_steps)
+    configs = [segment_config(method, length, s, average_periods, rtol, atol, max_steps) for s in group_spp]
+    config = configs[int(np.argmax(group_spp))]
     k0, k1 = len(config.save_periods) - 2, len(config.save_periods) - 1
     if average_periods < length:
         k0 = config.save_periods.index(length - average_periods)
@@ -627,13 +653,13 @@ def sweep(
     mesh = device_mesh(devs)
     n_dev = len(devs) if mesh is not None else 1
     one = devs[0] if mesh is None else None  # no mesh: everything committed to this one device
-    if chunk_size is None:
-        chunk = _default_chunk(size, n_dev, grid, config, memory_limit)
-    else:
-        if isinstance(chunk_size, bool) or int(chunk_size) < 1:
-            raise ValueError(f"chunk_size = {chunk_size!r}: must be a positive integer")
-        chunk = -(-int(chunk_size) // n_dev) * n_dev
-    n_chunks = -(-size // chunk)
+    if chunk_size is not None and (isinstance(chunk_size, bool) or int(chunk_size) < 1):
+        raise ValueError(f"chunk_size = {chunk_size!r}: must be a positive integer")
+    pieces = []  # (member indices, config, chunk) of every compiled call, group by group
+    for g, cfg in zip(groups, configs):
+        chunk = _default_chunk(g.size, n_dev, grid, cfg, memory_limit) if chunk_size is None else -(-int(chunk_size) // n_dev) * n_dev
+        pieces += [(g[lo:lo + chunk], cfg, chunk) for lo in range(0, g.size, chunk)]
+    n_chunks = len(pieces)
     batch_spec, shared_spec = PartitionSpec(AXIS), PartitionSpec()
     grid_dev = _place(grid, mesh, shared_spec, one)
 
@@ -653,26 +679,27 @@ def sweep(
     failed_after = np.full(size, np.nan)
     failed_cell = np.full((size, 2), -1, dtype=int)
     reason = np.array([""] * size, dtype=object)
-    failed_segment = {}  # member -> (segment index, host state at its start, code, cell)
+    failed_segment = {}  # member -> (segment index, host state at its start, code, cell, config)
+    steps = np.zeros(size, dtype=int)
 
     show = (sys.stderr.isatty() if progress is None else bool(progress)) and jax.process_index() == 0
     bar = _progress_bar(n_chunks * n_seg, show, f"sweep of {size} ({n_dev} device{'s' if n_dev > 1 else ''})")
     try:
-        for c in range(n_chunks):
-            lo, hi = c * chunk, min((c + 1) * chunk, size)
-            n = hi - lo
-            p_host = _pad(_take(bparams, slice(lo, hi)), chunk)
-            s_host = _pad(_take(bstate, slice(lo, hi)), chunk)
-            per_host = _pad(period[lo:hi], chunk)
+        for idx, cfg, chunk in pieces:
+            n = idx.size
+            steps[idx] = cfg.steps_per_period
+            p_host = _pad(_take(bparams, idx), chunk)
+            s_host = _pad(_take(bstate, idx), chunk)
+            per_host = _pad(period[idx], chunk)
             p_dev = _place(p_host, mesh, batch_spec, one)
             s_dev = _place(s_host, mesh, batch_spec, one)
             dead = np.zeros(chunk, dtype=bool)
             for k in range(n_seg):
                 t0 = _place(k * length * per_host, mesh, batch_spec, one)
-                res = _run_segment(s_dev, p_dev, t0, grid_dev, config, k0, k1, mesh)
+                res = _run_segment(s_dev, p_dev, t0, grid_dev, cfg, k0, k1, mesh)
                 bad = to_host(res["bad"]) | (to_host(res["result"]) != 0)
                 amp = to_host(res["amplitude"])
-                history[lo:hi, k] = amp[:n]
+                history[idx, k] = amp[:n]
                 new = np.nonzero(bad & ~dead)[0]
                 if new.size:
                     rows = [m for m in new if m < n]
@@ -680,7 +707,7 @@ def sweep(
                         s_start = jax.tree_util.tree_map(to_host, s_dev)
                         codes, cells = to_host(res["result"]), to_host(res["cell"])
                         for m in rows:
-                            failed_segment[lo + m] = (k, _take(s_start, m), int(codes[m]), int(cells[m]))
+                            failed_segment[int(idx[m])] = (k, _take(s_start, m), int(codes[m]), int(cells[m]), cfg)
                     dead[new] = True
                     # a dead member restarts from its initial state: it is discarded anyway, and a NaN
                     # state would keep an adaptive solver rejecting steps up to max_steps
@@ -691,17 +718,17 @@ def sweep(
                     s_dev = res["state"]
                 if bar is not None:
                     bar.update(1)
-                    ok_amp = history[:hi, k][np.isfinite(history[:hi, k])]
+                    ok_amp = history[:, k][np.isfinite(history[:, k])]
                     bar.set_postfix(failed=len(failed_segment), max_amp=f"{ok_amp.max():.3g}" if ok_amp.size else "-")
             for key in out:
-                out[key][lo:hi] = to_host(res[key])[:n]
+                out[key][idx] = to_host(res[key])[:n]
             for f in final:
-                final[f][lo:hi] = to_host(getattr(res["state"], f))[:n]
+                final[f][idx] = to_host(getattr(res["state"], f))[:n]
     finally:
         if bar is not None:
             bar.close()
 
-    for m, (k, s_start, code, cell) in sorted(failed_segment.items()):
+    for m, (k, s_start, code, cell, cfg) in sorted(failed_segment.items()):
         status[m] = FAILED
         t_start = k * length * period[m]
         t_end = (k + 1) * length * period[m]
@@ -709,7 +736,7 @@ def sweep(
             p_m = _take(bparams, m)
             p_m = jax.tree_util.tree_map(lambda a: jnp.asarray(a) if eqx.is_array(a) else a, p_m)
             s_m = State(*(jnp.asarray(getattr(s_start, f)) for f in ("rho", "vx", "vz")))
-            failed_time[m], failed_after[m], failed_cell[m], reason[m] = locate_failure(s_m, p_m, t_start, grid, config, t_end)
+            failed_time[m], failed_after[m], failed_cell[m], reason[m] = locate_failure(s_m, p_m, t_start, grid, cfg, t_end)
         else:
             failed_time[m], failed_after[m] = t_end, t_start
             failed_cell[m] = (cell // nz, cell % nz)
@@ -745,12 +772,13 @@ def sweep(
         grid=grid,
         params=bparams,
         config=config,
-        dt=period / spp if spp else np.full(size, np.nan),
+        dt=period / steps if spp else np.full(size, np.nan),
         periods=int(periods),
         average_periods=int(average_periods),
         wall_time=time.perf_counter() - start,
         devices=n_dev,
         product=bool(product),
+        steps_per_period=steps,
     )
 
 
@@ -1133,6 +1161,7 @@ def sweep_dataset(result: SweepResult, onset: dict | None = None, cont: Continua
         "failure_reason": var(np.asarray([str(r) for r in result.reason], dtype=str)),
         "lid_residual": var(result.lid_residual),
         "dt": var(np.asarray(result.dt, dtype=float)),
+        **({} if result.steps_per_period is None else {"steps_per_period": var(np.asarray(result.steps_per_period))}),
         "amplitude_history": var(result.history, ("segment",)),
         "rho_mean": var(result.rho_mean, ("x", "z")),
         "jx_mean": var(_centre_x(result.jx_mean, _periodic(grid)), ("x", "z")),

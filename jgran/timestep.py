@@ -15,6 +15,7 @@ stability polynomial (Euler 1 + z, any 3-stage 3rd-order RK 1 + z + z^2/2 + z^3/
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -63,19 +64,30 @@ def _largest_stable(poly, lam) -> float:
 
 
 def stability_limit(method, dx, dz, mu, tau, te, v_max, spectral_x=False) -> dict:
+    """See `_stability_limit`; cached, since the members of a sweep share most of their numbers."""
+    return dict(_stability_limit(method, float(dx), float(dz), float(mu), float(tau), float(te), float(v_max),
+                                 bool(spectral_x)))
+
+
+@functools.lru_cache(maxsize=4096)
+def _mechanism_limit(method, dx, dz, mu, tau, te, v_max, spectral_x) -> float:
+    return _largest_stable(STABILITY_POLYNOMIALS[method], _eigenvalues(dx, dz, mu, tau, te, v_max, spectral_x=spectral_x))
+
+
+@functools.lru_cache(maxsize=4096)
+def _stability_limit(method, dx, dz, mu, tau, te, v_max, spectral_x=False) -> dict:
     """Largest stable step of `method`, overall and for each mechanism alone.
 
     **Returns:** a dict with `dt_max` and the limits of `viscous` (mu alone),
     `sound` (T with the drag 1/tau) and `advection` (v_max with the drag).
     An infinite entry means that mechanism alone never limits the step.
     """
-    poly = STABILITY_POLYNOMIALS[method]
-    sx = {"spectral_x": spectral_x}
+    args = (method, dx, dz)
     limits = {
-        "dt_max": _largest_stable(poly, _eigenvalues(dx, dz, mu, tau, te, v_max, **sx)),
-        "viscous": _largest_stable(poly, _eigenvalues(dx, dz, mu, 0.0, 0.0, 0.0, **sx)),
-        "sound": _largest_stable(poly, _eigenvalues(dx, dz, 0.0, tau, te, 0.0, **sx)),
-        "advection": _largest_stable(poly, _eigenvalues(dx, dz, 0.0, tau, 0.0, v_max, **sx)),
+        "dt_max": _mechanism_limit(*args, mu, tau, te, v_max, spectral_x),
+        "viscous": _mechanism_limit(*args, mu, 0.0, 0.0, 0.0, spectral_x),
+        "sound": _mechanism_limit(*args, 0.0, tau, te, 0.0, spectral_x),
+        "advection": _mechanism_limit(*args, 0.0, tau, 0.0, v_max, spectral_x),
     }
     return limits
 

@@ -184,3 +184,22 @@ def test_cli_rejects_bad_ranges(bad, capsys):
     with pytest.raises(SystemExit) as e:
         main(["sweep", *bad])
     assert e.value.code == 2
+
+
+def test_members_far_apart_in_their_step_run_in_groups_of_their_own():
+    """A map over omega: each member runs at its own planned step (the steps a single run of it
+    would take), in groups a factor <= 2 apart; the finest group is bitwise the common-step sweep."""
+    from jgran.solve import plan
+    from jgran.sweep import step_groups
+
+    assert [list(g) for g in step_groups([17, 51, 113, 17, 30])] == [[0, 3, 4], [1], [2]]
+    assert [list(g) for g in step_groups([26, 30, 40])] == [[0, 1, 2]]  # within the ratio: one group, in order
+    g = Grid(6, 6)
+    res = sweep(g, Params(), {"omega": [0.25, 2.0]}, periods=4, average_periods=2, segments=2, progress=False)
+    for k, w in enumerate((0.25, 2.0)):
+        _, dt_single, _ = plan(initial_state(g, 0.35, 1e-3, 0), Params(omega=w), g, periods=4, average_periods=2)
+        assert res.dt[k] == pytest.approx(dt_single, rel=1e-12)
+    assert res.steps_per_period[0] > 2 * res.steps_per_period[1]
+    common = sweep(g, Params(), {"omega": [0.25, 2.0]}, periods=4, average_periods=2, segments=2, progress=False,
+                   steps_per_period=int(res.steps_per_period[0]))
+    assert res.amplitude[0] == common.amplitude[0]

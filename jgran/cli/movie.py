@@ -150,7 +150,8 @@ def member_model(ds, k: int, path="file"):
     at = dict(zip(dims, index))
     state = State(*(jnp.asarray(ds[f"{f}_final"].isel(at).values) for f in ("rho", "vx", "vz")))
     method = str(a.get("method", "rk3"))
-    spp = int(a.get("steps_per_period", 0))
+    # members of a map may have run at their own steps (sweep groups): the per-member variable first
+    spp = int(ds["steps_per_period"].isel(at).values) if "steps_per_period" in ds else int(a.get("steps_per_period", 0))
     return grid, params, state, method, spp, values
 
 

@@ -204,7 +204,7 @@ def _main(args) -> int:
         n_fail = int(np.sum(result.status == FAILED))
         print(
             f"wrote {args.out}: {result.size} members x {args.periods} periods ({result.config.method}, "
-            f"{result.config.steps_per_period or 'adaptive'} steps/period) on {result.devices} device(s) in {result.wall_time:.1f} s "
+            f"{_steps_text(result)}) on {result.devices} device(s) in {result.wall_time:.1f} s "
             f"(compile included); {n_fail} failed; max amplitude {np.nanmax(result.amplitude) if result.ok.any() else float('nan'):.4g}"
         )
         print(f"wrote {_json_path(args)}")
@@ -259,6 +259,18 @@ def _main(args) -> int:
             except Exception as e:  # noqa: BLE001
                 warn(f"the diagram {path} could not be drawn ({type(e).__name__}: {e}); the data are in {args.out}")
     return 0
+
+
+def _steps_text(result) -> str:
+    """'26 steps/period', or '17-144 steps/period in 4 groups' where members ran at their own steps."""
+    import numpy as np
+
+    if not result.config.steps_per_period:
+        return "adaptive steps"
+    steps = np.unique(result.steps_per_period) if result.steps_per_period is not None else [result.config.steps_per_period]
+    if len(steps) == 1:
+        return f"{steps[0]} steps/period"
+    return f"{steps.min()}-{steps.max()} steps/period in {len(steps)} groups"
 
 
 def _write_files(args, grid, result, onset, cont, floor_amp, md):
