@@ -198,13 +198,15 @@ def _abbreviations(reasons) -> dict:
 
 
 def _log_spaced(v) -> bool:
-    """Evenly spaced in log but not in value (three points at least: two are both)."""
+    """Spaced (nearly) evenly in log but not in value: the log steps within a factor 1.5 of each
+    other, so that rounded lists such as 0.01, 0.03, 0.1, 0.3, 1 count (three points at least:
+    two are both)."""
     v = np.asarray(v, dtype=float)
     if v.size < 3 or np.any(v <= 0):
         return False
     d, dl = np.diff(v), np.diff(np.log(v))
     even = lambda a: np.allclose(a, a[0], rtol=1e-6, atol=0)  # noqa: E731
-    return bool(even(dl) and not even(d))
+    return bool(not even(d) and dl.min() > 0 and dl.max() <= 1.5 * dl.min())
 
 
 def cell_edges(values):
