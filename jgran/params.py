@@ -138,18 +138,21 @@ def with_number(params: Params, name: str, value) -> Params:
     return eqx.tree_at(get, params, jnp.asarray(value, dtype=float))
 
 
-def negative_slip_limit(mu, tau, length):
+def negative_slip_limit(mu, tau, length, h=0.0):
     """The least |b| of a stable negative slip length on walls a distance `length` apart, where the
-    tangential velocity relaxes at rate 1/tau (the side walls' vz).
+    tangential velocity relaxes at rate 1/tau (the side walls' vz), on a grid of spacing `h`.
 
-    With b < 0 the wall condition w = b dw/dn lets the viscous operator grow a wall mode
-    w = cosh(k (x - L/2)) with rate mu k^2 - 1/tau, k the root of |b| k = coth(k L/2); it
-    decays iff |b| >= sqrt(mu tau) coth(L / (2 sqrt(mu tau))). Without relaxation (vx at the
-    plate and lid) some mode grows for every b < 0.
+    With b < 0 the wall condition w = b dw/dn lets the viscous operator grow a wall mode. In
+    the continuum, w = cosh(k (x - L/2)) grows at mu k^2 - 1/tau with k the root of
+    |b| k = coth(k L/2): it decays iff |b| >= sqrt(mu tau) coth(L / (2 sqrt(mu tau))). On the
+    grid (ghost factor s = (2b - h)/(2b + h) > 1), the wall mode w_k = s^-k grows at
+    mu / (b^2 - h^2/4) - 1/tau: it decays iff |b| >= sqrt(mu tau + h^2/4). The bound is the
+    larger of the two. Without relaxation (vx at the plate and lid) some mode grows for every b < 0.
     """
     ell = np.sqrt(np.asarray(mu, dtype=float) * np.asarray(tau, dtype=float))
     with np.errstate(divide="ignore", over="ignore"):
-        return ell / np.tanh(np.asarray(length, dtype=float) / (2 * ell))
+        continuum = ell / np.tanh(np.asarray(length, dtype=float) / (2 * ell))
+    return np.maximum(continuum, np.sqrt(ell**2 + np.asarray(h, dtype=float) ** 2 / 4))
 
 
 def check_walls(params: Params, grid) -> None:
@@ -179,12 +182,13 @@ def check_walls(params: Params, grid) -> None:
         if name != "side_slip":
             raise ValueError(f"{name} = {b}: a negative slip length on the {walls[attr]} is unstable (vx has no relaxation "
                              "there, so a wall mode grows for every b < 0); use b >= 0")
-        limit = negative_slip_limit(concrete(params.mu), concrete(params.tau), float(grid.lx))
+        limit = negative_slip_limit(concrete(params.mu), concrete(params.tau), float(grid.lx), float(grid.dx))
         bad = (b < 0) & (-b < limit)
         if np.any(bad):
             raise ValueError(f"side_slip = {b[bad] if b.ndim else b}: a negative side-wall slip length must have |b| >= "
-                             f"sqrt(mu tau) coth(Lx / (2 sqrt(mu tau))) = {np.min(limit):.4g} here, else a wall mode of "
-                             "the viscous term grows faster than vz relaxes (jgran.params.negative_slip_limit); "
+                             f"max(sqrt(mu tau) coth(Lx / (2 sqrt(mu tau))), sqrt(mu tau + dx^2/4)) = {np.min(limit):.4g} "
+                             "here, else a wall mode of the viscous term grows faster than vz relaxes "
+                             "(jgran.params.negative_slip_limit); "
                              "use b >= 0 or b <= -that")
 
 

@@ -129,7 +129,7 @@ def test_sweep_over_side_slip_weakens_the_rolls():
         (Grid(6, 6, x_boundary="slip"), Params(side_slip=np.nan), "must be a number >= 0 or inf"),
         (Grid(6, 6, z_boundary="slip"), Params(plate_slip=-1.0), "negative slip length on the plate is unstable"),
         (Grid(6, 6, lid_boundary="slip"), Params(lid_slip=-3.0), "negative slip length on the lid"),
-        (Grid(6, 6, x_boundary="slip"), Params(side_slip=-0.5), r"\|b\| >= .* = 1\.0"),
+        (Grid(6, 6, x_boundary="slip"), Params(side_slip=-0.5), r"\|b\| >= .* = 1\.118"),
     ],
 )
 def test_bad_slip_lengths_are_refused(grid, params, match):
@@ -138,14 +138,26 @@ def test_bad_slip_lengths_are_refused(grid, params, match):
 
 
 def test_negative_side_slip_limit():
-    """The closed-form stability bound of a negative side-wall slip length, and that the bound is
-    what check_params enforces."""
+    """The stability bound of a negative side-wall slip length: the continuum one (coth) and the
+    grid's sqrt(mu tau + h^2/4), whichever is larger; check_params enforces it."""
     assert negative_slip_limit(1.0, 1.0, 32.0) == pytest.approx(1.0, abs=1e-12)
     assert negative_slip_limit(4.0, 1.0, 4.0) == pytest.approx(2 / np.tanh(1.0))
-    g = Grid(6, 6, x_boundary="slip")
-    check_params(Params(side_slip=-1.01), g)  # |b| above the bound (1.00001 for Lx = 6): accepted
+    assert negative_slip_limit(1.0, 1.0, 32.0, h=1.0) == pytest.approx(np.sqrt(1.25))
+    g = Grid(6, 6, x_boundary="slip")  # dx = 1: bound sqrt(1.25) = 1.118
+    check_params(Params(side_slip=-1.12), g)
     with pytest.raises(ValueError):
-        check_params(Params(side_slip=-0.99), g)
+        check_params(Params(side_slip=-1.1), g)
+
+
+def test_discrete_wall_mode_grows_at_the_predicted_rate():
+    """The largest eigenvalue of mu D2 - 1/tau with negative-slip ghosts is mu/(b^2 - h^2/4) - 1/tau
+    (the wall mode s^-k) on a long grid: the basis of the bound above."""
+    n, h, mu, tau, b = 64, 1.0, 1.0, 1.0, -1.6
+    g = Grid(n, 3, dx=h, x_boundary="slip")
+    p = Params(mu=mu, tau=tau, side_slip=b)
+    op = lambda w: (mu * second_difference(with_ghosts(w[:, None], 0, side_factors(g, p)), h, 0) - w[:, None] / tau)[:, 0]  # noqa: E731
+    lam = np.linalg.eigvals(np.asarray(jax.jacfwd(op)(jnp.zeros(n)))).real.max()
+    assert lam == pytest.approx(mu / (b**2 - h**2 / 4) - 1 / tau, rel=1e-9)
 
 
 def test_cli_slip_flags(tmp_path):

@@ -27,7 +27,7 @@ MAPS = {
     "gamma_omega": "--gamma 0.5:8:16 --vary omega=0.5,0.63,0.79,1,1.26,1.59,2 --scheme robust",
     "gamma_slip": "--gamma 0.5:6:12 --vary side_slip=0.01,0.03,0.1,0.3,1,3,10,30,100 --x-boundary slip=0",
 }
-ALPHAS = "0.1,0.2,0.5,1,2,3.5,5.1"
+ALPHAS = "0.1,0.2,0.5,1,2,5.1"
 OMEGAS = "1,1.6,2.5,4,6.3,10,15"
 
 
@@ -73,6 +73,9 @@ def alpha_omega():
                 periods=200, progress=False)
     wall = time.perf_counter() - start
     ds = sweep_dataset(res)
+    from jgran.io import write_dataset
+
+    write_dataset(ds, os.path.join(TMP, "alpha_omega.nc"))
     summary = plot_regime_map(ds, os.path.join(OUT, "alpha_omega.png"))
     dump("alpha_omega", {"call": "sweep(Grid(32, 32, scheme='upwind'), Params(gamma=2, law=LongTailLaw(beta=0.5)), "
                          f"{{'alpha': [{ALPHAS}], 'omega': [{OMEGAS}]}}, periods=200)",
@@ -90,6 +93,7 @@ def aspect():
     gamma = np.linspace(0.5, 6, 12)
     start = time.perf_counter()
     ds = aspect_map(widths, gamma, log=print)
+    ds.to_netcdf(os.path.join(TMP, "aspect_gamma.nc"))
     wall = time.perf_counter() - start
     summary = plot_regime_map(ds, os.path.join(OUT, "aspect_gamma.png"))
     dump("aspect_gamma", {"call": f"aspect_map({widths}, np.linspace(0.5, 6, 12))", "wall_s": wall,
@@ -124,22 +128,22 @@ def grids():
 
 
 def slip():
-    """Negative side-wall slip lengths around the bound |b| = sqrt(mu tau) coth(Lx / 2 sqrt(mu tau)) (= 1.0 here),
-    run past the check (jgran.solve.solve directly) to see which grow."""
+    """Negative side-wall slip lengths around the bound |b| = max(sqrt(mu tau) coth(Lx / 2 sqrt(mu tau)),
+    sqrt(mu tau + dx^2/4)) (= 1.118 here), run past the check (jgran.solve.solve directly) to see which grow."""
     import jax.numpy as jnp
     from jgran import Grid, Params, initial_state
     from jgran.solve import SolverConfig, solve
 
     grid = Grid(32, 32, x_boundary="slip")
     rows = []
-    for b in (-3.0, -1.5, -1.1, -0.9, -0.7, -0.4):
+    for b in (-3.0, -1.5, -1.2, -1.13, -1.1, -1.0, -0.7, -0.4):
         cfg = SolverConfig(method="rk3", periods=60, steps_per_period=40, save_periods=tuple(range(0, 61, 10)))
         sol = solve(initial_state(grid, 0.35, 1e-3, 0), Params(side_slip=b), grid, cfg)
         vz = np.asarray(sol.state.vz)
         finite = bool(np.all(np.isfinite(vz)))
         rows.append({"side_slip": b, "finite": finite, "max_vz_per_10_periods": [float(np.nanmax(np.abs(v))) for v in vz]})
         print(rows[-1], flush=True)
-    dump("negative_slip", {"rows": rows, "bound": 1.0})
+    dump("negative_slip", {"rows": rows, "bound": float(np.sqrt(1.25)), "grid": "32x32, dx = 1, Gamma = 2.25, rk3, 40 steps/period"})
 
 
 if __name__ == "__main__":
