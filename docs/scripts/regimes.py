@@ -5,6 +5,7 @@
     python docs/scripts/regimes.py aspect    # the (Gamma, aspect ratio) map (one sweep per width)
     python docs/scripts/regimes.py lid       # the lid study
     python docs/scripts/regimes.py grids     # grid convergence, default case and a long-tail case
+    python docs/scripts/regimes.py grids_fine  # the long-tail case on 64^2 ... 256^2
     python docs/scripts/regimes.py slip      # negative side-wall slip: stable above the bound, not below
 
 Outputs go to docs/figures/regimes/ (PNG, netCDF-free JSON summaries with wall times).
@@ -25,7 +26,7 @@ os.makedirs(TMP, exist_ok=True)
 MAPS = {
     # name: flags of `jgran sweep` (32 x 32 cells, 200 periods, the paper's other defaults)
     "gamma_omega": "--gamma 0.5:8:16 --vary omega=0.5,0.63,0.79,1,1.26,1.59,2 --scheme robust",
-    "gamma_slip": "--gamma 0.5:6:12 --vary side_slip=0.01,0.03,0.1,0.3,1,3,10,30,100 --x-boundary slip=0",
+    "gamma_slip": "--gamma 0.3:6:20 --vary side_slip=0.01,0.03,0.1,0.3,1,3,10,30,100,300 --x-boundary slip=0",
 }
 ALPHAS = "0.1,0.2,0.5,1,2,5.1"
 OMEGAS = "1,1.6,2.5,4,6.3,10,15"
@@ -127,6 +128,18 @@ def grids():
         dump("grids", out)
 
 
+def grids_fine():
+    """The long-tail case on 64^2, 128^2, 256^2 (its 32^2 flow is another one: grids() shows it)."""
+    from jgran import LongTailLaw, Params
+    from jgran.studies import grid_study
+
+    st = grid_study(Params(gamma=2.0, law=LongTailLaw(alpha=0.5, beta=0.5)), cells=(64, 128, 256), log=print)
+    out = st.to_dict()
+    out["markdown"] = st.to_markdown()
+    print(st.to_markdown(), flush=True)
+    dump("grids_longtail_fine", out)
+
+
 def slip():
     """Negative side-wall slip lengths around the bound |b| = max(sqrt(mu tau) coth(Lx / 2 sqrt(mu tau)),
     sqrt(mu tau + dx^2/4)) (= 1.118 here), run past the check (jgran.solve.solve directly) to see which grow."""
@@ -147,4 +160,4 @@ def slip():
 
 
 if __name__ == "__main__":
-    {"maps": maps, "alpha_omega": alpha_omega, "aspect": aspect, "lid": lid, "grids": grids, "slip": slip}[sys.argv[1]]()
+    {"maps": maps, "alpha_omega": alpha_omega, "aspect": aspect, "grids_fine": grids_fine, "lid": lid, "grids": grids, "slip": slip}[sys.argv[1]]()
