@@ -85,6 +85,28 @@ def estimate_bytes(config: SolverConfig, grid: Grid) -> int:
     return 8 * (snapshots + steps + probe + 16 * cells)
 
 
+#: Cell-steps per second of a large fixed-step run on the 2-core benchmark machine (benchmarks/README.md:
+#: 18.4 M centred rk3, 8.9 M upwind ssprk3): a rough clock for the time estimate, not a promise.
+CELL_STEPS_PER_S = {"centred": 18.4e6, "upwind": 8.9e6}
+
+
+def estimate_seconds(config: SolverConfig, grid: Grid) -> float | None:
+    """Rough wall time of a fixed-step run on a 2-core CPU (None for adaptive steps)."""
+    if config.steps_per_period <= 0:
+        return None
+    return grid.nx * grid.nz * config.steps_per_period * config.periods / CELL_STEPS_PER_S[grid.scheme]
+
+
+def describe_duration(seconds: float) -> str:
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.0f} min"
+    if seconds < 2 * 86400:
+        return f"{seconds / 3600:.1f} h"
+    return f"{seconds / 86400:.1f} days"
+
+
 def plan_run(
     state0: State,
     params: Params,

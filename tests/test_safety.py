@@ -248,3 +248,13 @@ def test_float32_is_an_option_recorded_in_the_files(tmp_path):
         assert ds.attrs["precision"] == "float32" and ds["rho"].dtype == np.float32
     code, _, err = run_cli(["run", "--precision", "float16"])
     one_line_error(code, err, "float16")
+
+
+def test_dry_run_gives_a_time_estimate_for_long_runs():
+    """A legal but long run says how long before it starts (the rate: benchmarks/README.md);
+    400^2 cells at dx = 0.08 take 3476 steps a period: 400*400*3476*200/18.4e6 s = 101 min."""
+    code, out, err = run_cli(["run", "--nx", "400", "--nz", "400", "--dx", "0.08", "--save-every", "50", "--dry-run"])
+    assert code == 0, err
+    assert "3476 steps/period" in out and "roughly 101 min on a 2-core CPU" in out, out
+    code, out, _ = run_cli(["run", "--dry-run"])
+    assert code == 0 and "roughly" not in out  # a minute or less: not worth a guess

@@ -196,12 +196,19 @@ def _main(args) -> int:
 
     if ck is not None and not args.dry_run:
         _remove_stale_parts(ck_path)
+    seconds = ckm.estimate_seconds(config, grid)
+    if seconds is not None and seconds > 600 and not args.dry_run:
+        warn(f"this run is {config.periods * config.steps_per_period:.3g} steps on {grid.nx * grid.nz} cells: roughly "
+             f"{ckm.describe_duration(seconds)} on a 2-core CPU (a GPU is much faster); --dry-run shows the plan, "
+             "--checkpoint-every N makes it resumable, Ctrl-C stops it")
     if args.dry_run:
         steps = f"{config.steps_per_period} steps/period, dt = {dt:.6g}" if dt else "adaptive steps"
         plan = (
             f"plan: {grid.nx} x {grid.nz} cells, {config.method}, {steps}, {config.periods} periods, "
             f"{len(config.save_periods)} snapshots (~{ckm.estimate_bytes(config, grid) / 2**20:.3g} MiB) -> {args.out}"
         )
+        if seconds is not None and seconds >= 60:  # below a minute compile and start-up dominate
+            plan += f"; roughly {ckm.describe_duration(seconds)} on a 2-core CPU"
         if ck is not None:
             plan += f"; resumes at period {ck.period}"
         if pieces:
