@@ -14,7 +14,7 @@ It leaves them unsolved. Re-derived here from eqs. 1-4 (checked, not assumed):
 continuity gives (B-5) exactly; in the z equation the term -V0'(rho0) rho1/tau
 and the part T Q' s of the pressure term -T d_z(rho1/rho0) = T (Q s)' cancel
 exactly (both equal (V0(rho0))' s / tau), which leaves (B-6). So (B-5, B-6)
-are the consistent linearisation, with Q = V0/(tau T) (SPEC inconsistency 1:
+are the consistent linearisation, with Q = V0/(tau T) (docs/paper-notes.md item 1:
 the paper's Q = -V/(tau c0^2) is the same thing with V = -V0 at Gamma = 0).
 
 Forcing and phase: the forcing of eq. 4 is Gamma V0 sin(w t)/tau = T Gamma Q sin(w t);

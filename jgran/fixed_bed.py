@@ -1,7 +1,7 @@
 """The non-uniform fixed bed (Gamma = 0, v = 0): eq. 7 read consistently.
 
 The printed eq. 7, V0(rho) = (c0/rho) grad rho, is not the static balance of
-the z equation (SPEC inconsistency 1). With v = 0 and Gamma = 0 that balance is
+the z equation (docs/paper-notes.md item 1). With v = 0 and Gamma = 0 that balance is
 
     0 = -V0(rho)/tau - (T/rho) d_z rho     =>     d_z ln rho = -V0(rho) / (tau T),
 

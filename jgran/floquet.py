@@ -1,6 +1,6 @@
 """Exact onset of the discretised model: Floquet multipliers of the period map.
 
-SPEC item 7 / "Beyond the paper". The paper finds Gamma_c ~ 1.5 by watching
+docs/paper-notes.md item 7 and "Beyond the paper". The paper finds Gamma_c ~ 1.5 by watching
 simulations and Gamma_c = 2.27 from an averaged, approximate analysis. Here the
 onset of the *discretised* PDE (the staggered grid of `jgran.model` and the
 fixed-step time integrator of `jgran.solve`) is computed exactly:

@@ -1315,7 +1315,7 @@ INCONSISTENCIES = [
     ("7", "Γ_c ≈ 1.5 (simulation) and Γ_c = 2.27 (analysis) belong to different parameters.",
      "Here: the simulated mean flow shows no threshold at 1.5 at all (row \"§II.B(a) onset\"); the exact onset of the discrete model "
      "(Floquet multipliers) is `jgran.floquet` / docs/stability.md."),
-    ("8 (found here)", "Fig. 6: the text says α = 0.2, the caption α = 0.1.", "The caption's α = 0.1 is used (the issue and SPEC list 0.1)."),
+    ("8 (found here)", "Fig. 6: the text says α = 0.2, the caption α = 0.1.", "The caption's α = 0.1 is used (the issue and docs/paper-notes.md list 0.1)."),
     ("9 (found here)", "Figs. 7b and 9b have the same printed parameters (α = β = 0.5, Γ = 2, ω = 15) but opposite descriptions "
      "(two rolls near the boundaries vs. a random, decaying mean flow).", "One run serves both rows; at most one of them can agree."),
     ("10 (found here)", "Fig. 3's text: flow near the wall is upward \"and at the center ... the particles try to move up\".",
@@ -1323,9 +1323,9 @@ INCONSISTENCIES = [
     ("11 (found here)", "Fig. 4 (Nx/Nz = 0.5) gives neither Nx nor Nz; its profile is taken \"at a fixed point x = 16\", the side "
      "wall of a box 16 cells wide but the centre of one 32 wide.", "Both readings are run: 16 × 32 cells (Nz = 32, as for the "
      "other aspect ratios) and 32 × 64; the profile is the centre column."),
-    ("12 (found here)", "Figs. 6–9 write the vibration strength as \"A = 2.0\" (A is the amplitude elsewhere).", "Read as Γ = 2, as SPEC does."),
+    ("12 (found here)", "Figs. 6–9 write the vibration strength as \"A = 2.0\" (A is the amplitude elsewhere).", "Read as Γ = 2 (docs/paper-notes.md, readings)."),
     ("— (not given)", "The fill (mean density) is not printed; nor the fill of the long-tail runs.",
-     f"Mean density 0.35 for every case (SPEC's suggestion for Fig. 1b), seeded noise 1e-3."),
+     f"Mean density 0.35 for every case (the Fig. 1b reading of docs/paper-notes.md), seeded noise 1e-3."),
 ]
 
 

@@ -5,7 +5,7 @@ the bouncing-block kinematics and the flight-time-averaged growth rate of the
 bouncing state, in two versions:
 
 * ``method="printed"``   - eqs. 20-21 exactly as printed, with the reading of
-  SPEC item 3 (``Vhat = V0/(1+omega^2 tau^2)`` inside 21c, 21e, 21f) and the
+  docs/paper-notes.md item 3 (``Vhat = V0/(1+omega^2 tau^2)`` inside 21c, 21e, 21f) and the
   time-shifted N_q of the text after eq. 21 (``/tau``, not the ``/2`` of 21g);
 * ``method="rederived"`` - the complete linearisation of eqs. 15-18 for the
   plane wave ``rho_L = rho_q(t) sin(pi m x/L) e^{i q z}`` in the box frame,
@@ -78,7 +78,7 @@ class Fig11Params:
     """Parameters of the averaged analysis; defaults are those of Fig. 11.
 
     tau = omega = mu = 1, rho0 = 0.53, V0(rho0) = 0.5, V0'(rho0) = -10, L = 32,
-    T_e = 2, m = 1 (SPEC item 6: V0 and V0' are free numbers, not cutoff-law
+    T_e = 2, m = 1 (docs/paper-notes.md item 6: V0 and V0' are free numbers, not cutoff-law
     values). epsilon = 0: launch where the block velocity first crosses zero
     upwards (eq. 12).
     """
@@ -127,7 +127,7 @@ def fixed_bed_growth_rates(kx2_plus_kz2, mu, tau, te):
 
         sigma^2 + B0 sigma + D0 = 0,  B0 = 1/tau + mu k^2,  D0 = T_e k^2
 
-    D0 already contains T_e (SPEC item 2): eq. 9's extra factor T_e is dropped.
+    D0 already contains T_e (docs/paper-notes.md item 2): eq. 9's extra factor T_e is dropped.
     The squared wavenumber is taken as given, so discrete (finite-difference)
     wavenumbers can be passed in.
 
@@ -391,7 +391,7 @@ def bouncing_block_table(*, omega=1.0, tau=1.0, v0=0.5, epsilon=0.0):
     """The paper's (t0, t1, T_f) at Gamma = 2 and 5 beside values from eqs. 12-14.
 
     For each quoted pair: the epsilon its t0 implies in eq. 12, Delta(t1_paper)
-    from eq. 14 with the paper's own t0 (SPEC item 5: not zero), the landing
+    from eq. 14 with the paper's own t0 (docs/paper-notes.md item 5: not zero), the landing
     time eq. 14 gives from the paper's t0, and (t0, t1, T_f) computed with the
     given epsilon.
 
@@ -437,7 +437,7 @@ def coefficients(q, gamma, method="rederived", p: Fig11Params = FIG11):
 
         rho_q'' + (B + iC) rho_q' + (D + iE) rho_q = i L_q(t) rho_q' + M_q(t) rho_q + i N_q(t) rho_q
 
-    method="printed" (eqs. 21a-g, SPEC item 3 reading Vhat_p = V0/(1+w^2 tau^2),
+    method="printed" (eqs. 21a-g, docs/paper-notes.md item 3 reading Vhat_p = V0/(1+w^2 tau^2),
     N_q with 1/tau as in the shifted form after eq. 21, E with pihat^2 and no m^2):
         B = mu k^2 + 1/tau,  C = -2 q V0,
         D = T_e k^2 - q^2 (V0^2 + Gamma^2 Vhat_p^2 (1 + w^2 tau^2)/2),
@@ -463,7 +463,7 @@ def coefficients(q, gamma, method="rederived", p: Fig11Params = FIG11):
     pihat = math.pi / p.L
     k2 = (pihat * p.m) ** 2 + q * q
     wt = w * tau
-    vh = v_hat(gamma, p.v0, w, tau)  # = Gamma * Vhat_printed (SPEC item 3)
+    vh = v_hat(gamma, p.v0, w, tau)  # = Gamma * Vhat_printed (docs/paper-notes.md item 3)
     zero = np.zeros_like(q)
     B = mu * k2 + 1.0 / tau
     if method == "comoving":
@@ -542,7 +542,7 @@ def _printed_averages(q, gamma, t0, tf, p: Fig11Params):
     q = np.asarray(q, dtype=float)
     w, tau = p.omega, p.tau
     wt = w * tau
-    gv = v_hat(gamma, p.v0, w, tau)  # Gamma * Vhat (SPEC item 3)
+    gv = v_hat(gamma, p.v0, w, tau)  # Gamma * Vhat (docs/paper-notes.md item 3)
     s1 = (1.0 - math.cos(w * tf)) / (w * tf)
     c1 = math.sin(w * tf) / (w * tf)
     s2 = (1.0 - math.cos(2 * w * tf)) / (2 * w * tf)

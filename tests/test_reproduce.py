@@ -164,7 +164,7 @@ def test_fast_report_has_a_verdict_for_every_claim_and_a_section_per_figure(fast
         assert item in items, item
     for name in FIGURES:
         assert f"]({name})" in text, name
-    for k in range(1, 8):  # SPEC's printed inconsistencies, each with how it is handled
+    for k in range(1, 8):  # the paper's printed inconsistencies (docs/paper-notes.md), each with how it is handled
         assert re.search(rf"^\| {k} \|", text, re.M), k
 
 

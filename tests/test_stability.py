@@ -25,7 +25,7 @@ def test_fixed_bed_stable_over_modes():
         sp_, sm_ = st.fixed_bed_growth_rates(k2, mu, tau, te)
         assert np.all(sp_.real < 0) and np.all(sm_.real < 0)
         assert st.fixed_bed_is_stable(k2, mu, tau, te)
-        # roots of sigma^2 + B0 sigma + D0 = 0 with D0 = T_e k^2 (T_e once, SPEC item 2)
+        # roots of sigma^2 + B0 sigma + D0 = 0 with D0 = T_e k^2 (T_e once, docs/paper-notes.md item 2)
         b0, d0 = st.fixed_bed_coefficients(k2, mu, tau, te)
         for s in (sp_, sm_):
             assert np.allclose(s * s + b0 * s + d0, 0, atol=1e-9 * (1 + np.abs(d0)))
@@ -82,7 +82,7 @@ def test_launch_threshold_and_flight_time():
 
 
 def test_paper_block_pairs_are_inconsistent():
-    """SPEC item 5: the quoted (t0, t1) do not satisfy Delta(t1) = 0 with their own t0."""
+    """docs/paper-notes.md item 5: the quoted (t0, t1) do not satisfy Delta(t1) = 0 with their own t0."""
     rows = st.bouncing_block_table()
     for r in rows:
         assert abs(r["paper_delta_at_paper_t1"]) > 0.1

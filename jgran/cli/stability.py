@@ -73,7 +73,7 @@ def add_parser(subparsers):
                    help="q grid of the Fig. 11 curves (default 0:2:401)")
     for name, help_ in (("omega", "frequency ω"), ("tau", "relaxation time τ"), ("mu", "viscosity μ"),
                         ("te", "T_e, squared sound speed"), ("rho0", "density ρ0 of the block"),
-                        ("v0", "V0(ρ0), a free number (SPEC item 6)"), ("dv0", "V0'(ρ0), a free number"),
+                        ("v0", "V0(ρ0), a free number (docs/paper-notes.md item 6)"), ("dv0", "V0'(ρ0), a free number"),
                         ("L", "box size L (pihat = π/L)")):
         p.add_argument(f"--{name}", type=float, default=getattr(FIG11, name),
                        help=f"{help_} (default %(default)s, Fig. 11)")

@@ -229,7 +229,7 @@ def derive(frame="lab"):
 
 
 def printed():
-    """Eqs. 21a-g as printed, with SPEC item 3's Vhat_p = V0/(1 + w^2 tau^2).
+    """Eqs. 21a-g as printed, with the reading of docs/paper-notes.md item 3, Vhat_p = V0/(1 + w^2 tau^2).
 
     N_q uses the 1/tau of the time-shifted form after eq. 21 (eq. 21g prints 1/2);
     E uses pihat^2 without m^2, as printed.
@@ -386,7 +386,7 @@ def main(argv=None) -> int:
         diff = difference(c, closed_forms(frame))
         check(f"{frame}: sympy result equals the closed forms in jgran.stability", all(v == 0 for v in diff.values()))
         if frame == "lab":
-            print("  rederived - printed (eqs. 21a-g, SPEC item 3 reading):")
+            print("  rederived - printed (eqs. 21a-g, docs/paper-notes.md item 3 reading):")
             for k, v in difference(c, pr).items():
                 print(f"    {k:5s}: {v}")
     try:
