@@ -151,7 +151,7 @@ def work_jgran(cfg):
     try:  # which stepper solve uses for rk3 (it changes as the library is optimised)
         import jgran.solve as js
 
-        out["rk3_solver"] = js._SOLVERS["rk3"].__name__
+        out["rk3_solver"] = js.SOLVERS["rk3"].__name__
     except Exception:  # noqa: BLE001
         pass
     return out

@@ -43,9 +43,9 @@ from .solve import (
     Run,
     Solution,
     SolverConfig,
-    _SOLVERS,
-    _solve_jit,
-    _vector_field,
+    SOLVERS,
+    solve_jit,
+    vector_field,
     check_blowup,
     plan,
 )
@@ -396,8 +396,8 @@ def initial_carry(state0: State, params: Params, grid: Grid, config: SolverConfi
     initial state (as `solver.init` makes it). Used for its structure (`jax.eval_shape`)."""
     integrals = jax.tree_util.tree_map(jnp.zeros_like, Integrals(state0.rho, state0.vx, state0.vz))
     t0 = jnp.asarray(t0, dtype=state0.rho.dtype)
-    solver_state = _SOLVERS[config.method]().init(
-        diffrax.ODETerm(_vector_field), t0, t0 + params.period, (state0, integrals), (params, grid)
+    solver_state = SOLVERS[config.method]().init(
+        diffrax.ODETerm(vector_field), t0, t0 + params.period, (state0, integrals), (params, grid)
     )
     return Carry(integrals=integrals, solver_state=solver_state)
 
@@ -462,7 +462,7 @@ def run_in_pieces(
     result = diffrax.RESULTS.successful
     while p < config.periods:
         n = min(int(every), config.periods - p)
-        sol = _solve_jit(state, params, grid, piece_config(config, n), t0, jnp.asarray(p), carry)
+        sol = solve_jit(state, params, grid, piece_config(config, n), t0, jnp.asarray(p), carry)
         if check:
             check_blowup(sol, grid, law=params.law)
             if not bool(np.asarray(sol.result == diffrax.RESULTS.successful)):

@@ -1076,8 +1076,12 @@ def plot_fit(result: FitResult, conditions: Sequence[Condition], path) -> None:
     ax.set_ylabel("loss")
     ax.set_title("\n".join(f"{lab}: {_fmt(result, lab)}" for lab in result.labels), fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    from .plot import save_png
+
+    try:
+        save_png(fig, path, dpi=110)
+    finally:
+        plt.close(fig)
 
 
 def _fmt(result, label):

@@ -4,7 +4,7 @@ A run keeps its snapshots at whole periods only (`jgran.solve.solve` saves at
 period ends). A movie needs many frames a period, so `movie_frames` integrates
 the periods again from a period-start snapshot, with the run's own method and
 steps: the same step times `period_times(0, T, k, steps_per_period)` as the
-run, the same solver (`jgran.solve._SOLVERS`) and the same right-hand side,
+run, the same solver (`jgran.solve.SOLVERS`) and the same right-hand side,
 so the state at the end of the movie's periods is the run's snapshot there to
 rounding. The frames, `frames_per_period` evenly spaced times a period (also
 from `period_times`), come from the solver's dense output between steps.
@@ -32,7 +32,7 @@ from .boundaries import centre_vx, centre_vz
 from .grid import Grid
 from .model import face_fluxes, rhs
 from .params import Params, check_params
-from .solve import _SOLVERS, METHODS, _batched, default_method, period_times, planned_steps
+from .solve import SOLVERS, METHODS, is_batched, default_method, period_times, planned_steps
 from .state import State, check_state
 
 SUFFIXES = (".gif", ".mp4")
@@ -144,7 +144,7 @@ def _integrate(state0, params, grid, method, spp, fpp, periods, start, rtol, ato
         t0, t1, dt0 = period * start, period * (start + periods), period / 64
         controller, max_steps = diffrax.PIDController(rtol=rtol, atol=atol), 1_000_000
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(_state_field), _SOLVERS[method](), t0, t1, dt0, state0, args=args, saveat=saveat,
+        diffrax.ODETerm(_state_field), SOLVERS[method](), t0, t1, dt0, state0, args=args, saveat=saveat,
         stepsize_controller=controller, max_steps=max_steps, throw=False,
     )
     frames = sol.ys[0]
@@ -185,7 +185,7 @@ def movie_frames(
     """
     periods = _count("periods", periods, 1)
     fpp = _count("frames_per_period", frames_per_period, 2)
-    if _batched(params):
+    if is_batched(params):
         raise ValueError("a movie shows one member: give Params with scalar leaves (pick the member first)")
     check_params(params)
     check_state(state0, grid)

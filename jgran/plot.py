@@ -9,6 +9,29 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
+def save_png(fig, path, dpi=100, palette=False) -> None:
+    """Write `fig` as a PNG, atomically (`jgran.io.atomic_write`: a reader never sees half a
+    picture, and a failure leaves none). `palette`: quantise to 256 colours, a few times
+    smaller with the same look for line art and maps. The one PNG writer of jgran."""
+    import io as _io
+
+    from .io import atomic_write
+
+    def write(tmp):
+        if not palette:
+            fig.savefig(tmp, dpi=dpi, format="png")
+            return
+        buf = _io.BytesIO()
+        fig.savefig(buf, dpi=dpi, format="png")
+        buf.seek(0)
+        from PIL import Image  # pillow comes with matplotlib
+
+        with Image.open(buf) as im:
+            im.convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT).save(tmp, format="PNG", optimize=True)
+
+    atomic_write(path, write, suffix=".png.part")
+
+
 def draw_mean_flow(ax, ds, title=None, contours=True, colorbars=False):
     """Streamlines of the period-averaged mass flux, normalised by its maximum (as the paper draws them).
 
@@ -62,5 +85,7 @@ def plot_run(ds, path, fixed_bed=None):
     draw_mean_flow(a, ds, colorbars=True)
     draw_profile(b, ds, fixed_bed=fixed_bed)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        save_png(fig, path, dpi=110)
+    finally:
+        plt.close(fig)

@@ -358,7 +358,7 @@ def plot_regime_map(ds, path, x: str | None = None, y: str | None = None, dpi: i
     ds : xarray.Dataset
         As `jgran.sweep.sweep_dataset` builds it, with two swept dimensions.
     path : str or path
-        The PNG to write (a 256-colour palette PNG, `jgran.sweep._save_small_png`).
+        The PNG to write (a 256-colour palette PNG, `jgran.plot.save_png`).
     x, y : str, optional
         The swept name on each axis (default: the first swept name on x).
     dpi : int
@@ -372,13 +372,12 @@ def plot_regime_map(ds, path, x: str | None = None, y: str | None = None, dpi: i
     """
     import matplotlib.pyplot as plt
 
-    from .io import atomic_write
-    from .sweep import _save_small_png
+    from .plot import save_png
 
     x, y = _dims(ds, x, y)
     fig = draw_regime_map(ds, x, y, floor)
-    try:  # a reader never sees half a picture, and a failure leaves none
-        atomic_write(path, lambda tmp: _save_small_png(fig, tmp, dpi), suffix=".png.part")
+    try:
+        save_png(fig, path, dpi, palette=True)
     finally:
         plt.close(fig)
     return regime_summary(ds, x, y, floor)

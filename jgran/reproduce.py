@@ -396,7 +396,6 @@ def _flow_numbers(case: Case, settings: Settings) -> dict:
     except ValueError:
         fb, profile_dev = None, float("nan")
     cutoff = getattr(law, "cutoff", None)
-    nz = grid.nz
     quiet_bottom = None
     if cutoff is not None:
         locked = rho_mean[ic] >= float(cutoff) - 1e-2
@@ -822,22 +821,15 @@ def _flow_panel(ax, case, f, title, density=1.0):
 
 
 def _save(fig, path, dpi=90):
-    """Write a PNG, quantised to a 256-colour palette (a third of the size, same look)."""
-    import io
-
+    """Write a PNG quantised to a 256-colour palette (`jgran.plot.save_png`); returns its file name."""
     import matplotlib.pyplot as plt
 
-    buf = io.BytesIO()
-    fig.savefig(buf, dpi=dpi, format="png")
-    plt.close(fig)
-    try:
-        from PIL import Image
+    from .plot import save_png
 
-        buf.seek(0)
-        Image.open(buf).convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT).save(path, optimize=True)
-    except ImportError:  # pillow comes with matplotlib; keep the plain PNG if not
-        with open(path, "wb") as f:
-            f.write(buf.getvalue())
+    try:
+        save_png(fig, path, dpi, palette=True)
+    finally:
+        plt.close(fig)
     return os.path.basename(path)
 
 
@@ -1173,7 +1165,7 @@ def claims(num: dict, settings: Settings) -> list[dict]:
             "the pattern is resolved on the paper's grid; the amplitude carries the 2nd-order spatial error", "fig03")
 
     f2 = num["fig2"]
-    add("Fig. 2", f"bouncing state (Γ < Γ_c): v_z and ρ at (15, 15) oscillate at ω \"and some harmonics\"",
+    add("Fig. 2", "bouncing state (Γ < Γ_c): v_z and ρ at (15, 15) oscillate at ω \"and some harmonics\"",
         f"Γ = {f2['gamma']:g}, cell {tuple(f2['cell'])}: v_z amplitude {_fmt(f2['vz_amplitude'])}, harmonics 1–5 relative to ω: "
         + ", ".join(_fmt(v, 2) for v in f2["vz"]["relative"])
         + f"; share of the power at multiples of ω: v_z {_fmt(f2['vz']['all_harmonics_power'], 6)}, ρ {_fmt(f2['rho']['all_harmonics_power'], 6)}",
@@ -1325,7 +1317,7 @@ INCONSISTENCIES = [
      "other aspect ratios) and 32 × 64; the profile is the centre column."),
     ("12 (found here)", "Figs. 6–9 write the vibration strength as \"A = 2.0\" (A is the amplitude elsewhere).", "Read as Γ = 2 (docs/paper-notes.md, readings)."),
     ("— (not given)", "The fill (mean density) is not printed; nor the fill of the long-tail runs.",
-     f"Mean density 0.35 for every case (the Fig. 1b reading of docs/paper-notes.md), seeded noise 1e-3."),
+     "Mean density 0.35 for every case (the Fig. 1b reading of docs/paper-notes.md), seeded noise 1e-3."),
 ]
 
 
@@ -1392,7 +1384,7 @@ def render_report(num: dict, rows: list[dict], settings: Settings, files: list[s
              f"density {_fmt(g['rho_lid_pde'])} (PDE) vs {_fmt(g['rho_lid_ode'])} (ODE). The paper's \"density decreases "
              "linearly\" holds only near the edge of the locked layer ((ρ_c − ρ)^(1−β) is linear there); above it the profile is "
              "nearly exponential.")
-    L.append(f"- §II.A: the discrete right-hand side at the uniform bed ρ = ρ_c vanishes: "
+    L.append("- §II.A: the discrete right-hand side at the uniform bed ρ = ρ_c vanishes: "
              + ", ".join(f"max |d/dt| = {v:.1e} at Γ = {k}" for k, v in num["uniform_bed"].items()) + ".\n")
 
     L.append("## Fig. 2 — the bouncing state and the onset\n")

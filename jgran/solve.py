@@ -35,7 +35,7 @@ METHODS = ("euler", "rk3", "ssprk3", "tsit5")
 # rk3 is Bogacki-Shampine with its stages in a loop (jgran.stepper): the same method as
 # diffrax.Bosh3 to rounding, about 1.5x faster on the CPU for fixed steps. ssprk3 is
 # Shu-Osher's strong-stability-preserving method (the upwind scheme's default: it keeps rho > 0).
-_SOLVERS = {"euler": diffrax.Euler, "rk3": LoopedBosh3, "ssprk3": LoopedSSPRK3, "tsit5": diffrax.Tsit5}
+SOLVERS = {"euler": diffrax.Euler, "rk3": LoopedBosh3, "ssprk3": LoopedSSPRK3, "tsit5": diffrax.Tsit5}
 SAFETY = 0.9
 # A run's planner also resolves the forcing: at least this many steps a period (the stability
 # limit alone gives 2 at omega = 15, which does not sample sin(wt)). `choose_steps_per_period`
@@ -96,7 +96,7 @@ class SolverConfig:
     checkpoints: int | None = None  # reverse-mode checkpoints (RecursiveCheckpointAdjoint); None: diffrax chooses
 
 
-def _vector_field(t, y, args):
+def vector_field(t, y, args):
     """d/dt of (state, integrals); `args` = (params, grid) or (params, grid, dt), dt the fixed step
     (the upwind scheme's positivity limiter needs it)."""
     state, _ = y
@@ -167,8 +167,8 @@ def solve(
     subs.append(diffrax.SubSaveAt(t1=True, fn=lambda t, y, args: y[1]))  # final integrals, exact
     meter = diffrax.TqdmProgressMeter(refresh_steps=200) if config.progress else diffrax.NoProgressMeter()
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(_vector_field),
-        _SOLVERS[config.method](),
+        diffrax.ODETerm(vector_field),
+        SOLVERS[config.method](),
         t_start,
         t_end,
         period / 64,
@@ -243,7 +243,7 @@ def _solve_segments(y0, solver_state, params: Params, grid: Grid, config: Solver
     save_periods = np.asarray(config.save_periods)
     every = int(np.gcd.reduce(np.append(save_periods, config.periods)))
     n_seg = config.periods // every
-    term, solver = diffrax.ODETerm(_vector_field), _SOLVERS[config.method]()
+    term, solver = diffrax.ODETerm(vector_field), SOLVERS[config.method]()
     args = (params, grid, period / spp)
     adjoint = diffrax.RecursiveCheckpointAdjoint(checkpoints=config.checkpoints)
     if solver_state is None:
@@ -309,7 +309,7 @@ def _solve_segments(y0, solver_state, params: Params, grid: Grid, config: Solver
     )
 
 
-_solve_jit = eqx.filter_jit(solve)
+solve_jit = eqx.filter_jit(solve)
 
 
 def batch_axes(tree):
@@ -441,7 +441,7 @@ def speed_bound(state0: State, params: Params) -> np.ndarray:
     return np.asarray(v0) * (1 + response) + v_state
 
 
-def _batched(params: Params) -> bool:
+def is_batched(params: Params) -> bool:
     return any(np.ndim(leaf) > 0 for leaf in jax.tree_util.tree_leaves(params))
 
 
@@ -655,7 +655,7 @@ def plan(
         raise ValueError(f"average_periods = {average_periods} exceeds periods = {periods}")
     check_params(params, grid)
     check_state(state0, grid)
-    if not _batched(params):
+    if not is_batched(params):
         check_fill(params.law, np.mean(np.asarray(state0.rho)))
     if probe is not None:
         i, j = (int(v) for v in probe)
@@ -729,11 +729,11 @@ def simulate(
     config, dt_used, _ = plan(state0, params, grid, periods=periods, method=method, dt=dt, save_every=save_every,
                               average_periods=average_periods, probe=probe, probe_per_period=probe_per_period,
                               rtol=rtol, atol=atol, progress=progress)
-    solution = _solve_jit(state0, params, grid, config, t0)
+    solution = solve_jit(state0, params, grid, config, t0)
     run = Run(solution=solution, grid=grid, params=params, config=config, dt=dt_used, t0=float(t0))
     if check:
         res = solution.result
-        if not _batched(params):
+        if not is_batched(params):
             check_blowup(solution, grid, law=params.law)
             if not bool(np.asarray(res == diffrax.RESULTS.successful)):
                 raise BlowUpError(f"the solver stopped early: {res}")

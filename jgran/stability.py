@@ -803,8 +803,12 @@ def plot_fig10(path, gamma=2.0, *, omega=1.0, tau=1.0, v0=0.5, epsilon=0.0):
     ax.set_title(rf"Bouncing block, $\Gamma$={gamma}, $T_f$={d['tf']:.4f}")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    from .plot import save_png
+
+    try:
+        save_png(fig, path, dpi=120)
+    finally:
+        plt.close(fig)
     return d
 
 
@@ -847,6 +851,10 @@ def plot_fig11(path, gammas=(2.2, 2.27, 2.32), q=None, p: Fig11Params = FIG11,
             ax.set_title(f"{meth}, criterion {crit}", fontsize=10)
             ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    from .plot import save_png
+
+    try:
+        save_png(fig, path, dpi=110)
+    finally:
+        plt.close(fig)
     return out

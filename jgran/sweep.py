@@ -43,7 +43,7 @@ from .grid import Grid
 from .laws import with_optional_leaves
 from .model import rhs
 from .params import NUMBERS, SLIP_LENGTHS, Params, check_params, number_path, numbers
-from .solve import _SOLVERS, METHODS, SolverConfig, check_fill, default_method, planned_steps, solve
+from .solve import SOLVERS, METHODS, SolverConfig, check_fill, default_method, planned_steps, solve
 from .state import State, check_state, initial_state
 
 PARAM_NAMES = NUMBERS  # the model's own numbers; law leaves are resolved from the law
@@ -441,7 +441,7 @@ def _health_run(state, params, t0, grid, config):
         ts = t0 + period * (np.arange(1, config.periods * 64 + 1) / 64)
         saveat, dt0, max_steps = diffrax.SaveAt(ts=ts, fn=_health), period / 64, config.max_steps
     sol = diffrax.diffeqsolve(
-        term, _SOLVERS[config.method](), t0, t1, dt0, state, args=_periodic(grid), saveat=saveat,
+        term, SOLVERS[config.method](), t0, t1, dt0, state, args=_periodic(grid), saveat=saveat,
         stepsize_controller=controller, max_steps=max_steps, throw=False,
     )
     return sol.ts, sol.ys, sol.result._value
@@ -1135,7 +1135,6 @@ def sweep_dataset(result: SweepResult, onset: dict | None = None, cont: Continua
     grid = result.grid
     one_axis_per_name = result.product or len(result.names) == 1
     dims = tuple(result.names) if one_axis_per_name else ("member",)
-    shape = tuple(result.shape)
     coords = {"x": grid.x_centres(), "z": grid.z_centres(), "x_corner": grid.x_faces(), "z_corner": grid.z_faces()}
     coords.update(x_face=grid.x_vx(), z_face=grid.z_faces()[1:-1])  # the staggered faces of vx, vz (interior)
     if one_axis_per_name:
@@ -1318,25 +1317,9 @@ def plot_bifurcation(ds, path, insets: int = 4, onset: dict | None = None, paper
         ax.set_xlabel("Γ")
         ax.set_ylabel("d ln A / d ln Γ")
         ax.set_title(f"local exponent ({local.get('window', '?')}-point fits)", fontsize=9)
-    _save_small_png(fig, path, dpi)
-    plt.close(fig)
+    from .plot import save_png
 
-
-def _save_small_png(fig, path, dpi):
-    """Save as a 256-colour palette PNG (a few times smaller than full colour, same look for line art)."""
-    import io
-    import os
-
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-
-    buf = io.BytesIO()
-    fig.savefig(buf, dpi=dpi, format="png")
     try:
-        from PIL import Image
-    except ImportError:  # pragma: no cover - pillow comes with matplotlib
-        with open(path, "wb") as f:
-            f.write(buf.getvalue())
-        return
-    buf.seek(0)
-    with Image.open(buf) as im:
-        im.convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT).save(path, format="PNG", optimize=True)
+        save_png(fig, path, dpi, palette=True)
+    finally:
+        plt.close(fig)

@@ -96,15 +96,15 @@ def test_segments_are_bitwise_one_long_step_saving_solve():
     bitwise the same as the default."""
     import dataclasses
 
-    from jgran.solve import Integrals, SolverConfig, _solve_jit, _vector_field, period_times
+    from jgran.solve import Integrals, SolverConfig, solve_jit, vector_field, period_times
 
     state = initial_state(GRID, noise=2e-2, seed=5)
     params = Params(gamma=2.25)
     spp, periods, saves = 26, 6, (0, 2, 4, 6)
     cfg = SolverConfig(method="rk3", periods=periods, steps_per_period=spp, save_periods=saves, probe=(2, 3),
                        probe_per_period=8)
-    a = _solve_jit(state, params, GRID, cfg, 0.0)
-    b = _solve_jit(state, params, GRID, dataclasses.replace(cfg, progress=True), 0.0)
+    a = solve_jit(state, params, GRID, cfg, 0.0)
+    b = solve_jit(state, params, GRID, dataclasses.replace(cfg, progress=True), 0.0)
     for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
@@ -113,7 +113,7 @@ def test_segments_are_bitwise_one_long_step_saving_solve():
     ts = period_times(jnp.asarray(0.0), params.period, jnp.arange(periods * spp + 1), spp)
     # (params and grid as arguments, as in jgran's compiled solve: constants would be folded differently)
     ref = eqx.filter_jit(lambda y0, args, ts: diffrax.diffeqsolve(
-        diffrax.ODETerm(_vector_field), LoopedBosh3(), ts[0], ts[-1], None, y0, args=args,
+        diffrax.ODETerm(vector_field), LoopedBosh3(), ts[0], ts[-1], None, y0, args=args,
         saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(t0=True, steps=2 * spp),
                                     diffrax.SubSaveAt(ts=ts[1::13], fn=lambda t, y, a: y[0].rho[2, 3]),
                                     diffrax.SubSaveAt(t1=True, fn=lambda t, y, a: y[1])], solver_state=True),

@@ -33,8 +33,8 @@ def no_solver(monkeypatch):
     def tripwire(*a, **k):
         raise AssertionError("the solver was called by a hostile-input test")
 
-    monkeypatch.setattr(solve_mod, "_solve_jit", tripwire)
-    monkeypatch.setattr(ckm, "_solve_jit", tripwire)
+    monkeypatch.setattr(solve_mod, "solve_jit", tripwire)
+    monkeypatch.setattr(ckm, "solve_jit", tripwire)
 
 
 @pytest.fixture(scope="module")

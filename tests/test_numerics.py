@@ -10,7 +10,7 @@ import pytest
 from jgran import CutoffLaw, Grid, LongTailLaw, Params, State, initial_state, uniform_fixed_bed
 from jgran.fixed_bed import fixed_bed_profile
 from jgran.model import rhs
-from jgran.solve import SolverConfig, _solve_jit, simulate, solve_batch
+from jgran.solve import SolverConfig, solve_jit, simulate, solve_batch
 
 
 def slope(h, err):
@@ -111,7 +111,7 @@ def smooth_start(g):
 
 def final(method, spp, params=PAR, g=GT):
     cfg = SolverConfig(method=method, periods=1, steps_per_period=spp, save_periods=(0, 1))
-    sol = _solve_jit(smooth_start(g), params, g, cfg)
+    sol = solve_jit(smooth_start(g), params, g, cfg)
     return jnp.concatenate([sol.state.rho[-1].ravel(), sol.state.vx[-1].ravel(), sol.state.vz[-1].ravel()])
 
 
@@ -138,7 +138,7 @@ def test_uniform_locked_bed_is_exactly_stationary():
     s0 = uniform_fixed_bed(g, 0.501)
     # simulate() refuses a bed at rho_c (nothing can move), so call the solver itself
     cfg = SolverConfig(method="rk3", periods=20, steps_per_period=26, save_periods=(0, 10, 20))
-    st = _solve_jit(s0, Params(gamma=2.25, law=CutoffLaw(0.501)), g, cfg).state
+    st = solve_jit(s0, Params(gamma=2.25, law=CutoffLaw(0.501)), g, cfg).state
     assert np.all(np.asarray(st.rho) == 0.501)
     assert np.all(np.asarray(st.vx) == 0) and np.all(np.asarray(st.vz) == 0)
 
@@ -176,7 +176,7 @@ def test_vmap_equals_loop_by_value():
     cfg = SolverConfig(method="rk3", periods=3, steps_per_period=26, save_periods=(0, 2, 3))
     batch = solve_batch(s0, Params(gamma=gammas), g, cfg)
     for k, gam in enumerate(gammas):
-        one = _solve_jit(s0, Params(gamma=gam), g, cfg)
+        one = solve_jit(s0, Params(gamma=gam), g, cfg)
         for a, b in zip(jax.tree_util.tree_leaves(one.state), jax.tree_util.tree_leaves(batch.state)):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b[k]))
     # and the members genuinely differ

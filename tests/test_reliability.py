@@ -19,7 +19,7 @@ import xarray as xr
 from jgran import Grid, Params, initial_state
 from jgran import checkpoint as ckm
 from cli_helpers import run_cli
-from jgran.solve import BlowUpError, Integrals, SolverConfig, _solve_jit, check_blowup, save_schedule
+from jgran.solve import BlowUpError, Integrals, SolverConfig, solve_jit, check_blowup, save_schedule
 
 # 300 periods of 8 x 8: a second or two of integration in pieces of 10, after the compile
 FLAGS = ["--nx", "8", "--nz", "8", "--periods", "300", "--average-periods", "2", "--save-every", "3",
@@ -219,15 +219,15 @@ def test_blowup_names_time_and_cell_in_one_cli_line(tmp_path, monkeypatch):
     g = Grid(8, 8)
     s0 = initial_state(g, 0.35)
     cfg = SolverConfig(method="euler", periods=4, steps_per_period=3, save_periods=(0, 1, 2, 3, 4))
-    sol = _solve_jit(s0, Params(), g, cfg, 0.0)
+    sol = solve_jit(s0, Params(), g, cfg, 0.0)
     with pytest.raises(BlowUpError) as e:
         check_blowup(sol, g)
     msg = str(e.value)
     assert "t = " in msg and "(i, j) = (" in msg and "period" in msg and "\n" not in msg
 
     # the same through the command line: one line on stderr, exit 1, no output file
-    fake = lambda method, params, grid, state0, dt=None: (3, 1.0)  # noqa: E731
-    monkeypatch.setattr(solve_mod, "choose_steps_per_period", fake)  # the one planner, jgran.solve.plan
+    fake = lambda method, params, grid, state0, dt=None: (np.array([3]), np.array([1.0]))  # noqa: E731
+    monkeypatch.setattr(solve_mod, "member_steps", fake)  # the one planner's step rule (jgran.solve.plan)
     out = tmp_path / "u.nc"
     code, _, err = _cli(["run", "--nx", "8", "--nz", "8", "--periods", "4", "--average-periods", "1", "--method", "euler",
                          "--probe", "none", "--no-plot", "--out", str(out)])
@@ -242,8 +242,8 @@ def test_blowup_in_pieces_keeps_the_last_good_checkpoint(tmp_path, monkeypatch):
     """With --checkpoint-every the blow-up message also says which checkpoint is kept."""
     import jgran.solve as solve_mod
 
-    fake = lambda method, params, grid, state0, dt=None: (3, 1.0)  # noqa: E731
-    monkeypatch.setattr(solve_mod, "choose_steps_per_period", fake)  # the one planner, jgran.solve.plan
+    fake = lambda method, params, grid, state0, dt=None: (np.array([3]), np.array([1.0]))  # noqa: E731
+    monkeypatch.setattr(solve_mod, "member_steps", fake)  # the one planner's step rule (jgran.solve.plan)
     out = tmp_path / "u.nc"
     code, _, err = _cli(["run", "--nx", "8", "--nz", "8", "--periods", "4", "--average-periods", "1", "--method", "euler",
                          "--probe", "none", "--no-plot", "--out", str(out), "--checkpoint-every", "2"])

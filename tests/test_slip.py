@@ -12,7 +12,7 @@ from jgran import Grid, Params, initial_state
 from jgran.boundaries import ghost_factor, side_factors, with_ghosts
 from jgran.model import rhs, second_difference
 from jgran.params import check_params, negative_slip_limit
-from jgran.solve import SolverConfig, _solve_jit
+from jgran.solve import SolverConfig, solve_jit
 from jgran.state import State
 from jgran.sweep import sweep
 
@@ -93,7 +93,7 @@ def test_gradient_with_respect_to_slip_lengths_matches_finite_differences():
     @eqx.filter_jit
     def energy(side, plate):
         p = Params(gamma=2.5, side_slip=side, plate_slip=plate, lid_slip=0.5)
-        st = _solve_jit(S0, p, G8, CFG).state
+        st = solve_jit(S0, p, G8, CFG).state
         return jnp.sum(st.rho[-1][:-1] * st.vx[-1] ** 2) + jnp.sum(st.rho[-1][:, :-1] * st.vz[-1] ** 2)
 
     x0 = (1.3, 0.4)

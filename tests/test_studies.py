@@ -4,7 +4,7 @@ than a cell on a closed-form streamfunction, the bed height of a known profile, 
 import numpy as np
 import pytest
 
-from jgran import Grid, Params
+from jgran import Grid
 from jgran.studies import bed_height, lid_study, main_rolls, richardson
 
 

@@ -11,7 +11,7 @@ import pytest
 from jgran import CutoffLaw, Grid, LongTailLaw, Params, State, initial_state
 from jgran.fixed_bed import discrete_profile, fixed_bed_profile
 from jgran.model import face_fluxes, rhs
-from jgran.solve import Carry, Integrals, SolverConfig, _solve_jit, _vector_field, simulate, solve_batch
+from jgran.solve import Carry, Integrals, SolverConfig, solve_jit, vector_field, simulate, solve_batch
 from jgran.stepper import LoopedSSPRK3
 from test_numerics import L, PAR, manufactured, slope
 
@@ -65,7 +65,7 @@ def test_one_ssprk3_step_keeps_rho_positive_for_any_state(xb, dt):
     """Any state, any step: the positivity limiter (given the step) keeps rho > 0, mass exact."""
     g = Grid(9, 7, x_boundary=xb, scheme="upwind")
     p = Params(gamma=5.0, te=0.5, law=LONG_TAIL)
-    term, solver = diffrax.ODETerm(_vector_field), LoopedSSPRK3()
+    term, solver = diffrax.ODETerm(vector_field), LoopedSSPRK3()
     for seed in range(3):
         s = hostile_state(g, seed)
         y0 = (s, Integrals(s.rho, s.vx, s.vz))
@@ -82,7 +82,7 @@ def test_without_the_limiter_a_large_step_empties_cells():
     p = Params(gamma=5.0, te=0.5, law=LONG_TAIL)
     s = hostile_state(g, 0)
     y0 = (s, Integrals(s.rho, s.vx, s.vz))
-    (s1, _), *_ = LoopedSSPRK3().step(diffrax.ODETerm(_vector_field), 0.3, 0.4, y0, (p, g), None, False)
+    (s1, _), *_ = LoopedSSPRK3().step(diffrax.ODETerm(vector_field), 0.3, 0.4, y0, (p, g), None, False)
     assert float(jnp.min(s1.rho)) < 0
 
 
@@ -153,7 +153,7 @@ def test_vmap_equals_loop_and_mass_exact():
     batch = solve_batch(s0, Params(gamma=gammas), G8, CFG)
     assert np.all(np.isfinite(np.asarray(batch.state.vz)))
     for k, gam in enumerate(gammas):
-        one = _solve_jit(s0, Params(gamma=gam), G8, CFG)
+        one = solve_jit(s0, Params(gamma=gam), G8, CFG)
         for a, b in zip(jax.tree_util.tree_leaves(one.state), jax.tree_util.tree_leaves(batch.state)):
             np.testing.assert_allclose(np.asarray(b[k]), np.asarray(a), rtol=1e-13, atol=1e-15)
     mass = np.asarray(batch.state.rho).sum(axis=(-2, -1))
@@ -164,11 +164,11 @@ def test_vmap_equals_loop_and_mass_exact():
 def test_pieces_equal_one_run_bitwise():
     s0 = initial_state(G8, 0.3, 1e-2, 2)
     p = Params(gamma=3.0)
-    whole = _solve_jit(s0, p, G8, CFG)
+    whole = solve_jit(s0, p, G8, CFG)
     half = SolverConfig(method="ssprk3", periods=1, steps_per_period=60, save_periods=(0, 1))
-    a = _solve_jit(s0, p, G8, half)
+    a = solve_jit(s0, p, G8, half)
     mid = jax.tree_util.tree_map(lambda x: x[-1], a.state)
-    b = _solve_jit(mid, p, G8, half, 0.0, 1, a.carry)
+    b = solve_jit(mid, p, G8, half, 0.0, 1, a.carry)
     assert isinstance(b.carry, Carry)
     for x, y in zip(jax.tree_util.tree_leaves(whole.state), jax.tree_util.tree_leaves(b.state)):
         np.testing.assert_array_equal(np.asarray(x[-1]), np.asarray(y[-1]))
@@ -181,7 +181,7 @@ def test_gradient_matches_finite_differences():
 
     def energy(gamma, beta):
         p = Params(gamma=gamma, law=LongTailLaw(alpha=1.5, beta=beta))
-        st = _solve_jit(s0, p, G8, cfg).state
+        st = solve_jit(s0, p, G8, cfg).state
         return jnp.sum(st.rho[-1][:-1] * st.vx[-1] ** 2) + jnp.sum(st.rho[-1][:, :-1] * st.vz[-1] ** 2)
 
     g = jax.grad(energy, argnums=(0, 1))(3.0, 0.5)
@@ -203,7 +203,7 @@ def test_floquet_period_map_is_the_solve():
     pm = PeriodMap(G8, 24, "ssprk3")
     p = Params(gamma=2.0)
     s0 = initial_state(G8, 0.35, 1e-2, 1)
-    sol = _solve_jit(s0, p, G8, SolverConfig(method="ssprk3", periods=2, steps_per_period=24, save_periods=(0, 1, 2)))
+    sol = solve_jit(s0, p, G8, SolverConfig(method="ssprk3", periods=2, steps_per_period=24, save_periods=(0, 1, 2)))
     y = pm.apply(pm.flatten(s0), p)
     np.testing.assert_allclose(np.asarray(y), np.asarray(pm.flatten(jax.tree_util.tree_map(lambda a: a[1], sol.state))),
                                rtol=0, atol=1e-13)

@@ -5,7 +5,6 @@
 """
 import sys, numpy as np, jax
 jax.config.update("jax_enable_x64", True)
-import jgran
 from jgran.grid import Grid
 from jgran.params import Params
 from jgran.state import initial_state

@@ -15,7 +15,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from jgran import Grid, Params, initial_state
-from jgran.diagnostics import convection_amplitude, find_rolls, streamfunction, window_indices, window_mean
+from jgran.diagnostics import convection_amplitude, find_rolls, streamfunction, window_mean
 from jgran.solve import SolverConfig, choose_steps_per_period, solve_batch
 
 PERIODS, AVG = 200, 4

@@ -63,14 +63,14 @@ def fit_gradient():
     import jax.numpy as jnp
 
     from jgran import CutoffLaw, Grid, Params, initial_state
-    from jgran.solve import SolverConfig, _solve_jit
+    from jgran.solve import SolverConfig, solve_jit
 
     g = Grid(16, 16, dx=2.0)
     s0 = initial_state(g, 0.35)
     cfg = SolverConfig(method="rk3", periods=20, steps_per_period=26, save_periods=(0, 16, 20))
 
     def rho_mean(beta, rho_c):
-        sol = _solve_jit(s0, Params(law=CutoffLaw(rho_c=rho_c, beta=beta)), g, cfg)
+        sol = solve_jit(s0, Params(law=CutoffLaw(rho_c=rho_c, beta=beta)), g, cfg)
         return (sol.integrals.rho[2] - sol.integrals.rho[1]) / (4 * 2 * jnp.pi)
 
     data = rho_mean(0.7, 0.49)

@@ -143,7 +143,6 @@ def grids_fine():
 def slip():
     """Negative side-wall slip lengths around the bound |b| = max(sqrt(mu tau) coth(Lx / 2 sqrt(mu tau)),
     sqrt(mu tau + dx^2/4)) (= 1.118 here), run past the check (jgran.solve.solve directly) to see which grow."""
-    import jax.numpy as jnp
     from jgran import Grid, Params, initial_state
     from jgran.solve import SolverConfig, solve
 

@@ -20,7 +20,7 @@ import numpy as np  # noqa: E402
 
 from jgran import EnskogLaw, Grid, LongTailLaw, Params, initial_state  # noqa: E402
 from jgran.diagnostics import convection_amplitude, find_rolls, mean_fields, streamfunction  # noqa: E402
-from jgran.solve import _solve_jit, plan, simulate, solve_batch  # noqa: E402
+from jgran.solve import plan, simulate, solve_batch  # noqa: E402
 
 
 def summary(run, grid, t0):

@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
-import sys
 
 MAX_VALUES = 100_000  # values of one swept parameter
 from ..params import NUMBERS
