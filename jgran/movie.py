@@ -187,7 +187,7 @@ def movie_frames(
     fpp = _count("frames_per_period", frames_per_period, 2)
     if is_batched(params):
         raise ValueError("a movie shows one member: give Params with scalar leaves (pick the member first)")
-    check_params(params)
+    check_params(params, grid)
     check_state(state0, grid)
     method = default_method(grid) if method is None else method
     if method not in METHODS:
