@@ -52,7 +52,8 @@ import optax
 from .boundaries import centre_vx, centre_vz
 from .diagnostics import window_mean
 from .grid import Grid, scheme_name
-from .laws import CutoffLaw, EnskogLaw, LongTailLaw, with_optional_leaves
+from .laws import with_optional_leaves
+from .io import grid_from_attrs, law_from_attrs  # noqa: F401  (law_from_attrs: also jgran.fit's, as before)
 from .params import NUMBERS, SLIP_LENGTHS, Params, numbers
 from .solve import SolverConfig, choose_steps_per_period, solve_batch
 from .state import State, initial_state
@@ -70,7 +71,6 @@ OBSERVABLES = ("profile", "rho_mean", "flux", "probe_rho", "probe_vx", "probe_vz
 TOP_LEVEL = NUMBERS  # the model's own numbers (jgran.params); law leaves come from the law
 POSITIVE = {"gamma", "omega", "tau", "mu", "te", "rho_c", "beta", "alpha", "smoothing", "g_over_gamma"}
 TRANSFORMS = ("log", "identity")
-_LAWS = {"CutoffLaw": CutoffLaw, "LongTailLaw": LongTailLaw, "EnskogLaw": EnskogLaw}
 
 
 class FitWarning(UserWarning):
@@ -107,21 +107,6 @@ def _attr(attrs, key, name, cast=float):
     return cast(attrs[key])
 
 
-def law_from_attrs(attrs, name="file"):
-    """The V0 law stored in a run file's attributes (`law`, `law_<leaf>`)."""
-    kind = str(attrs.get("law", ""))
-    if kind not in _LAWS:
-        raise ValueError(
-            f"{name}: law {kind!r} cannot be rebuilt from the file (known: {', '.join(_LAWS)}); "
-            "for a FunctionLaw build the Condition with condition_from_dataset(ds, law=...)"
-        )
-    cls = _LAWS[kind]
-    kwargs = {f.name: attrs[f"law_{f.name}"] for f in dataclasses.fields(cls) if f"law_{f.name}" in attrs}
-    if "voids" in kwargs:
-        kwargs["voids"] = str(kwargs["voids"]) == "True"
-    return cls(**kwargs)
-
-
 def condition_from_dataset(
     ds,
     name: str = "file",
@@ -148,18 +133,7 @@ def condition_from_dataset(
     if scheme is not None and scheme_name(scheme) != file_scheme:
         raise ValueError(f"{name}: written with the {file_scheme} scheme; fitting it with the {scheme_name(scheme)} scheme "
                          "would fit a different model to its data: drop --scheme or use a file written with that scheme")
-    fl = a.get("flux_limit", "none")
-    grid = Grid(
-        _attr(a, "nx", name, int),
-        _attr(a, "nz", name, int),
-        dx=_attr(a, "dx", name),
-        dz=float(a.get("dz", a["dx"])),
-        x_boundary=str(a.get("x_boundary", "no-slip")),
-        z_boundary=str(a.get("z_boundary", "no-slip")),
-        lid_boundary=str(a.get("lid_boundary", a.get("z_boundary", "no-slip"))),
-        flux_limit=None if str(fl) == "none" else float(fl),
-        scheme=file_scheme,
-    )
+    grid = grid_from_attrs(a, name, scheme=file_scheme)
     params = Params(
         gamma=_attr(a, "gamma", name),
         omega=_attr(a, "omega", name),

@@ -28,6 +28,28 @@ def law_attrs(law) -> dict:
     return out
 
 
+def law_from_attrs(attrs, name="file"):
+    """The V0 law stored in a file's attributes (`law`: its class name, `law_<leaf>`: its numbers),
+    for any law of the registry `jgran.laws.LAWS`."""
+    import dataclasses
+
+    from .laws import LAWS, law_class
+
+    kind = str(attrs.get("law", ""))
+    cls = law_class(kind)
+    if cls is None:
+        raise ValueError(
+            f"{name}: law {kind!r} cannot be rebuilt from the file (known: {', '.join(c.__name__ for c in LAWS.values())}; "
+            "jgran.laws.register_law adds one); for a FunctionLaw build the Condition with condition_from_dataset(ds, law=...)"
+        )
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if f"law_{f.name}" in attrs:
+            v = attrs[f"law_{f.name}"]
+            kwargs[f.name] = (str(v) == "True") if isinstance(f.default, bool) or f.name == "voids" else v
+    return cls(**kwargs)
+
+
 def grid_attrs(grid) -> dict:
     """The grid's shape, spacing, walls, flux limit and scheme, flat, for file attributes."""
     return {
@@ -42,6 +64,22 @@ def grid_attrs(grid) -> dict:
         "scheme": grid.scheme,
         "precision": str(np.asarray(grid.dx).dtype),  # the dtype every array of the run was made in
     }
+
+
+def grid_from_attrs(a, name="file", scheme=None):
+    """The Grid a file's attributes describe (`grid_attrs`; files from before the upwind scheme
+    and the slip walls get their defaults: centred, lid as the plate). `scheme` overrides the
+    file's (the caller checks that it may)."""
+    from .grid import Grid
+
+    for key in ("nx", "nz", "dx"):
+        if key not in a:
+            raise ValueError(f"{name}: attribute {key!r} missing: not a file written by jgran")
+    fl = str(a.get("flux_limit", "none"))
+    zb = str(a.get("z_boundary", "no-slip"))
+    return Grid(int(a["nx"]), int(a["nz"]), dx=float(a["dx"]), dz=float(a.get("dz", a["dx"])),
+                x_boundary=str(a.get("x_boundary", "no-slip")), z_boundary=zb, lid_boundary=str(a.get("lid_boundary", zb)),
+                flux_limit=None if fl == "none" else float(fl), scheme=scheme or str(a.get("scheme", "centred")))
 
 
 def params_attrs(params) -> dict:

@@ -6,6 +6,8 @@ and `jax.vmap` reach them; call it as `law(rho)`.
 
 from __future__ import annotations
 
+import dataclasses
+
 from typing import Callable, ClassVar
 
 import equinox as eqx
@@ -152,7 +154,26 @@ class FunctionLaw(eqx.Module):
         return self.fn(rho, self.theta)
 
 
+#: The one law registry: command-line name -> class. A law added here (`register_law`) can be
+#: run (`jgran run --law NAME`, with its default numbers), swept and fitted by its leaves, and is
+#: written to and read back from files by its class name (`jgran.io.law_from_attrs`).
 LAWS = {"cutoff": CutoffLaw, "longtail": LongTailLaw, "enskog": EnskogLaw}
+
+
+def register_law(name: str, cls) -> None:
+    """Make the law class `cls` known to jgran under `name` (its fields: array leaves or None)."""
+    if not (isinstance(name, str) and name.isidentifier()):
+        raise ValueError(f"law name {name!r}: give an identifier, e.g. 'toy'")
+    if not dataclasses.is_dataclass(cls):
+        raise ValueError(f"{cls!r} is not an equinox Module (a dataclass of array fields)")
+    if name in LAWS and LAWS[name] is not cls:
+        raise ValueError(f"law name {name!r} is taken by {LAWS[name].__name__}")
+    LAWS[name] = cls
+
+
+def law_class(class_name: str):
+    """The registered law class of this class name (as files store it), or None."""
+    return {cls.__name__: cls for cls in LAWS.values()}.get(class_name)
 
 # The paper's close packing: its cutoff law locks the grains at rho_c = 0.501 (eq. 6).
 CLOSE_PACKING = 0.501

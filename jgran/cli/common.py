@@ -9,11 +9,13 @@ import sys
 import tomllib
 
 from ..grid import Grid
-from ..laws import CutoffLaw, EnskogLaw, LongTailLaw
+from ..laws import CutoffLaw, LongTailLaw
 from ..params import Params
 from ..state import initial_state
 
-LAW_NAMES = ("cutoff", "longtail", "enskog")
+from ..laws import LAWS
+
+LAW_NAMES = tuple(LAWS)  # the registry's names (a law registered before the parser is built is offered too)
 
 
 def scheme_choice(text):
@@ -98,7 +100,7 @@ def add_model_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--tau", type=finite_float, default=1.0, help="relaxation time τ (default %(default)s)")
     g.add_argument("--mu", type=finite_float, default=1.0, help="viscosity μ (default %(default)s)")
     g.add_argument("--te", type=finite_float, default=2.0, help="T = c0², squared sound speed (default %(default)s)")
-    g.add_argument("--law", choices=LAW_NAMES, default="cutoff", help="mean-speed law V0(ρ) (default %(default)s)")
+    g.add_argument("--law", choices=tuple(LAWS), default="cutoff", help="mean-speed law V0(ρ) (default %(default)s)")
     g.add_argument("--rho-c", type=finite_float, default=0.501, help="cutoff law: locking density ρ_c (default %(default)s)")
     g.add_argument("--beta", type=finite_float, default=None, help="cutoff: exponent β (default 2/3); longtail: β (default 0.5)")
     g.add_argument("--alpha", type=finite_float, default=0.5, help="longtail law: α (default %(default)s)")
@@ -156,7 +158,7 @@ def make_law(args):
         return CutoffLaw(rho_c=args.rho_c, beta=2.0 / 3.0 if args.beta is None else args.beta)
     if args.law == "longtail":
         return LongTailLaw(alpha=args.alpha, beta=0.5 if args.beta is None else args.beta)
-    return EnskogLaw()
+    return LAWS[args.law]()  # the Enskog law, or a registered one: its default numbers
 
 
 def make_model(args):

@@ -113,24 +113,14 @@ def pick_member(ds, member=None, at=None) -> int:
     return int(np.argmin(cost))
 
 
-def _grid_of(a):
-    """The sweep's Grid from its attributes (`jgran.io.grid_attrs`)."""
-    from ..grid import Grid
-
-    fl = str(a.get("flux_limit", "none"))
-    kw = {"lid_boundary": str(a["lid_boundary"])} if "lid_boundary" in a else {}  # files of slip-wall jgran
-    return Grid(int(a["nx"]), int(a["nz"]), dx=float(a["dx"]), dz=float(a.get("dz", a["dx"])),
-                x_boundary=str(a.get("x_boundary", "no-slip")), z_boundary=str(a.get("z_boundary", "no-slip")),
-                flux_limit=None if fl == "none" else float(fl), scheme=str(a.get("scheme", "centred")), **kw)
-
-
 def member_model(ds, k: int, path="file"):
     """Grid, Params, final State, method and steps per period of member `k` of a sweep file."""
     import jax.numpy as jnp
     import numpy as np
 
     from .. import params as params_module
-    from ..fit import law_from_attrs
+    from ..io import law_from_attrs
+    from ..io import grid_from_attrs
     from ..params import Params
     from ..state import State
 
@@ -145,7 +135,7 @@ def member_model(ds, k: int, path="file"):
     missing = [n for n in ("gamma", "omega", "tau", "mu", "te") if n not in numbers]
     if missing:
         raise ValueError(f"{path}: attribute {missing[0]!r} missing: not a file written by jgran sweep")
-    grid = _grid_of(a)
+    grid = grid_from_attrs(a, path)
     params = Params(law=law_from_attrs(a, path), **numbers)
     at = dict(zip(dims, index))
     state = State(*(jnp.asarray(ds[f"{f}_final"].isel(at).values) for f in ("rho", "vx", "vz")))
