@@ -120,16 +120,38 @@ def _components(mask, periodic_x=False):
     return labels, n
 
 
-def find_rolls(psi, grid: Grid, min_fraction: float = 0.05, min_amplitude: float = 1e-6) -> list[Roll]:
-    """The rolls of a mean flow: connected sign regions of psi whose peak |psi| is at least
-    `min_fraction` of the largest, and at least `min_amplitude` (psi is a mass flux times a
-    length; 1e-6 is about 1e-7 of the fall flux of a 32-cell bed: below it there is no mean flow).
+def _extrema(v, periodic_x=False):
+    """Corners where `v` is at a local maximum over its 8 neighbours (the walls, beyond the
+    array, count as 0; periodic in x: wrapped). On a plateau the first corner counts: strict
+    against the neighbours that come earlier, >= against the later ones."""
+    pad = np.pad(v, ((0, 0), (1, 1)), constant_values=0.0)
+    pad = np.concatenate([pad[-1:], pad, pad[:1]]) if periodic_x else np.pad(pad, ((1, 1), (0, 0)), constant_values=0.0)
+    nx1, nz1 = v.shape
+    ok = np.ones(v.shape, dtype=bool)
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            if di == 0 and dj == 0:
+                continue
+            nb = pad[1 + di : 1 + di + nx1, 1 + dj : 1 + dj + nz1]
+            ok &= (v > nb) if (di, dj) < (0, 0) else (v >= nb)
+    return ok
 
-    With Jbar = (d_z psi, -d_x psi), a region of psi > 0 circulates
-    counter-clockwise in the (x, z) plane drawn with x to the right and z up
-    (psi falls above its peak, so the flux there runs to -x).
+
+def find_rolls(psi, grid: Grid, min_fraction: float = 0.05, min_amplitude: float = 1e-6) -> list[Roll]:
+    """The rolls of a mean flow: the local extrema of psi, one closed family of streamlines around
+    each (a positive maximum a counter-clockwise roll, a negative minimum a clockwise one), whose
+    |psi| is at least `min_fraction` of the largest and at least `min_amplitude` (psi is a mass
+    flux times a length; 1e-6 is about 1e-7 of the fall flux of a 32-cell bed: below it there is
+    no mean flow). Two rolls of one sense that a thin band of that sign joins (a corner eddy
+    joined along the lid to the far main roll) are two rolls, as a picture shows them.
+    `cells`: the size of the sign region the roll sits in. Sorted by x.
+
+    With Jbar = (d_z psi, -d_x psi), a region of psi > 0 circulates counter-clockwise in
+    the (x, z) plane drawn with x to the right and z up (psi falls above its peak, so the
+    flux there runs to -x). The one definition of a roll in jgran (runs, sweeps, maps,
+    Floquet, reproduce).
     """
-    psi = np.asarray(psi)
+    psi = np.asarray(psi, dtype=float)
     if grid.periodic:
         psi = psi[:-1]  # the last column is the first again
     amp = float(np.max(np.abs(psi)))
@@ -138,17 +160,19 @@ def find_rolls(psi, grid: Grid, min_fraction: float = 0.05, min_amplitude: float
     xs, zs = grid.x_faces(), grid.z_faces()
     rolls = []
     for sign, sense in ((1, "counter-clockwise"), (-1, "clockwise")):
-        region = sign * psi > 1e-6 * amp
-        labels, n = _components(region, periodic_x=grid.periodic)
-        for k in range(1, n + 1):
-            vals = np.where(labels == k, sign * psi, -np.inf)
-            peak = float(vals.max())
-            if peak < max(min_fraction * amp, min_amplitude):
-                continue
-            i, j = np.unravel_index(np.argmax(vals), vals.shape)
-            rolls.append(Roll(sense=sense, peak=sign * peak, x=float(xs[i]), z=float(zs[j]), cells=int((labels == k).sum())))
-    rolls.sort(key=lambda r: r.x)
+        v = sign * psi
+        labels, _ = _components(v > 1e-6 * amp, periodic_x=grid.periodic)
+        keep = _extrema(v, grid.periodic) & (v >= max(min_fraction * amp, min_amplitude))
+        for i, j in zip(*np.nonzero(keep)):
+            rolls.append(Roll(sense=sense, peak=float(psi[i, j]), x=float(xs[i]), z=float(zs[j]),
+                              cells=int((labels == labels[i, j]).sum())))
+    rolls.sort(key=lambda r: (r.x, r.z))
     return rolls
+
+
+#: A roll is "main" if its |psi| is at least this fraction of max |psi| (the maps' digits, reproduce's
+#: "main rolls"); the smaller ones that `find_rolls` also counts (from 5 %) are eddies.
+MAIN_FRACTION = 0.5
 
 
 def count_rolls(psi, grid: Grid, min_fraction: float = 0.05) -> int:

@@ -97,7 +97,7 @@ def _table(ds, x, y, floor):
     ds = ds.sortby([n for n in (x, y) if n in ds.coords])  # a list such as --gamma 3,1,2 is drawn in order
     t = lambda name: ds[name].transpose(y, x).values  # noqa: E731
     amp = np.asarray(t("amplitude"), dtype=float)
-    rolls = np.asarray(t("n_rolls"), dtype=int)
+    rolls = np.asarray(t("n_main_rolls" if "n_main_rolls" in ds else "n_rolls"), dtype=int)  # main rolls: the pattern
     status = np.asarray(t("status"), dtype=int)
     if "failure_reason" in ds:
         reason = np.asarray(t("failure_reason")).astype(str)
@@ -322,7 +322,8 @@ def draw_regime_map(ds, x: str | None = None, y: str | None = None, floor: float
     window = f", mean over last {a['average_periods']}" if "average_periods" in a else ""
     ax.set_title(f"regime map: {law} law, {a.get('nx', '?')}×{a.get('nz', '?')} grid, {a.get('scheme', '?')} scheme, "
                  f"{a.get('periods', '?')} periods{window}\n"
-                 f"digits: number of rolls; colour: max |ψ| of the mean mass flux", fontsize=9)
+                 f"digits: number of {'main ' if 'n_main_rolls' in ds else ''}rolls"
+                 f"{' (|ψ| ≥ 50 % of max)' if 'n_main_rolls' in ds else ''}; colour: max |ψ| of the mean mass flux", fontsize=9)
     if mesh is not None:
         cax = fig.add_axes([0.85, bottom + 0.06, 0.03, 0.86 - bottom - 0.06])
         cb = fig.colorbar(mesh, cax=cax)

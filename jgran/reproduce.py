@@ -39,7 +39,7 @@ import numpy as np
 
 import equinox as eqx
 
-from .diagnostics import mean_fields
+from .diagnostics import MAIN_FRACTION, find_rolls, mean_fields
 from .fixed_bed import fixed_bed_profile, locked_height
 from .grid import Grid, scheme_name
 from .laws import CutoffLaw, LongTailLaw
@@ -128,7 +128,6 @@ FAST = Settings(
     alpha_fine_periods=0,
 )
 
-MAIN_FRACTION = 0.5  # a roll is "main" if its peak |psi| is at least this fraction of max |psi|
 SIGNIFICANT = 0.2  # a roll is "significant" from this fraction on (the verdicts' second count)
 WALL_BAND = 4.0  # width (box units) of the band along each side wall used for the wall-flow direction
 QUIET = 0.05  # |mean flux| below this fraction of its maximum counts as no convection
@@ -263,38 +262,15 @@ def wall_flow(psi, grid: Grid, band: float = WALL_BAND) -> dict:
 
 
 def roll_table(psi, grid: Grid, min_fraction: float = 0.05) -> list[dict]:
-    """Rolls as the local extrema of psi: one closed family of streamlines around each.
-
-    A positive local maximum is a counter-clockwise roll, a negative local minimum a clockwise
-    one (8 neighbours, interior corners; on a plateau the first corner counts). Unlike the sign
-    regions of `jgran.diagnostics.find_rolls`, this separates two rolls of the same sense that a
-    thin band of that sign joins (e.g. a corner roll joined along the lid to the main roll of the
-    other side). Kept if |psi| at the extremum is at least `min_fraction` of max |psi|.
-    Positions are box fractions (x/Lx, z/Lz); sorted by x.
-    """
+    """The rolls of `jgran.diagnostics.find_rolls` (the one definition: local extrema of psi) as
+    the report lists them: sense "ccw"/"cw", position as box fractions (x/Lx, z/Lz), strength
+    |psi| / max |psi|; sorted by x."""
     psi = np.asarray(psi, dtype=float)
     amp = float(np.max(np.abs(psi)))
     if not (amp > 0 and np.isfinite(amp)):
         return []
-    nx1, nz1 = psi.shape
-    pad = np.pad(psi, 1, constant_values=0.0)
-    out = []
-    for sign, sense in ((1.0, "ccw"), (-1.0, "cw")):
-        v = sign * pad
-        c = v[1:-1, 1:-1]
-        ok = c >= min_fraction * amp
-        for di in (-1, 0, 1):
-            for dj in (-1, 0, 1):
-                if di == 0 and dj == 0:
-                    continue
-                nb = v[1 + di : 1 + di + nx1, 1 + dj : 1 + dj + nz1]
-                # strict against neighbours that come earlier, >= against later ones: one corner per plateau
-                ok &= (c > nb) if (di, dj) < (0, 0) else (c >= nb)
-        for i, j in zip(*np.nonzero(ok)):
-            out.append({"sense": sense, "x": float(grid.x_faces()[i]) / float(grid.lx), "z": float(grid.z_faces()[j]) / float(grid.lz),
-                        "strength": float(abs(psi[i, j]) / amp)})
-    out.sort(key=lambda r: (r["x"], r["z"]))
-    return out
+    return [{"sense": "ccw" if r.peak > 0 else "cw", "x": r.x / float(grid.lx), "z": r.z / float(grid.lz),
+             "strength": abs(r.peak) / amp} for r in find_rolls(psi, grid, min_fraction, min_amplitude=0.0)]
 
 
 def describe_rolls(rolls, main_only=False) -> str:

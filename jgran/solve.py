@@ -463,7 +463,7 @@ def member_steps(method, params: Params, grid: Grid, state0: State, dt=None) -> 
         *(np.asarray(getattr(params, k), dtype=float) for k in ("omega", "tau", "mu", "te")), speed_bound(state0, params)
     )
     omega, tau, mu, te, vmax = (np.ravel(a) for a in leaves)
-    spp, limits = np.ones(omega.size, dtype=int), np.empty(omega.size)
+    spp, limits = [1] * omega.size, np.empty(omega.size)  # Python ints: absurd numbers give huge counts, refused later
     for m in range(omega.size):
         lim = stability_limit(method, float(grid.dx), float(grid.dz), mu[m], tau[m], te[m], vmax[m],
                               spectral_x=grid.spectral_x)
@@ -488,7 +488,8 @@ def member_steps(method, params: Params, grid: Grid, state0: State, dt=None) -> 
             if grid.scheme == "upwind":
                 spp[m] = max(spp[m], MIN_STEPS_PER_PERIOD)
         limits[m] = lim["dt_max"]
-    return spp, limits
+    big = max(spp) >= 2**62
+    return np.asarray(spp, dtype=object if big else np.int64), limits
 
 
 def check_fill(law, fill) -> None:

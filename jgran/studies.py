@@ -219,7 +219,7 @@ def aspect_map(widths: Sequence[int], gamma: Sequence[float], *, nz: int = 32, d
     width `widths` (cells along x; nz cells high), joined on an `aspect_ratio` axis.
 
     Returns an xarray Dataset with dims (gamma, aspect_ratio) holding `amplitude`, `n_rolls`,
-    `status`, `failure_reason` (what `jgran.regime_map.plot_regime_map` draws) and the wall
+    `n_main_rolls`, `status`, `failure_reason` (what `jgran.regime_map.plot_regime_map` draws) and the wall
     time per width in the attributes.
     """
     import xarray as xr
@@ -248,6 +248,7 @@ def aspect_map(widths: Sequence[int], gamma: Sequence[float], *, nz: int = 32, d
         {
             "amplitude": (("gamma", "aspect_ratio"), stack(lambda r: r.amplitude)),
             "n_rolls": (("gamma", "aspect_ratio"), stack(lambda r: r.n_rolls)),
+            "n_main_rolls": (("gamma", "aspect_ratio"), stack(lambda r: r.n_main_rolls)),
             "status": (("gamma", "aspect_ratio"), stack(lambda r: r.status).astype(np.int8)),
             "failure_reason": (("gamma", "aspect_ratio"), stack(lambda r: np.asarray([str(x) for x in r.reason]))),
         },

@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from .diagnostics import convection_amplitude, count_rolls, lid_residual, streamfunction, window_mean
+from .diagnostics import MAIN_FRACTION, convection_amplitude, count_rolls, lid_residual, streamfunction, window_mean
 from .grid import Grid
 from .laws import with_optional_leaves
 from .model import rhs
@@ -73,7 +73,8 @@ class SweepResult:
     - `values`: name -> (members,) value of every member.
     - `amplitude`: max |psi| of the mean mass flux over the last
       `average_periods` periods (NaN for failed members).
-    - `n_rolls`: number of rolls (`jgran.diagnostics.count_rolls`; -1 if failed).
+    - `n_rolls`: number of rolls (`jgran.diagnostics.count_rolls`; -1 if failed);
+      `n_main_rolls`: of those, the main ones (at least `MAIN_FRACTION` of max |psi|).
     - `status`: `FINISHED` (0) or `FAILED` (1); `failed_time` (the first step
       at which the state was bad), `failed_after` (the last time it was known
       good), `failed_cell` (i, j), `reason`.
@@ -118,6 +119,7 @@ class SweepResult:
     devices: int
     product: bool = True
     steps_per_period: np.ndarray | None = None
+    n_main_rolls: np.ndarray | None = None
 
     @property
     def size(self) -> int:
@@ -756,6 +758,8 @@ def sweep(
         shape=tuple(shape),
         amplitude=out["amplitude"],
         n_rolls=n_rolls,
+        n_main_rolls=np.array([count_rolls(out["psi"][m], grid, MAIN_FRACTION) if status[m] == FINISHED else -1
+                               for m in range(size)], dtype=int),
         status=status,
         failed_time=failed_time,
         failed_after=failed_after,
@@ -1152,6 +1156,7 @@ def sweep_dataset(result: SweepResult, onset: dict | None = None, cont: Continua
     data = {
         "amplitude": var(result.amplitude),
         "n_rolls": var(result.n_rolls),
+        **({} if result.n_main_rolls is None else {"n_main_rolls": var(result.n_main_rolls)}),
         "status": var(result.status.astype(np.int8)),
         "failed_time": var(result.failed_time),
         "failed_after": var(result.failed_after),

@@ -2,6 +2,7 @@
 
 import functools
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -72,6 +73,9 @@ def exact_rhs(t, kind, xc, zc, xf, zf):
     return drho, dvx, dvz
 
 
+_exact_rhs = jax.jit(exact_rhs, static_argnums=1)  # one compile per grid beats thousands of eager jvp ops
+
+
 @functools.lru_cache(maxsize=None)
 def manufactured(kind, n, t=0.7):
     """The manufactured fields on an n x n grid of the box L and their exact tendencies (shared
@@ -82,7 +86,7 @@ def manufactured(kind, n, t=0.7):
     rho, vx, vz = fields(kind)
     grid2 = lambda f, X, Z: f(X[:, None], Z[None, :])  # noqa: E731
     s = State(rho=grid2(rho, xc, zc), vx=grid2(vx, xf, zc), vz=grid2(vz, xc, zf))
-    return s, exact_rhs(t, kind, xc, zc, xf, zf)
+    return s, _exact_rhs(t, kind, xc, zc, xf, zf)
 
 
 @pytest.mark.parametrize("kind", ["no-slip", "free-slip"])
@@ -92,7 +96,7 @@ def test_spatial_convergence_slope(kind):
     for n in (8, 16, 32, 64):
         g = Grid(n, n, dx=L / n, x_boundary=kind, z_boundary=kind)
         s, ex = manufactured(kind, n, t)
-        num = rhs(t, s, PAR, g)
+        num = eqx.filter_jit(rhs)(t, s, PAR, g)  # one compile per grid beats op-by-op dispatch
         errs.append(max(float(jnp.max(jnp.abs(a - b))) for a, b in zip((num.rho, num.vx, num.vz), ex)))
         hs.append(L / n)
     p = slope(hs, errs)

@@ -189,7 +189,7 @@ def test_cli_product_sweep_writes_the_map(tmp_path, monkeypatch):
     with xr.open_dataset(out) as ds:
         assert dict(ds["amplitude"].sizes) == {"gamma": 2, "te": 2}
         expected = regime_summary(ds.load())
-        rolls = ds["n_rolls"].values
+        rolls = ds["n_main_rolls"].values  # the map's digits: main rolls
         amp = ds["amplitude"].values
     s = numbers["regime_summary"]
     assert s == json.loads(json.dumps(expected))  # the JSON holds the summary of the file's data

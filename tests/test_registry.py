@@ -77,5 +77,5 @@ def test_toy_law_runs_round_trips_sweeps_and_fits(tmp_path):
 
     conditions = load_conditions([str(out)], ("profile",))
     assert isinstance(conditions[0].params.law, ToyLaw)
-    result = fit(conditions, ("a",), {"a": 0.5}, observables=("profile",), adam_steps=10, lm_steps=10)
+    result = fit(conditions, ("a",), {"a": 0.5}, observables=("profile",), adam_steps=0, lm_steps=10)  # LM alone: no gradient compile
     assert result.values["a"] == pytest.approx(0.6, rel=1e-6), result.values

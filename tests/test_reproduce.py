@@ -61,13 +61,15 @@ def test_roll_table_positions_and_senses():
 
 
 def test_rolls_of_one_sense_joined_by_a_band_are_counted_apart():
-    """Two positive peaks in one connected positive region: two rolls (sign regions would give one)."""
+    """Two positive peaks in one connected positive region: two rolls (sign regions would give one),
+    by the one definition of jgran.diagnostics.find_rolls that roll_table lists."""
     grid = Grid(32, 16, dx=1.0)
     x = np.linspace(0, 1, 33)[:, None]
     z = np.linspace(0, 1, 17)[None, :]
     bump = lambda x0, z0, w: np.exp(-((x - x0) ** 2 + (z - z0) ** 2) / w**2)  # noqa: E731
     psi = (bump(0.25, 0.5, 0.15) + 0.3 * bump(0.8, 0.8, 0.08)) * np.sin(np.pi * x) * np.sin(np.pi * z)
-    assert len(diagnostics.find_rolls(psi, grid)) == 1
+    found = diagnostics.find_rolls(psi, grid)
+    assert len(found) == 2 and found[0].cells == found[1].cells  # two extrema in one sign region
     rolls = R.roll_table(psi, grid)
     assert [r["sense"] for r in rolls] == ["ccw", "ccw"]
     assert 0.05 < rolls[1]["strength"] < 0.5 and rolls[1]["x"] > 0.7 and rolls[0]["strength"] == 1.0

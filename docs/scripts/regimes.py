@@ -1,6 +1,7 @@
 """The studies of docs/regimes.md: regime maps, the lid at fixed mass, grid convergence.
 
     python docs/scripts/regimes.py maps      # the three maps drawn by `jgran sweep` (commands printed)
+    python docs/scripts/regimes.py replot    # redraw the kept maps with the current roll definition
     python docs/scripts/regimes.py alpha_omega  # the (alpha, omega) map of the long-tail law (library: neither is Gamma)
     python docs/scripts/regimes.py aspect    # the (Gamma, aspect ratio) map (one sweep per width)
     python docs/scripts/regimes.py lid       # the lid study
@@ -140,6 +141,36 @@ def grids_fine():
     dump("grids_longtail_fine", out)
 
 
+def replot():
+    """Redraw the maps kept as netCDF in TMP with the current roll definition (no re-run): the roll
+    counts are recomputed from each member's psi (`jgran.diagnostics.find_rolls`)."""
+    import xarray as xr
+
+    from jgran.diagnostics import MAIN_FRACTION, count_rolls
+    from jgran.io import grid_from_attrs, write_dataset
+    from jgran.regime_map import plot_regime_map
+
+    for name in ("gamma_omega", "gamma_slip", "alpha_omega"):
+        path = os.path.join(TMP, f"{name}.nc")
+        with xr.open_dataset(path) as f:
+            ds = f.load()
+        grid = grid_from_attrs(ds.attrs)
+        psi = ds["psi"].values
+        flat = psi.reshape((-1,) + psi.shape[-2:])
+        ok = ds["status"].values.ravel() == 0
+        for var, frac in (("n_rolls", 0.05), ("n_main_rolls", MAIN_FRACTION)):
+            n = np.array([count_rolls(p, grid, frac) if good else -1 for p, good in zip(flat, ok)])
+            ds[var] = (ds["amplitude"].dims, n.reshape(ds["amplitude"].shape))
+        write_dataset(ds, path)
+        summary = plot_regime_map(ds, os.path.join(OUT, f"{name}.png"))
+        with open(os.path.join(OUT, f"{name}.json")) as f:
+            js = json.load(f)
+        js["regime_summary"] = summary
+        js["redrawn"] = "roll counts recomputed from psi: local extrema of psi (find_rolls); digits: main rolls (>= 50 %)"
+        dump(name, js)
+        print("redrew", name, flush=True)
+
+
 def slip():
     """Negative side-wall slip lengths around the bound |b| = max(sqrt(mu tau) coth(Lx / 2 sqrt(mu tau)),
     sqrt(mu tau + dx^2/4)) (= 1.118 here), run past the check (jgran.solve.solve directly) to see which grow."""
@@ -159,4 +190,4 @@ def slip():
 
 
 if __name__ == "__main__":
-    {"maps": maps, "alpha_omega": alpha_omega, "aspect": aspect, "grids_fine": grids_fine, "lid": lid, "grids": grids, "slip": slip}[sys.argv[1]]()
+    {"maps": maps, "replot": replot, "alpha_omega": alpha_omega, "aspect": aspect, "grids_fine": grids_fine, "lid": lid, "grids": grids, "slip": slip}[sys.argv[1]]()
