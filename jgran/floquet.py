@@ -53,6 +53,7 @@ from .diagnostics import convection_amplitude, find_rolls, lid_residual, streamf
 from .grid import Grid
 from .model import face_fluxes, rhs
 from .params import Params
+from .solve import period_times
 from .state import State, initial_state
 
 # Bogacki-Shampine 3(2), the 3rd-order solution of diffrax.Bosh3 (what jgran.solve's "rk3" uses).
@@ -116,9 +117,7 @@ def integrate_periods(state: State, params: Params, grid: Grid, steps_per_period
         return _augmented_rhs(t, y, params, grid, h)
 
     def body(k, y):
-        # times as t0 + period * k / spp, like jgran.solve's StepTo grid
-        t = t0 + period * (k / steps_per_period)
-        return _rk_step(f, t, y, h, method)
+        return _rk_step(f, period_times(t0, period, k, steps_per_period), y, h, method)  # jgran.solve's step times
 
     final, integ = jax.lax.fori_loop(0, n, body, (state, zeros))
     return final, integ
@@ -202,7 +201,7 @@ def _iterate(y, params, grid, periods, spp, method):
 
     def one_period(_, carry):
         def body(k, c):
-            return _rk_step(f, period * (k / spp), c, h, method)
+            return _rk_step(f, period_times(0.0, period, k, spp), c, h, method)
 
         return jax.lax.fori_loop(0, spp, body, carry)
 
@@ -241,7 +240,7 @@ def _trajectory(y, params, grid, spp, method):
         return _augmented_rhs(t, yy, params, grid, h)
 
     def body(carry, k):
-        new = _rk_step(f, period * (k / spp), carry, h, method)
+        new = _rk_step(f, period_times(0.0, period, k, spp), carry, h, method)
         return new, new[0]
 
     _, states = jax.lax.scan(body, (state, zeros), jnp.arange(spp))
