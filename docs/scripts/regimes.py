@@ -7,6 +7,7 @@
     python docs/scripts/regimes.py lid       # the lid study
     python docs/scripts/regimes.py grids     # grid convergence, default case and a long-tail case
     python docs/scripts/regimes.py grids_fine  # the long-tail case on 64^2 ... 256^2
+    python docs/scripts/regimes.py periodicity  # are the wide boxes' mean flows periodic?
     python docs/scripts/regimes.py slip      # negative side-wall slip: stable above the bound, not below
 
 Outputs go to docs/figures/regimes/ (PNG, netCDF-free JSON summaries with wall times).
@@ -171,6 +172,29 @@ def replot():
         print("redrew", name, flush=True)
 
 
+def periodicity():
+    """Is the mean flow of the wide boxes periodic? Single runs of 400 periods, Nx x 32 cells:
+    the spread of the one-period amplitudes over the last 50 periods, and the lid residual."""
+    import jgran
+    from jgran import Grid, Params, initial_state
+    from jgran.diagnostics import period_amplitudes, summary
+    from jgran.solve import simulate
+
+    jgran.use_cpu_cores()
+    rows = []
+    for nx in (32, 64, 96, 128):
+        for gamma in (3.0, 6.0):
+            g = Grid(nx, 32)
+            run = simulate(initial_state(g, 0.35, 1e-3, 0), Params(gamma=gamma), g, periods=400, progress=False)
+            _, amps = period_amplitudes(run)
+            info = summary(run)
+            rows.append({"aspect_ratio": nx / 32, "gamma": gamma, "amplitude": info["amplitude"],
+                         "lid_residual": info["lid_residual"], "spread_last_50": float(np.std(amps[-50:]) / np.mean(amps[-50:])),
+                         "one_period_amplitude_range_last_50": [float(amps[-50:].min()), float(amps[-50:].max())]})
+            print(rows[-1], flush=True)
+    dump("periodicity", {"rows": rows, "periods": 400})
+
+
 def slip():
     """Negative side-wall slip lengths around the bound |b| = max(sqrt(mu tau) coth(Lx / 2 sqrt(mu tau)),
     sqrt(mu tau + dx^2/4)) (= 1.118 here), run past the check (jgran.solve.solve directly) to see which grow."""
@@ -190,4 +214,4 @@ def slip():
 
 
 if __name__ == "__main__":
-    {"maps": maps, "replot": replot, "alpha_omega": alpha_omega, "aspect": aspect, "grids_fine": grids_fine, "lid": lid, "grids": grids, "slip": slip}[sys.argv[1]]()
+    {"maps": maps, "replot": replot, "periodicity": periodicity, "alpha_omega": alpha_omega, "aspect": aspect, "grids_fine": grids_fine, "lid": lid, "grids": grids, "slip": slip}[sys.argv[1]]()
