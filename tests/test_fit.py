@@ -19,6 +19,7 @@ import jgran  # noqa: F401  (float64 on)
 from jgran.cli import main as cli_main
 from jgran.fit import FitProblem, add_noise, fit, fittable, load_conditions
 from jgran.laws import LongTailLaw
+from cli_helpers import assert_picture
 
 TRUTH = {"beta": 2.0 / 3.0, "rho_c": 0.501}
 START = {"beta": 0.5, "rho_c": 0.55}
@@ -157,7 +158,7 @@ def test_cli_fit(run_files, tmp_path, capsys):
     for key in ("values", "uncertainties", "correlation", "loss_history", "iterations", "peak_rss_mb", "wall_time_s"):
         assert key in d
     assert set(d["values"]) == {"beta", "rho_c"} and len(d["correlation"]) == 2
-    assert png.stat().st_size > 0
+    assert_picture(png)
     assert "beta = " in capsys.readouterr().out
 
 

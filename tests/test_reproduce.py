@@ -89,10 +89,7 @@ def test_numpy_helpers_equal_the_library_diagnostics():
     jx, jz = rng.normal(size=grid.shapes["vx"]), rng.normal(size=grid.shapes["vz"])
     np.testing.assert_allclose(R.np_streamfunction(jx, grid.dz), np.asarray(diagnostics.streamfunction(jx, grid)), rtol=0, atol=1e-15)
     mean = diagnostics.MeanFields(rho=np.ones(grid.shapes["rho"]), jx=jx, jz=jz, duration=1.0)
-    try:
-        ref = diagnostics.centred_fluxes(mean, grid)
-    except TypeError:  # older signature
-        ref = diagnostics.centred_fluxes(mean)
+    ref = diagnostics.centred_fluxes(mean, grid)
     for a, b in zip(R._centred(mean, grid), ref):
         np.testing.assert_allclose(a, np.asarray(b), rtol=0, atol=1e-15)
     # interval amplitudes against diagnostics.period_amplitudes, on made-up integrals

@@ -10,6 +10,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from jgran import stability as st
+from cli_helpers import assert_picture
 
 P = st.FIG11
 
@@ -234,8 +235,8 @@ def test_cli_main_writes_files(tmp_path):
     args = parser.parse_args(["stability", "--out", str(out), "--q", "0:2:41", "--criteria", "eq28,exact",
                               "--gamma-max", "2.3", "--dgamma", "0.1", "--gamma", "2.2,2.32"])
     assert cli.main(args) == 0
-    for name in ("fig10.png", "fig11.png", "stability.json"):
-        assert (out / name).stat().st_size > 0
+    for name in ("fig10.png", "fig11.png"):
+        assert_picture(out / name)
     rep = json.loads((out / "stability.json").read_text())
     for meth in ("printed", "rederived"):
         r = rep["methods"][meth]

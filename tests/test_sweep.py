@@ -14,6 +14,7 @@ import pytest
 from jgran import CutoffLaw, Grid, Params, State, initial_state
 from jgran.diagnostics import convection_amplitude, mean_fields, streamfunction
 from jgran.solve import simulate
+from cli_helpers import assert_picture
 from jgran.sweep import FAILED, FINISHED, continuation, member_table, onset_analysis, subset, sweep
 
 GRID = Grid(12, 12)
@@ -173,8 +174,12 @@ def test_cli_writes_netcdf_json_and_plot(tmp_path, gamma_sweep):
         assert "amplitude_at_gamma_0" in ds.attrs
     numbers = json.loads(js.read_text())
     assert [m["gamma"] for m in numbers["members"]] == GAMMAS
-    assert numbers["onset"]["verdict"] in ("smooth", "sharp", "unclear")
-    assert png.stat().st_size > 10_000
+    # the JSON reports the library's analysis of these members (with the file's Gamma = 0 floor)
+    with xr.open_dataset(out) as ds:
+        floor = float(ds.attrs["amplitude_at_gamma_0"])
+    want = onset_analysis(np.asarray(GAMMAS), gamma_sweep.amplitude, gamma_sweep.ok, floor=floor)
+    assert numbers["onset"]["verdict"] == want["verdict"]
+    assert_picture(png)
 
 
 @pytest.mark.parametrize("bad", [["--gamma", "1:2"], ["--gamma", "a:b:3"], ["--vary", "nope=1:2:3"]])
