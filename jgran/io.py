@@ -156,6 +156,189 @@ def run_dataset(run, average_periods: int = 4, attrs: dict | None = None) -> xr.
     return ds
 
 
+# ----------------------------------------------------------------------------------------------
+# sweep files (`jgran sweep`): one dimension per swept name, every member's results
+# ----------------------------------------------------------------------------------------------
+
+
+def _fixed_attrs(result) -> dict:
+    """The parameters every member shares, flat (swept ones left out)."""
+    import equinox as eqx
+
+    from .params import NUMBERS as PARAM_NAMES
+
+    out = {}
+    swept = set(result.values)
+    for k in PARAM_NAMES:
+        if k not in swept:
+            out[k] = float(np.asarray(getattr(result.params, k))[0])
+    law = result.params.law
+    out["law"] = type(law).__name__
+    for k, v in vars(law).items():
+        if isinstance(v, (bool, str)):
+            out[f"law_{k}"] = str(v)
+        elif eqx.is_array(v) and np.ndim(v) == 1 and k not in swept:
+            out[f"law_{k}"] = float(np.asarray(v)[0])
+    return out
+
+
+def _flat_attrs(prefix, d):
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, bool):
+            out[f"{prefix}{k}"] = int(v)
+        elif isinstance(v, (int, float, str)):
+            out[f"{prefix}{k}"] = v
+        elif isinstance(v, (list, tuple)) and all(isinstance(x, (int, float)) for x in v) and len(v) <= 8:
+            out[f"{prefix}{k}"] = np.asarray(v, dtype=float)
+    return out
+
+
+def sweep_dataset(result, onset: dict | None = None, cont=None, attrs: dict | None = None):
+    """A sweep as an xarray Dataset: one dimension per swept name (or `member` for a zip).
+
+    Variables: `amplitude`, `n_rolls`, `status` (0 finished, 1 failed, CF
+    flags), `failed_time`, `failed_after`, `failed_cell_i`, `failed_cell_j`,
+    `failure_reason`, `lid_residual`, `dt`, `amplitude_history` (per segment),
+    the mean fields `rho_mean`, `jx_mean`, `jz_mean` (cell centres) and `psi`
+    (corners); the state at the end, t = periods * period (where a movie or a longer run
+    starts; NaN for failed members), `rho_final` on (x, z), `vx_final` on its faces
+    (x_face, z) and `vz_final` on (x, z_face), as in a run file's `vx_face`, `vz_face`;
+    `amplitude_up`/`amplitude_down` of a continuation. Attributes:
+    every shared parameter, the run's settings, the onset analysis.
+    """
+    from .sweep import FAILED, FINISHED, STATUS_MEANINGS
+
+    grid = result.grid
+    one_axis_per_name = result.product or len(result.names) == 1
+    dims = tuple(result.names) if one_axis_per_name else ("member",)
+    coords = {"x": grid.x_centres(), "z": grid.z_centres(), "x_corner": grid.x_faces(), "z_corner": grid.z_faces()}
+    coords.update(x_face=grid.x_vx(), z_face=grid.z_faces()[1:-1])  # the staggered faces of vx, vz (interior)
+    if one_axis_per_name:
+        for n in result.names:
+            coords[n] = (n, np.asarray(result.axes[n]))
+    else:
+        coords["member"] = np.arange(result.size)
+        for n in result.names:
+            coords[n] = ("member", np.asarray(result.values[n]))
+    coords["segment_end_period"] = ("segment", np.asarray(result.history_periods))
+
+    def var(a, extra=()):
+        return (dims + tuple(extra), result.reshape(a))
+
+    data = {
+        "amplitude": var(result.amplitude),
+        "n_rolls": var(result.n_rolls),
+        **({} if result.n_main_rolls is None else {"n_main_rolls": var(result.n_main_rolls)}),
+        "status": var(result.status.astype(np.int8)),
+        "failed_time": var(result.failed_time),
+        "failed_after": var(result.failed_after),
+        "failed_cell_i": var(result.failed_cell[:, 0]),
+        "failed_cell_j": var(result.failed_cell[:, 1]),
+        "failure_reason": var(np.asarray([str(r) for r in result.reason], dtype=str)),
+        "lid_residual": var(result.lid_residual),
+        "dt": var(np.asarray(result.dt, dtype=float)),
+        **({} if result.steps_per_period is None else {"steps_per_period": var(np.asarray(result.steps_per_period))}),
+        "amplitude_history": var(result.history, ("segment",)),
+        "rho_mean": var(result.rho_mean, ("x", "z")),
+        "jx_mean": var(np.asarray(centre_vx(result.jx_mean, grid)), ("x", "z")),
+        "jz_mean": var(np.asarray(centre_vz(result.jz_mean)), ("x", "z")),
+        "psi": var(result.psi, ("x_corner", "z_corner")),
+        "rho_final": var(np.asarray(result.final_state.rho), ("x", "z")),
+        "vx_final": var(np.asarray(result.final_state.vx), ("x_face", "z")),
+        "vz_final": var(np.asarray(result.final_state.vz), ("x", "z_face")),
+    }
+    ds = xr.Dataset(data, coords=coords)
+    ds["amplitude"].attrs = {"long_name": "convection amplitude max|psi| of the period-averaged mass flux", "window_periods": result.average_periods}
+    ds["status"].attrs = {"flag_values": np.array([FINISHED, FAILED], dtype=np.int8), "flag_meanings": " ".join(STATUS_MEANINGS)}
+    ds["failed_time"].attrs = {"long_name": "first step at which the state was non-finite or had rho <= 0 (NaN: finished)"}
+    ds["psi"].attrs = {"long_name": "streamfunction of the period-averaged mass flux", "convention": "Jx = dpsi/dz, Jz = -dpsi/dx"}
+    ds["amplitude_history"].attrs = {"long_name": "amplitude over the last window of each segment"}
+    for f in ("rho", "vx", "vz"):
+        ds[f"{f}_final"].attrs = {"long_name": f"{f} at the end of the run, t = periods * period (NaN: failed member)"}
+    if cont is not None:
+        gc, up, down = cont.branches()
+        if dims == ("gamma",) and np.array_equal(gc, np.asarray(result.axes["gamma"])):
+            cdim = "gamma"
+        else:
+            cdim = "gamma_continuation"
+            ds = ds.assign_coords(gamma_continuation=gc)
+        ds["amplitude_up"] = ((cdim,), up)
+        ds["amplitude_down"] = ((cdim,), down)
+        ds["amplitude_up"].attrs = {"long_name": "amplitude, continuation with Gamma increasing", "periods_per_step": cont.periods}
+        ds["amplitude_down"].attrs = {"long_name": "amplitude, continuation with Gamma decreasing", "periods_per_step": cont.periods}
+        ds.attrs.update(_flat_attrs("continuation_", cont.hysteresis()))
+        ds.attrs["continuation_wall_time_s"] = cont.wall_time
+    ds.attrs.update(_fixed_attrs(result))
+    ds.attrs.update(
+        {
+            "swept": " ".join(result.names),
+            "product": int(result.product),
+            **grid_attrs(grid),
+            "method": result.config.method,
+            "steps_per_period": result.config.steps_per_period,
+            "periods": result.periods,
+            "average_periods": result.average_periods,
+            "segment_periods": result.config.periods,
+            "devices": result.devices,
+            "wall_time_s": result.wall_time,
+            "n_failed": int(np.sum(result.status == FAILED)),
+            "software": "jgran",
+        }
+    )
+    if onset is not None:
+        ds.attrs.update(_flat_attrs("onset_", {k: v for k, v in onset.items() if k != "local_exponent"}))
+    for k, v in (attrs or {}).items():
+        ds.attrs[k] = v if isinstance(v, (int, float, str)) else str(v)
+    return ds
+
+
+def member_dims(ds):
+    """The member dimensions of a sweep file (one per swept name, or `member` for a zip) and their shape."""
+    dims = tuple(ds["amplitude"].dims)
+    return dims, tuple(int(ds.sizes[d]) for d in dims)
+
+
+def member_values(ds, index) -> dict:
+    """name -> value of each swept parameter of the member at `index` (a tuple over the member dims)."""
+    dims, _ = member_dims(ds)
+    at = dict(zip(dims, index))
+    out = {}
+    for name in str(ds.attrs["swept"]).split():
+        coord = ds[name]
+        out[name] = float(coord.isel({d: at[d] for d in coord.dims}).values)
+    return out
+
+
+def member_model(ds, k: int, path="file"):
+    """Grid, Params, final State, method and steps per period of member `k` of a sweep file."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    from .params import NUMBERS as names
+    from .params import Params
+    from .state import State
+
+    a = dict(ds.attrs)
+    dims, shape = member_dims(ds)
+    index = np.unravel_index(k, shape)
+    values = member_values(ds, index)
+    for name, v in values.items():  # swept law leaves (rho_c, beta, alpha) are written as law_<leaf> in run files
+        a[name if name in names else f"law_{name}"] = v
+    numbers = {n: float(a[n]) for n in names if n in a}
+    missing = [n for n in ("gamma", "omega", "tau", "mu", "te") if n not in numbers]
+    if missing:
+        raise ValueError(f"{path}: attribute {missing[0]!r} missing: not a file written by jgran sweep")
+    grid = grid_from_attrs(a, path)
+    params = Params(law=law_from_attrs(a, path), **numbers)
+    at = dict(zip(dims, index))
+    state = State(*(jnp.asarray(ds[f"{f}_final"].isel(at).values) for f in ("rho", "vx", "vz")))
+    method = str(a.get("method", "rk3"))
+    # members of a map may have run at their own steps (sweep groups): the per-member variable first
+    spp = int(ds["steps_per_period"].isel(at).values) if "steps_per_period" in ds else int(a.get("steps_per_period", 0))
+    return grid, params, state, method, spp, values
+
+
 def file_mode() -> int:
     """The mode a new file gets from this process's umask (mkstemp's temporary files are 0600)."""
     mask = os.umask(0)

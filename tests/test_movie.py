@@ -14,7 +14,8 @@ from PIL import Image
 
 from jgran import Grid, Params, State
 from jgran.cli import build_parser
-from jgran.cli.movie import member_model, pick_member
+from jgran.cli.movie import pick_member
+from jgran.io import member_model
 from jgran.movie import check_movie, movie_frames, plate_position
 
 BOX = ["--nx", "8", "--nz", "8", "--periods", "4", "--average-periods", "2"]

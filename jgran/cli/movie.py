@@ -64,26 +64,11 @@ def open_sweep(path):
     return ds
 
 
-def member_dims(ds):
-    """The member dimensions of a sweep file (one per swept name, or `member` for a zip) and their shape."""
-    dims = tuple(ds["amplitude"].dims)
-    return dims, tuple(int(ds.sizes[d]) for d in dims)
-
-
-def member_values(ds, index) -> dict:
-    """name -> value of each swept parameter of the member at `index` (a tuple over the member dims)."""
-    dims, _ = member_dims(ds)
-    at = dict(zip(dims, index))
-    out = {}
-    for name in str(ds.attrs["swept"]).split():
-        coord = ds[name]
-        out[name] = float(coord.isel({d: at[d] for d in coord.dims}).values)
-    return out
-
-
 def pick_member(ds, member=None, at=None) -> int:
     """The flat index of the member asked for: `member` (range-checked) or the one nearest `at` ("name=value,...")."""
     import numpy as np
+
+    from ..io import member_dims, member_values  # the sweep file's reader
 
     dims, shape = member_dims(ds)
     size = int(np.prod(shape))
@@ -113,41 +98,10 @@ def pick_member(ds, member=None, at=None) -> int:
     return int(np.argmin(cost))
 
 
-def member_model(ds, k: int, path="file"):
-    """Grid, Params, final State, method and steps per period of member `k` of a sweep file."""
-    import jax.numpy as jnp
-    import numpy as np
-
-    from .. import params as params_module
-    from ..io import law_from_attrs
-    from ..io import grid_from_attrs
-    from ..params import Params
-    from ..state import State
-
-    a = dict(ds.attrs)
-    dims, shape = member_dims(ds)
-    index = np.unravel_index(k, shape)
-    values = member_values(ds, index)
-    names = getattr(params_module, "NUMBERS", ("gamma", "omega", "tau", "mu", "te"))
-    for name, v in values.items():  # swept law leaves (rho_c, beta, alpha) are written as law_<leaf> in run files
-        a[name if name in names else f"law_{name}"] = v
-    numbers = {n: float(a[n]) for n in names if n in a}
-    missing = [n for n in ("gamma", "omega", "tau", "mu", "te") if n not in numbers]
-    if missing:
-        raise ValueError(f"{path}: attribute {missing[0]!r} missing: not a file written by jgran sweep")
-    grid = grid_from_attrs(a, path)
-    params = Params(law=law_from_attrs(a, path), **numbers)
-    at = dict(zip(dims, index))
-    state = State(*(jnp.asarray(ds[f"{f}_final"].isel(at).values) for f in ("rho", "vx", "vz")))
-    method = str(a.get("method", "rk3"))
-    # members of a map may have run at their own steps (sweep groups): the per-member variable first
-    spp = int(ds["steps_per_period"].isel(at).values) if "steps_per_period" in ds else int(a.get("steps_per_period", 0))
-    return grid, params, state, method, spp, values
-
-
 def _main(args) -> int:
     import numpy as np
 
+    from ..io import member_dims, member_model, member_values  # the sweep file's reader
     from ..movie import check_movie
 
     if args.frames_per_period < 2:
