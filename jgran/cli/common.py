@@ -15,7 +15,6 @@ from ..state import initial_state
 
 from ..laws import LAWS
 
-LAW_NAMES = tuple(LAWS)  # the registry's names (a law registered before the parser is built is offered too)
 
 
 def scheme_choice(text):
