@@ -138,6 +138,14 @@ def with_number(params: Params, name: str, value) -> Params:
     return eqx.tree_at(get, params, jnp.asarray(value, dtype=float))
 
 
+def concrete(x):
+    """A leaf as a float array, or None where it is traced (cannot be checked before the compile)."""
+    try:
+        return np.asarray(x, dtype=float)
+    except Exception:  # traced: cannot check here
+        return None
+
+
 def negative_slip_limit(mu, tau, length, h=0.0):
     """The least |b| of a stable negative slip length on walls a distance `length` apart, where the
     tangential velocity relaxes at rate 1/tau (the side walls' vz), on a grid of spacing `h`.
@@ -158,12 +166,6 @@ def negative_slip_limit(mu, tau, length, h=0.0):
 def check_walls(params: Params, grid) -> None:
     """Raise ValueError for slip lengths the grid's walls cannot use: nonzero on a wall of another
     kind, negative on the plate or lid, or negative and unstable (`negative_slip_limit`) on the side walls."""
-
-    def concrete(x):
-        try:
-            return np.asarray(x, dtype=float)
-        except Exception:  # traced: cannot check here
-            return None
 
     flags = {"x_boundary": "--x-boundary", "z_boundary": "--z-boundary", "lid_boundary": "--lid-boundary"}
     walls = {"x_boundary": "side walls", "z_boundary": "plate", "lid_boundary": "lid"}
@@ -197,12 +199,6 @@ def check_params(params: Params, grid=None) -> None:
     with the `grid`, also the slip lengths against its walls (`check_walls`)."""
     if grid is not None:
         check_walls(params, grid)
-
-    def concrete(x):
-        try:
-            return np.asarray(x, dtype=float)
-        except Exception:  # traced: cannot check here
-            return None
 
     for name in NUMBERS:
         v = concrete(getattr(params, name))
