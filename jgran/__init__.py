@@ -4,7 +4,11 @@ float64 is switched on at import (`JGRAN_FLOAT32=1` in the environment keeps
 JAX's float32 default instead).
 """
 
+import importlib as _importlib
+import importlib.abc as _importlib_abc
+import importlib.util as _importlib_util
 import os as _os
+import sys as _sys
 
 import jax as _jax
 
@@ -57,10 +61,60 @@ def use_cpu_cores(n: int | None = None) -> int:
     return int(n)
 
 
-from .grid import Grid  # noqa: E402
-from .laws import CutoffLaw, EnskogLaw, FunctionLaw, LongTailLaw  # noqa: E402
-from .params import Params  # noqa: E402
-from .state import State, initial_state, uniform_fixed_bed  # noqa: E402
+# The package's layers, bottom to top (each imports only from those above it in this list,
+# except where a docstring says why):
+#   core/       the model: grid, state, params, laws, boundaries, the right-hand sides
+#   integrate/  time stepping: step choice, steppers, solve/simulate, checkpointed runs
+#   analysis/   diagnostics of a solution, exact Floquet analysis of the period map
+#   theory/     the paper's analytic results: the fixed-bed ODE, section III, Appendix B
+#   files/      the run and sweep file formats (writer and reader side by side)
+#   plots/      pictures and movies
+#   apps/       sweeps, fits, the paper's reproduction, studies
+#   cli/        the command line: parse, call one of the above, write
+# The modules were flat (jgran.solve, jgran.sweep, ...) before; those names stay importable
+# as aliases of the moved modules (the same module objects, so monkeypatching works too).
+LAYOUT = {
+    "core": ("grid", "state", "params", "laws", "boundaries", "model", "upwind", "spectral"),
+    "integrate": ("stepper", "timestep", "solve", "checkpoint"),
+    "analysis": ("diagnostics", "floquet"),
+    "theory": ("stability", "appendix_b", "fixed_bed"),
+    "files": ("io",),
+    "plots": ("plot", "movie", "regime_map"),
+    "apps": ("sweep", "fit", "reproduce", "studies"),
+}
+_MOVED = {f"{__name__}.{m}": f"{__name__}.{sub}.{m}" for sub, mods in LAYOUT.items() for m in mods}
+
+
+class _Alias(_importlib_abc.MetaPathFinder, _importlib_abc.Loader):
+    """`import jgran.solve` gives the module jgran.integrate.solve itself (not a copy)."""
+
+    def find_spec(self, fullname, path=None, target=None):
+        if fullname in _MOVED:
+            return _importlib_util.spec_from_loader(fullname, self)
+        return None
+
+    def create_module(self, spec):
+        module = _importlib.import_module(_MOVED[spec.name])
+        self._spec = module.__spec__
+        return module
+
+    def exec_module(self, module):
+        module.__spec__ = self._spec  # the import system set the alias's spec on it: give it its own back
+
+
+_sys.meta_path.insert(0, _Alias())
+
+
+def __getattr__(name):  # `jgran.solve` as an attribute, before anything imported it
+    if f"{__name__}.{name}" in _MOVED:
+        return _importlib.import_module(f"{__name__}.{name}")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+from .core.grid import Grid  # noqa: E402
+from .core.laws import CutoffLaw, EnskogLaw, FunctionLaw, LongTailLaw  # noqa: E402
+from .core.params import Params  # noqa: E402
+from .core.state import State, initial_state, uniform_fixed_bed  # noqa: E402
 
 __all__ = [
     "Grid",

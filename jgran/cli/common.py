@@ -8,18 +8,18 @@ import os
 import sys
 import tomllib
 
-from ..grid import Grid
-from ..laws import CutoffLaw, LongTailLaw
-from ..params import Params
-from ..state import initial_state
+from ..core.grid import Grid
+from ..core.laws import CutoffLaw, LongTailLaw
+from ..core.params import Params
+from ..core.state import initial_state
 
-from ..laws import LAWS
+from ..core.laws import LAWS
 
 
 
 def scheme_choice(text):
     """A --scheme value, aliases resolved (argparse error listing the choices otherwise)."""
-    from ..grid import scheme_name
+    from ..core.grid import scheme_name
 
     try:
         return scheme_name(text)
@@ -183,7 +183,7 @@ def make_model(args):
                 flux_limit=getattr(args, "flux_limit", None), scheme=getattr(args, "scheme", None) or "centred")
     params = Params(gamma=args.gamma, omega=args.omega, tau=args.tau, mu=args.mu, te=args.te, law=make_law(args),
                     side_slip=side, plate_slip=plate, lid_slip=lid)
-    from ..params import check_walls
+    from ..core.params import check_walls
 
     check_walls(params, grid)  # a negative slip length: one line, before any compile
     state0 = initial_state(grid, args.mean_density, args.noise, args.seed)

@@ -87,8 +87,8 @@ def main(args) -> int:
 
 
 def _main(args) -> int:
-    from ..fit import FitWarning, fit, load_conditions, peak_rss_mb, plot_fit
-    from ..io import write_json
+    from ..apps.fit import FitWarning, fit, load_conditions, peak_rss_mb, plot_fit
+    from ..files.io import write_json
     from .common import apply_precision, check_writable, warn
 
     observables = tuple(_names(args.observables, "--observables"))
@@ -115,7 +115,7 @@ def _main(args) -> int:
     start = time.perf_counter()
     conditions = load_conditions(args.data, observables, args.probe_periods, args.checkpoints, scheme=args.scheme)
     laws = {type(c.params.law).__name__ for c in conditions}
-    from ..params import NUMBERS
+    from ..core.params import NUMBERS
 
     shared_law_numbers = [n for n in names if n not in per_file and n not in NUMBERS]
     if len(laws) > 1 and shared_law_numbers:

@@ -68,7 +68,7 @@ def pick_member(ds, member=None, at=None) -> int:
     """The flat index of the member asked for: `member` (range-checked) or the one nearest `at` ("name=value,...")."""
     import numpy as np
 
-    from ..io import member_dims, member_values  # the sweep file's reader
+    from ..files.io import member_dims, member_values  # the sweep file's reader
 
     dims, shape = member_dims(ds)
     size = int(np.prod(shape))
@@ -101,8 +101,8 @@ def pick_member(ds, member=None, at=None) -> int:
 def _main(args) -> int:
     import numpy as np
 
-    from ..io import member_dims, member_model, member_values  # the sweep file's reader
-    from ..movie import check_movie
+    from ..files.io import member_dims, member_model, member_values  # the sweep file's reader
+    from ..plots.movie import check_movie
 
     if args.frames_per_period < 2:
         raise ValueError(f"--frames-per-period {args.frames_per_period}: a movie needs at least 2 frames a period "
@@ -128,7 +128,7 @@ def _main(args) -> int:
             jgran.set_precision(precision)
         grid, params, state, method, spp, _ = member_model(ds, k, path)
         periods = int(ds.attrs["periods"])
-    from ..movie import write_movie
+    from ..plots.movie import write_movie
 
     period = 2 * np.pi / float(params.omega)
     n = write_movie(args.out, state, params, grid, periods * period, args.periods, args.frames_per_period,

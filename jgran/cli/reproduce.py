@@ -28,7 +28,7 @@ def add_parser(subparsers):
 def main(args) -> int:
     import os
 
-    from ..reproduce import reproduce
+    from ..apps.reproduce import reproduce
 
     if os.path.exists(args.out) and not os.path.isdir(args.out):
         raise ValueError(f"--out {args.out}: exists and is not a folder; give a folder to write the figures into")

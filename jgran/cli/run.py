@@ -167,7 +167,7 @@ def main(args) -> int:
 
 
 def _main(args) -> int:
-    from .. import checkpoint as ckm
+    from ..integrate import checkpoint as ckm
     from .common import make_model
 
     ck = None
@@ -219,9 +219,9 @@ def _main(args) -> int:
         print(plan)
         return 0
 
-    from ..diagnostics import summary
-    from ..io import run_dataset, write_dataset
-    from ..solve import BlowUpError, simulate
+    from ..analysis.diagnostics import summary
+    from ..files.io import run_dataset, write_dataset
+    from ..integrate.solve import BlowUpError, simulate
 
     start = time.perf_counter()
     if not pieces:
@@ -267,8 +267,8 @@ def _main(args) -> int:
     if pieces and os.path.exists(ck_path):
         os.remove(ck_path)  # the output now holds the whole run
     if plot_path:
-        from ..fixed_bed import fixed_bed_profile
-        from ..plot import plot_run
+        from ..theory.fixed_bed import fixed_bed_profile
+        from ..plots.plot import plot_run
 
         fixed = None
         try:
@@ -294,7 +294,7 @@ def _check_movie_flags(args, config, plot_path, ck_path):
     """
     if not args.movie:
         return None
-    from ..movie import check_movie
+    from ..plots.movie import check_movie
 
     if args.frames_per_period < 2:
         raise ValueError(f"--frames-per-period {args.frames_per_period}: a movie needs at least 2 frames a period "
@@ -321,7 +321,7 @@ def _make_movie(args, run, start):
     import jax
     import numpy as np
 
-    from ..movie import write_movie
+    from ..plots.movie import write_movie
 
     k = int(np.flatnonzero(np.asarray(run.solution.period_index) == start)[0])
     state = jax.tree_util.tree_map(lambda a: a[k], run.solution.state)
@@ -342,7 +342,7 @@ def _packing_warning(run, params) -> str | None:
     """A sentence if the density went beyond what a granular bed can be (`jgran.laws.density_bound`), else None."""
     import numpy as np
 
-    from ..laws import density_bound
+    from ..core.laws import density_bound
 
     rho_max = float(np.nanmax(np.asarray(run.solution.state.rho)))
     bound = density_bound(params.law)

@@ -56,7 +56,7 @@ def _names(allowed):
 
 
 def add_parser(subparsers):
-    from ..stability import CRITERIA, FIG11, METHODS
+    from ..theory.stability import CRITERIA, FIG11, METHODS
 
     p = subparsers.add_parser(
         "stability",
@@ -101,7 +101,7 @@ def add_parser(subparsers):
 
 
 def params_from_args(args):
-    from ..stability import Fig11Params
+    from ..theory.stability import Fig11Params
 
     return Fig11Params(omega=args.omega, tau=args.tau, mu=args.mu, te=args.te, rho0=args.rho0, v0=args.v0,
                        dv0=args.dv0, L=args.L, m=args.m, epsilon=args.epsilon)
@@ -135,7 +135,7 @@ def build_report(p, *, gammas=(2.2, 2.27, 2.32), methods=("printed", "rederived"
     """
     import numpy as np
 
-    from .. import stability as st
+    from ..theory import stability as st
 
     q_range = (1e-3, q_max)
     report = {
@@ -199,7 +199,7 @@ def check_args(args) -> None:
             raise ValueError(f"{flag} {v}: {what} must be {rule}")
     if args.m < 1:
         raise ValueError(f"--m {args.m}: the lateral mode number must be at least 1")
-    from ..stability import launch_threshold
+    from ..theory.stability import launch_threshold
 
     g_launch = launch_threshold(args.omega, args.tau, args.epsilon)  # where the scan for Gamma_c starts
     if not math.isfinite(g_launch):
@@ -227,7 +227,7 @@ def main(args) -> int:
 def _main(args) -> int:
     import numpy as np
 
-    from .. import stability as st
+    from ..theory import stability as st
 
     check_args(args)
     from .common import apply_precision
@@ -248,7 +248,7 @@ def _main(args) -> int:
                           gamma_max=args.gamma_max, dgamma=args.dgamma, q_max=args.q_max)
     for hook in REPORT_HOOKS:
         hook(report, args)
-    from ..io import write_json
+    from ..files.io import write_json
 
     write_json(os.path.join(args.out, "stability.json"), report)
     for meth, r in report["methods"].items():
@@ -274,9 +274,9 @@ def _floquet_flags(p):
 def _floquet_report(report, args):
     if not getattr(args, "floquet", False):
         return
-    from ..floquet import onset
-    from ..grid import Grid
-    from ..params import Params
+    from ..analysis.floquet import onset
+    from ..core.grid import Grid
+    from ..core.params import Params
 
     n = int(args.floquet_nx)
     if n < 3:

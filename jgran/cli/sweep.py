@@ -7,7 +7,7 @@ import math
 import os
 
 MAX_VALUES = 100_000  # values of one swept parameter
-from ..params import NUMBERS
+from ..core.params import NUMBERS
 
 SWEEPABLE = NUMBERS + ("rho_c", "beta", "alpha", "mean_density")
 
@@ -152,7 +152,7 @@ def _main(args) -> int:
 
     if args.distributed:
         jax.distributed.initialize()
-    from ..sweep import FAILED, continuation, onset_analysis, subset, sweep
+    from ..apps.sweep import FAILED, continuation, onset_analysis, subset, sweep
     from .common import make_model, warn
 
     values, product = _values(args)
@@ -233,8 +233,8 @@ def _main(args) -> int:
             print(f"wrote {args.out} and {_json_path(args)} again, with the continuation")
     if leader and not args.no_plot:
         if _is_map(result):  # two product names: a regime map instead of the bifurcation diagram
-            from ..regime_map import plot_regime_map
-            from ..sweep import sweep_dataset
+            from ..plots.regime_map import plot_regime_map
+            from ..apps.sweep import sweep_dataset
 
             path = _plot_path(args)
             try:  # a picture of the data: if it fails, the files stay
@@ -248,7 +248,7 @@ def _main(args) -> int:
         elif "gamma" not in result.names:
             warn("no diagram: the plot needs Γ among the swept parameters")
         else:
-            from ..sweep import plot_bifurcation, sweep_dataset
+            from ..apps.sweep import plot_bifurcation, sweep_dataset
 
             path = _plot_path(args)
             try:  # a picture of the data: if it fails, the files stay
@@ -275,8 +275,8 @@ def _write_files(args, grid, result, onset, cont, floor_amp, md):
     """The sweep's netCDF file and its JSON numbers (atomic writes)."""
     import numpy as np
 
-    from ..io import write_dataset, write_json
-    from ..sweep import sweep_dataset
+    from ..files.io import write_dataset, write_json
+    from ..apps.sweep import sweep_dataset
 
     extra = {"mean_density": args.mean_density if md is None else "swept", "noise": args.noise, "seed": args.seed}
     if floor_amp is not None:
@@ -303,7 +303,7 @@ def _write_files(args, grid, result, onset, cont, floor_amp, md):
         numbers["continuation"] = {"gamma": gc.tolist(), "amplitude_up": up.tolist(), "amplitude_down": down.tolist(),
                                    "periods_per_step": cont.periods, "wall_time_s": cont.wall_time, **cont.hysteresis()}
     if _is_map(result):
-        from ..regime_map import regime_summary
+        from ..plots.regime_map import regime_summary
 
         try:  # an analysis of the data: if it fails, the numbers are still written
             numbers["regime_summary"] = regime_summary(ds)

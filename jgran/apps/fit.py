@@ -49,14 +49,14 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from .boundaries import centre_vx, centre_vz
-from .diagnostics import window_mean
-from .grid import Grid, scheme_name
-from .laws import with_optional_leaves
-from .io import grid_from_attrs, law_from_attrs  # noqa: F401  (law_from_attrs: also jgran.fit's, as before)
-from .params import NUMBERS, SLIP_LENGTHS, Params, numbers
-from .solve import SolverConfig, choose_steps_per_period, solve_batch
-from .state import State, initial_state
+from ..core.boundaries import centre_vx, centre_vz
+from ..analysis.diagnostics import window_mean
+from ..core.grid import Grid, scheme_name
+from ..core.laws import with_optional_leaves
+from ..files.io import grid_from_attrs, law_from_attrs  # noqa: F401  (law_from_attrs: also jgran.fit's, as before)
+from ..core.params import NUMBERS, SLIP_LENGTHS, Params, numbers
+from ..integrate.solve import SolverConfig, choose_steps_per_period, solve_batch
+from ..core.state import State, initial_state
 
 OBSERVABLES = ("profile", "rho_mean", "flux", "probe_rho", "probe_vx", "probe_vz")
 """What a loss can compare:
@@ -214,7 +214,7 @@ def _initial_state_of(ds, grid, name):
 def load_conditions(paths: Sequence, observables=("rho_mean",), probe_periods=None, checkpoints=None, law=None,
                     scheme=None) -> list[Condition]:
     """One `Condition` per run file (see `condition_from_dataset`; `scheme`, if given, must be every file's)."""
-    from .io import open_run
+    from ..files.io import open_run
 
     out = []
     for p in paths:
@@ -1050,7 +1050,7 @@ def plot_fit(result: FitResult, conditions: Sequence[Condition], path) -> None:
     ax.set_ylabel("loss")
     ax.set_title("\n".join(f"{lab}: {_fmt(result, lab)}" for lab in result.labels), fontsize=8)
     fig.tight_layout()
-    from .plot import save_png
+    from ..plots.plot import save_png
 
     try:
         save_png(fig, path, dpi=110)

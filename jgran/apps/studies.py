@@ -14,11 +14,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .diagnostics import find_rolls, mean_fields, streamfunction
-from .grid import Grid
-from .params import Params
-from .solve import simulate
-from .state import initial_state
+from ..analysis.diagnostics import find_rolls, mean_fields, streamfunction
+from ..core.grid import Grid
+from ..core.params import Params
+from ..integrate.solve import simulate
+from ..core.state import initial_state
 
 
 # ----------------------------------------------------------------------------------------------
@@ -179,7 +179,7 @@ def lid_study(heights: Sequence[int], *, mass: float | None = None, nx: int = 32
     Returns one row per (height, lid): fill, amplitude, rolls, main roll centres, the bed
     height z_99 and the headroom Lz - z_99.
     """
-    from .sweep import sweep
+    from ..apps.sweep import sweep
 
     params = Params() if params is None else params
     mass = 0.35 * 32 * 32 if mass is None else float(mass)
@@ -224,8 +224,8 @@ def aspect_map(widths: Sequence[int], gamma: Sequence[float], *, nz: int = 32, d
     """
     import xarray as xr
 
-    from .io import grid_attrs
-    from .sweep import sweep
+    from ..files.io import grid_attrs
+    from ..apps.sweep import sweep
 
     params = Params() if params is None else params
     gamma = np.asarray(gamma, dtype=float)

@@ -48,11 +48,11 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from .boundaries import plate_lid_factors, side_factors, with_ghosts, with_wall_faces
-from .grid import Grid
-from .model import second_difference, x_mean, z_mean
-from .params import Params
-from .state import State
+from ..core.boundaries import plate_lid_factors, side_factors, with_ghosts, with_wall_faces
+from ..core.grid import Grid
+from ..core.model import second_difference, x_mean, z_mean
+from ..core.params import Params
+from ..core.state import State
 
 EPS = 1e-3  # a limited cell keeps at least this fraction of its mass in one Euler step
 

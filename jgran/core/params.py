@@ -10,7 +10,7 @@ import dataclasses
 import functools
 from collections.abc import Callable, Mapping
 
-from .laws import CutoffLaw, LongTailLaw, optional_numbers, with_optional_leaves
+from ..core.laws import CutoffLaw, LongTailLaw, optional_numbers, with_optional_leaves
 
 #: The model's own numbers (the fields of Params besides the law), in the order files list them:
 #: the one list that sweeps, fits, Floquet and the files resolve top-level names from.

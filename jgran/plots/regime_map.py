@@ -373,7 +373,7 @@ def plot_regime_map(ds, path, x: str | None = None, y: str | None = None, dpi: i
     """
     import matplotlib.pyplot as plt
 
-    from .plot import save_png
+    from ..plots.plot import save_png
 
     x, y = _dims(ds, x, y)
     fig = draw_regime_map(ds, x, y, floor)

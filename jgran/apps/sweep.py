@@ -38,14 +38,14 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from .diagnostics import MAIN_FRACTION, convection_amplitude, count_rolls, lid_residual, streamfunction, window_mean
-from .grid import Grid
-from .laws import with_optional_leaves
-from .model import rhs
-from .io import sweep_dataset  # noqa: F401  (the sweep file is io's; re-exported, as documented)
-from .params import NUMBERS, SLIP_LENGTHS, Params, check_params, number_path, numbers
-from .solve import SOLVERS, METHODS, SolverConfig, check_fill, default_method, planned_steps, solve
-from .state import State, check_state, initial_state
+from ..analysis.diagnostics import MAIN_FRACTION, convection_amplitude, count_rolls, lid_residual, streamfunction, window_mean
+from ..core.grid import Grid
+from ..core.laws import with_optional_leaves
+from ..core.model import rhs
+from ..files.io import sweep_dataset  # noqa: F401  (the sweep file is io's; re-exported, as documented)
+from ..core.params import NUMBERS, SLIP_LENGTHS, Params, check_params, number_path, numbers
+from ..integrate.solve import SOLVERS, METHODS, SolverConfig, check_fill, default_method, planned_steps, solve
+from ..core.state import State, check_state, initial_state
 
 PARAM_NAMES = NUMBERS  # the model's own numbers; law leaves are resolved from the law
 STATE_NAMES = ("mean_density",)
@@ -430,7 +430,7 @@ def _health_run(state, params, t0, grid, config):
     period = params.period
     t1 = t0 + config.periods * period
     if grid.spectral_x:  # as `solve` does: the periodic spectral scheme evolves the dealiased band only
-        from . import spectral
+        from ..core import spectral
 
         state = spectral.project(state)
     step = period / config.steps_per_period if config.steps_per_period > 0 else None  # the upwind limiter's dt
@@ -496,7 +496,7 @@ MAX_STEPS = 10**9  # steps of one sweep member, as `jgran run` allows
 
 def _check_size(size: int, grid: Grid) -> None:
     """Refuse, before allocating anything, a sweep whose results alone would not fit in memory."""
-    from .checkpoint import MEMORY_FRACTION, physical_memory
+    from ..integrate.checkpoint import MEMORY_FRACTION, physical_memory
 
     per_member = 8 * (4 * (grid.nx + 1) * (grid.nz + 1) + 64)  # mean fields, psi and the scalars, float64
     ram = physical_memory()
@@ -1095,7 +1095,7 @@ def plot_bifurcation(ds, path, insets: int = 4, onset: dict | None = None, paper
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .plot import draw_mean_flow
+    from ..plots.plot import draw_mean_flow
 
     if "gamma" not in ds.dims:
         raise ValueError("plot_bifurcation needs a sweep with a 'gamma' dimension")
@@ -1180,7 +1180,7 @@ def plot_bifurcation(ds, path, insets: int = 4, onset: dict | None = None, paper
         ax.set_xlabel("Γ")
         ax.set_ylabel("d ln A / d ln Γ")
         ax.set_title(f"local exponent ({local.get('window', '?')}-point fits)", fontsize=9)
-    from .plot import save_png
+    from ..plots.plot import save_png
 
     try:
         save_png(fig, path, dpi, palette=True)

@@ -14,11 +14,11 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from . import spectral
-from .boundaries import plate_lid_factors, side_factors, with_ghosts, with_wall_faces
-from .grid import Grid
-from .params import Params
-from .state import State
+from ..core import spectral
+from ..core.boundaries import plate_lid_factors, side_factors, with_ghosts, with_wall_faces
+from ..core.grid import Grid
+from ..core.params import Params
+from ..core.state import State
 
 
 def x_mean(a):
@@ -53,7 +53,7 @@ def face_fluxes(state: State, grid: Grid, dt=None):
     positivity limiter; the centred scheme ignores it).
     """
     if grid.scheme == "upwind":
-        from . import upwind
+        from ..core import upwind
 
         return upwind.face_fluxes(state, grid, dt)
     rho, kappa = state.rho, grid.flux_limit
@@ -112,7 +112,7 @@ def rhs(t, state: State, params: Params, grid: Grid, dt=None) -> State:
     (`jgran.upwind`); the centred scheme ignores it.
     """
     if grid.scheme == "upwind":
-        from . import upwind
+        from ..core import upwind
 
         return upwind.rhs(t, state, params, grid, dt)
     if grid.periodic:

@@ -39,14 +39,14 @@ import numpy as np
 
 import equinox as eqx
 
-from .diagnostics import MAIN_FRACTION, find_rolls, mean_fields
-from .fixed_bed import fixed_bed_profile, locked_height
-from .grid import Grid, scheme_name
-from .laws import CutoffLaw, LongTailLaw
-from .model import rhs
-from .params import Params
-from .solve import BlowUpError, Run, SolverConfig, check_blowup, choose_steps_per_period, solve_batch
-from .state import initial_state, uniform_fixed_bed
+from ..analysis.diagnostics import MAIN_FRACTION, find_rolls, mean_fields
+from ..theory.fixed_bed import fixed_bed_profile, locked_height
+from ..core.grid import Grid, scheme_name
+from ..core.laws import CutoffLaw, LongTailLaw
+from ..core.model import rhs
+from ..core.params import Params
+from ..integrate.solve import BlowUpError, Run, SolverConfig, check_blowup, choose_steps_per_period, solve_batch
+from ..core.state import initial_state, uniform_fixed_bed
 
 # The analysis below runs on host (NumPy) copies of the solutions: eager jax.numpy calls would
 # compile a small kernel for every operation and grid shape, which costs more than the analysis.
@@ -714,7 +714,7 @@ def _corner_rolls(rolls) -> dict:
 
 def _one_period_spread(run, tail: int) -> dict:
     """max |psi| of each of the last `tail` one-period means: do they scatter (random) or repeat?"""
-    from .diagnostics import window_mean
+    from ..analysis.diagnostics import window_mean
 
     sp = list(run.config.save_periods)
     amps = []
@@ -800,7 +800,7 @@ def _save(fig, path, dpi=90):
     """Write a PNG quantised to a 256-colour palette (`jgran.plot.save_png`); returns its file name."""
     import matplotlib.pyplot as plt
 
-    from .plot import save_png
+    from ..plots.plot import save_png
 
     try:
         save_png(fig, path, dpi, palette=True)
@@ -816,7 +816,7 @@ def draw_figures(results: dict, num: dict, settings: Settings, out: str) -> list
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .plot import draw_profile
+    from ..plots.plot import draw_profile
 
     files = []
     sweep = {float(np.asarray(c.params.gamma)): c for c in results["sweep"]}

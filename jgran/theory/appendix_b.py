@@ -61,11 +61,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .fixed_bed import fixed_bed_profile
-from .grid import Grid
-from .laws import CutoffLaw
-from .params import Params
-from .state import State
+from ..theory.fixed_bed import fixed_bed_profile
+from ..core.grid import Grid
+from ..core.laws import CutoffLaw
+from ..core.params import Params
+from ..core.state import State
 
 
 def chebyshev(n: int, a: float, b: float):
@@ -332,8 +332,8 @@ def column_response(law, *, gamma, tau=1.0, te=2.0, mu=1.0, omega=1.0, lz=32.0, 
     finds the periodic state at `gamma`; v_z is sampled at every step of one
     period and its harmonics taken by the (spectrally exact) rectangle rule.
     """
-    from .floquet import PeriodMap, find_periodic_state
-    from .solve import choose_steps_per_period
+    from ..analysis.floquet import PeriodMap, find_periodic_state
+    from ..integrate.solve import choose_steps_per_period
 
     grid, st0 = column_state(law, tau, te, lz, mean_density, nz)
     params = Params(gamma=gamma, omega=omega, tau=tau, mu=mu, te=te, law=law)
@@ -361,8 +361,8 @@ def column_response(law, *, gamma, tau=1.0, te=2.0, mu=1.0, omega=1.0, lz=32.0, 
 
 def compare_with_pde(law, *, gammas=(0.05, 0.1), nz=32, n_cheb=96, **kw) -> dict:
     """Appendix B against the PDE column: relative max error of c(z)/Gamma for each Gamma."""
-    from .floquet import PeriodMap
-    from .solve import choose_steps_per_period
+    from ..analysis.floquet import PeriodMap
+    from ..integrate.solve import choose_steps_per_period
 
     phys = {k: kw[k] for k in ("tau", "te", "mu", "omega", "lz", "mean_density") if k in kw}
     args = {k: kw[k] for k in ("tau", "te", "mu", "omega", "lz", "mean_density", "method") if k in kw}

@@ -34,9 +34,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from .grid import Grid
-from .params import Params
-from .solve import (
+from ..core.grid import Grid
+from ..core.params import Params
+from ..integrate.solve import (
     BlowUpError,
     Carry,
     Integrals,
@@ -49,7 +49,7 @@ from .solve import (
     check_blowup,
     plan,
 )
-from .state import State, check_state
+from ..core.state import State, check_state
 
 FORMAT = "jgran checkpoint"
 VERSION = 1

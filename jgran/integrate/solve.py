@@ -23,13 +23,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import spectral
-from .grid import Grid
-from .model import face_fluxes, rhs
-from .params import Params, check_params
-from .state import State, check_state
-from .stepper import LoopedBosh3, LoopedSSPRK3
-from .timestep import advective_limit, describe_limit, stability_limit
+from ..core import spectral
+from ..core.grid import Grid
+from ..core.model import face_fluxes, rhs
+from ..core.params import Params, check_params
+from ..core.state import State, check_state
+from ..integrate.stepper import LoopedBosh3, LoopedSSPRK3
+from ..integrate.timestep import advective_limit, describe_limit, stability_limit
 
 METHODS = ("euler", "rk3", "ssprk3", "tsit5")
 # rk3 is Bogacki-Shampine with its stages in a loop (jgran.stepper): the same method as
@@ -601,7 +601,7 @@ def where_in_box(grid: Grid, i: int, j: int) -> str:
 
 def blowup_advice(grid: Grid, law=None) -> str:
     """What helps when a run blows up, for the grid's scheme (and the law, where the law is the cause)."""
-    from .laws import EnskogLaw
+    from ..core.laws import EnskogLaw
 
     if isinstance(law, EnskogLaw) and not law.voids:
         return ("The Enskog law V0 = (g/gamma)(4 - 17 rho + 8 rho^2)/(4 (1 - rho)^2) is negative above rho = 0.269 "

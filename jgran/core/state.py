@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .grid import Grid
+from ..core.grid import Grid
 
 
 class State(eqx.Module):

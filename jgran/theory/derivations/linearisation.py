@@ -18,7 +18,7 @@ Starting from model B (eqs. 1-3) with V(rho, t) = V0(rho)(-1 + Gamma sin wt):
    and harmonic parts of eq. 20:
        P1 = B + iC - i L(t),   P0 = D + iE - M(t) - i N(t).
 
-Run ``python -m jgran.derivations.linearisation`` to print the coefficients,
+Run ``python -m jgran.theory.derivations.linearisation`` to print the coefficients,
 their differences from eqs. 21a-g as printed, and the checks (exit status 0
 when all pass). `coefficient_functions` gives numeric versions used by
 tests/test_stability.py to check jgran.stability.coefficients.

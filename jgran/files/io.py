@@ -9,8 +9,8 @@ import jax
 import numpy as np
 import xarray as xr
 
-from .boundaries import centre_vx, centre_vz
-from .diagnostics import centred_fluxes, find_rolls, mean_fields, streamfunction, convection_amplitude, lid_residual
+from ..core.boundaries import centre_vx, centre_vz
+from ..analysis.diagnostics import centred_fluxes, find_rolls, mean_fields, streamfunction, convection_amplitude, lid_residual
 
 
 def law_attrs(law) -> dict:
@@ -33,7 +33,7 @@ def law_from_attrs(attrs, name="file"):
     for any law of the registry `jgran.laws.LAWS`."""
     import dataclasses
 
-    from .laws import LAWS, law_class
+    from ..core.laws import LAWS, law_class
 
     kind = str(attrs.get("law", ""))
     cls = law_class(kind)
@@ -70,7 +70,7 @@ def grid_from_attrs(a, name="file", scheme=None):
     """The Grid a file's attributes describe (`grid_attrs`; files from before the upwind scheme
     and the slip walls get their defaults: centred, lid as the plate). `scheme` overrides the
     file's (the caller checks that it may)."""
-    from .grid import Grid
+    from ..core.grid import Grid
 
     for key in ("nx", "nz", "dx"):
         if key not in a:
@@ -83,7 +83,7 @@ def grid_from_attrs(a, name="file", scheme=None):
 
 
 def params_attrs(params) -> dict:
-    from .params import NUMBERS
+    from ..core.params import NUMBERS
 
     out = {k: float(getattr(params, k)) for k in NUMBERS}
     out.update(law_attrs(params.law))
@@ -165,7 +165,7 @@ def _fixed_attrs(result) -> dict:
     """The parameters every member shares, flat (swept ones left out)."""
     import equinox as eqx
 
-    from .params import NUMBERS as PARAM_NAMES
+    from ..core.params import NUMBERS as PARAM_NAMES
 
     out = {}
     swept = set(result.values)
@@ -207,7 +207,7 @@ def sweep_dataset(result, onset: dict | None = None, cont=None, attrs: dict | No
     `amplitude_up`/`amplitude_down` of a continuation. Attributes:
     every shared parameter, the run's settings, the onset analysis.
     """
-    from .sweep import FAILED, FINISHED, STATUS_MEANINGS
+    from ..apps.sweep import FAILED, FINISHED, STATUS_MEANINGS
 
     grid = result.grid
     one_axis_per_name = result.product or len(result.names) == 1
@@ -315,9 +315,9 @@ def member_model(ds, k: int, path="file"):
     import jax.numpy as jnp
     import numpy as np
 
-    from .params import NUMBERS as names
-    from .params import Params
-    from .state import State
+    from ..core.params import NUMBERS as names
+    from ..core.params import Params
+    from ..core.state import State
 
     a = dict(ds.attrs)
     dims, shape = member_dims(ds)

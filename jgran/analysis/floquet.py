@@ -49,12 +49,12 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.sparse.linalg as spla
 
-from .diagnostics import convection_amplitude, find_rolls, lid_residual, streamfunction
-from .grid import Grid
-from .model import face_fluxes, rhs
-from .params import Params
-from .solve import period_times
-from .state import State, initial_state
+from ..analysis.diagnostics import convection_amplitude, find_rolls, lid_residual, streamfunction
+from ..core.grid import Grid
+from ..core.model import face_fluxes, rhs
+from ..core.params import Params
+from ..integrate.solve import period_times
+from ..core.state import State, initial_state
 
 # Bogacki-Shampine 3(2), the 3rd-order solution of diffrax.Bosh3 (what jgran.solve's "rk3" uses).
 _TABLEAUX = {
@@ -159,7 +159,7 @@ def band(u, grid: Grid):
     multiplier exactly 1. Identity in a walled box."""
     if not grid.spectral_x:
         return u
-    from . import spectral
+    from ..core import spectral
 
     return flatten_state(spectral.project(unflatten_state(u, grid)))
 
@@ -613,7 +613,7 @@ def onset(grid: Grid, params: Params, gammas: Sequence[float], *, state0: State 
     the upper end of the final bisection bracket (None without a crossing), for
     `onset_sensitivity`.
     """
-    from .solve import choose_steps_per_period, default_method
+    from ..integrate.solve import choose_steps_per_period, default_method
 
     method = default_method(grid) if method is None else method
     t_start = time.perf_counter()
@@ -777,7 +777,7 @@ def dataclasses_replace(params: Params, **changes) -> Params:
 
 def _set_param(params: Params, name: str, value) -> Params:
     """`params` with one number changed (`jgran.params.with_number`)."""
-    from .params import with_number
+    from ..core.params import with_number
 
     return with_number(params, name, value)
 

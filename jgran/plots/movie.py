@@ -27,13 +27,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import spectral
-from .boundaries import centre_vx, centre_vz
-from .grid import Grid
-from .model import face_fluxes, rhs
-from .params import Params, check_params
-from .solve import SOLVERS, METHODS, is_batched, default_method, period_times, planned_steps
-from .state import State, check_state
+from ..core import spectral
+from ..core.boundaries import centre_vx, centre_vz
+from ..core.grid import Grid
+from ..core.model import face_fluxes, rhs
+from ..core.params import Params, check_params
+from ..integrate.solve import SOLVERS, METHODS, is_batched, default_method, period_times, planned_steps
+from ..core.state import State, check_state
 
 SUFFIXES = (".gif", ".mp4")
 MAX_FRAMES = 20_000  # a movie of more frames is a mistake (and hours of drawing)
@@ -103,7 +103,7 @@ def check_movie(path, periods: int = 2, frames_per_period: int = 24, what: str =
     time); `periods` >= 1; the folder must be writable. Raises ValueError (one line,
     naming the file as `what`, e.g. a command's flag).
     """
-    from .cli.common import check_writable
+    from ..cli.common import check_writable
 
     periods = _count("periods", periods, 1)
     fpp = _count("frames_per_period", frames_per_period, 2)
@@ -262,7 +262,7 @@ def draw_movie(path, frames: MovieFrames, params: Params, grid: Grid, *, fps=Non
     from matplotlib.figure import Figure  # not pyplot: no backend is switched, no global figure kept
     from matplotlib.patches import Rectangle
 
-    from .io import atomic_write
+    from ..files.io import atomic_write
 
     suffix = suffix or os.path.splitext(os.fspath(path))[1].lower()
     fps = frames.frames_per_period if fps is None else fps

@@ -19,8 +19,8 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from .boundaries import all_x_faces, centre_vx, centre_vz
-from .grid import Grid
+from ..core.boundaries import all_x_faces, centre_vx, centre_vz
+from ..core.grid import Grid
 
 
 class MeanFields(eqx.Module):

@@ -9,7 +9,7 @@ bouncing state, in two versions:
   time-shifted N_q of the text after eq. 21 (``/tau``, not the ``/2`` of 21g);
 * ``method="rederived"`` - the complete linearisation of eqs. 15-18 for the
   plane wave ``rho_L = rho_q(t) sin(pi m x/L) e^{i q z}`` in the box frame,
-  re-derived with sympy in :mod:`jgran.derivations.linearisation`;
+  re-derived with sympy in :mod:`jgran.theory.derivations.linearisation`;
 * ``method="comoving"``  - the same linearisation for a plane wave in the
   frame of the block (``e^{i q xi}``, xi = z - int w0); exact growth rates are
   identical in both frames, but the averaging approximation is not.
@@ -445,7 +445,7 @@ def coefficients(q, gamma, method="rederived", p: Fig11Params = FIG11):
         L_q = -2 q Gamma Vhat_p S(t),  S = sin wt - w tau cos wt,
         M_q = q^2 Gamma^2 Vhat_p^2 [(w^2 tau^2 - 1)/2 cos 2wt - w tau sin 2wt],
         N_q = -Gamma rho0 q V0'/tau sin wt.
-    method="rederived" (jgran.derivations.linearisation; Vhat = Gamma V0/(1+w^2 tau^2)):
+    method="rederived" (jgran.theory.derivations.linearisation; Vhat = Gamma V0/(1+w^2 tau^2)):
         B, C, D and L_q as printed, and
         E = -q mu k^2 V0 - q (V0 + rho0 V0')/tau,
         M_q = printed M_q - 2 q^2 V0 Vhat S(t),
@@ -803,7 +803,7 @@ def plot_fig10(path, gamma=2.0, *, omega=1.0, tau=1.0, v0=0.5, epsilon=0.0):
     ax.set_title(rf"Bouncing block, $\Gamma$={gamma}, $T_f$={d['tf']:.4f}")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    from .plot import save_png
+    from ..plots.plot import save_png
 
     try:
         save_png(fig, path, dpi=120)
@@ -851,7 +851,7 @@ def plot_fig11(path, gammas=(2.2, 2.27, 2.32), q=None, p: Fig11Params = FIG11,
             ax.set_title(f"{meth}, criterion {crit}", fontsize=10)
             ax.legend(fontsize=8)
     fig.tight_layout()
-    from .plot import save_png
+    from ..plots.plot import save_png
 
     try:
         save_png(fig, path, dpi=110)

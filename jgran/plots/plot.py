@@ -15,7 +15,7 @@ def save_png(fig, path, dpi=100, palette=False) -> None:
     smaller with the same look for line art and maps. The one PNG writer of jgran."""
     import io as _io
 
-    from .io import atomic_write
+    from ..files.io import atomic_write
 
     def write(tmp):
         if not palette:

@@ -1,0 +1,1 @@
+"""Pictures: the run figure, the regime maps, movies."""
