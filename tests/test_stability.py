@@ -147,7 +147,7 @@ def test_sigma_eff_q0_closed_form(method):
 
 
 def test_sympy_rederivation_matches_implementation():
-    from jgran.derivations import linearisation as li
+    from jgran.theory.derivations import linearisation as li
 
     rnd = random.Random(7)
     for method in ("rederived", "comoving", "printed"):
