@@ -45,7 +45,8 @@ from ..core.grid import Grid, scheme_name
 from ..core.laws import CutoffLaw, LongTailLaw
 from ..core.model import rhs
 from ..core.params import Params
-from ..integrate.solve import BlowUpError, Run, SolverConfig, check_blowup, choose_steps_per_period, solve_batch
+from ..integrate.health import BlowUpError, check_blowup, describe_blowup, first_bad
+from ..integrate.solve import Run, SolverConfig, choose_steps_per_period, solve_batch
 from ..core.state import initial_state, uniform_fixed_bed
 
 # The analysis below runs on host (NumPy) copies of the solutions: eager jax.numpy calls would
@@ -204,7 +205,7 @@ def run_members(key, labels, grid, state0, members, *, method, periods, schedule
             check_blowup(msol, grid, member=f" {label}")
         except BlowUpError as e:
             error = str(e)
-            blowup = first_bad(msol)
+            blowup = first_bad(msol, grid)
         run = Run(solution=msol, grid=grid, params=p, config=config, dt=period / spp)
         cases.append(Case(key=key, label=label, grid=grid, params=p, run=None if error else run, method=method,
                           steps_per_period=int(spp), dt=period / spp, periods=int(periods), batch_wall_s=wall,
@@ -212,27 +213,6 @@ def run_members(key, labels, grid, state0, members, *, method, periods, schedule
         if error:
             log(f"    {label}: blew up {describe_blowup(blowup)}")
     return cases
-
-
-def first_bad(solution) -> dict:
-    """The first saved time at which a solution is non-finite or has rho <= 0, and the last good one."""
-    rho = np.asarray(solution.state.rho)
-    finite = np.isfinite(rho).all(axis=(-2, -1))
-    for v in (solution.state.vx, solution.state.vz):
-        finite &= np.isfinite(np.asarray(v)).all(axis=(-2, -1))
-    positive = np.where(np.isfinite(rho), rho, 1.0).min(axis=(-2, -1)) > 0
-    bad = ~(finite & positive)
-    k = int(np.argmax(bad))
-    t = np.asarray(solution.t)
-    p = np.asarray(solution.period_index)
-    return {"t_bad": float(t[k]), "period_bad": int(p[k]), "t_good": float(t[k - 1]) if k > 0 else 0.0,
-            "period_good": int(p[k - 1]) if k > 0 else 0, "cause": "non-finite state" if not finite[k] else "density <= 0"}
-
-
-def describe_blowup(b) -> str:
-    if not b:
-        return "?"
-    return f"between t = {b['t_good']:.3g} and {b['t_bad']:.3g} (periods {b['period_good']}–{b['period_bad']}): {b['cause']}"
 
 
 # ----------------------------------------------------------------------------- measuring a mean flow

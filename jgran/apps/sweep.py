@@ -25,13 +25,11 @@ appears at a sharp threshold or grows smoothly from Gamma = 0.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 import sys
 import time
 from typing import Callable, Mapping, Sequence
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -41,10 +39,10 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from ..analysis.diagnostics import MAIN_FRACTION, convection_amplitude, count_rolls, lid_residual, streamfunction, window_mean
 from ..core.grid import Grid
 from ..core.laws import with_optional_leaves
-from ..core.model import rhs
 from ..files.io import sweep_dataset  # noqa: F401  (the sweep file is io's; re-exported, as documented)
 from ..core.params import NUMBERS, SLIP_LENGTHS, Params, check_params, number_path, numbers
-from ..integrate.solve import SOLVERS, METHODS, SolverConfig, check_fill, default_method, planned_steps, solve
+from ..integrate.health import bad_cells, is_periodic, locate_failure, nonfinite, result_message  # noqa: F401  (bad_cells, locate_failure: jgran.sweep's, as before)
+from ..integrate.solve import METHODS, SolverConfig, check_fill, default_method, planned_steps, solve
 from ..core.state import State, check_state, initial_state
 
 PARAM_NAMES = NUMBERS  # the model's own numbers; law leaves are resolved from the law
@@ -311,40 +309,13 @@ def segment_config(method, length, steps_per_period, average_periods, rtol, atol
 # --------------------------------------------------------------------------------------------------
 
 
-def _periodic(grid) -> bool:
-    return bool(getattr(grid, "periodic", False))
-
-
-def bad_cells(state: State, periodic: bool = False):
-    """Cells whose density is not finite and positive, or next to a face with a non-finite velocity.
-
-    vx face i lies between cells i and i + 1 (with walls: interior faces only;
-    periodic in x: face nx - 1 joins the last cell to the first).
-    """
-    bad = ~jnp.isfinite(state.rho) | (state.rho <= 0)
-    bvx = ~jnp.isfinite(state.vx)
-    bvz = ~jnp.isfinite(state.vz)
-    if periodic:
-        bad = bad | bvx | jnp.roll(bvx, 1, axis=0)
-    else:
-        zx = jnp.zeros_like(bvx[:1])
-        bad = bad | jnp.concatenate([bvx, zx], axis=0) | jnp.concatenate([zx, bvx], axis=0)
-    zz = jnp.zeros_like(bvz[:, :1])
-    bad = bad | jnp.concatenate([bvz, zz], axis=1) | jnp.concatenate([zz, bvz], axis=1)
-    return bad
-
-
-def _nonfinite(state: State):
-    return ~(jnp.all(jnp.isfinite(state.rho)) & jnp.all(jnp.isfinite(state.vx)) & jnp.all(jnp.isfinite(state.vz)))
-
-
 def _member_segment(state, params, t0, grid, config, k0, k1):
     """One member over one segment: final state, window means, psi, amplitude, health."""
     sol = solve(state, params, grid, config, t0)
     mean = window_mean(sol, k0, k1)
     psi = streamfunction(mean.jx, grid)
     final = jax.tree_util.tree_map(lambda a: a[-1], sol.state)
-    bad = bad_cells(final, _periodic(grid))
+    bad = bad_cells(final, is_periodic(grid))
     return {
         "state": final,
         "rho_mean": mean.rho,
@@ -354,7 +325,7 @@ def _member_segment(state, params, t0, grid, config, k0, k1):
         "amplitude": convection_amplitude(psi),
         "lid_residual": lid_residual(psi),
         "bad": jnp.any(bad),
-        "nonfinite": _nonfinite(final),
+        "nonfinite": nonfinite(final),
         "cell": jnp.argmax(bad.ravel()),
         "result": sol.result._value,
     }
@@ -414,66 +385,6 @@ def to_host(x) -> np.ndarray:
 # --------------------------------------------------------------------------------------------------
 # locating a failure
 # --------------------------------------------------------------------------------------------------
-
-
-def _health(t, y, periodic):
-    # floats, not bools/ints: diffrax fills the unused save slots with inf
-    bad = bad_cells(y, periodic)
-    as_float = functools.partial(jnp.asarray, dtype=y.rho.dtype)
-    return {"bad": as_float(jnp.any(bad)), "nonfinite": as_float(_nonfinite(y)), "cell": as_float(jnp.argmax(bad.ravel()))}
-
-
-@eqx.filter_jit
-def _health_run(state, params, t0, grid, config):
-    """Re-run one member over one segment, keeping only its health at every step (fixed step)
-    or 64 times a period (adaptive): the same solver and step times as `jgran.solve.solve`."""
-    period = params.period
-    t1 = t0 + config.periods * period
-    if grid.spectral_x:  # as `solve` does: the periodic spectral scheme evolves the dealiased band only
-        from ..core import spectral
-
-        state = spectral.project(state)
-    step = period / config.steps_per_period if config.steps_per_period > 0 else None  # the upwind limiter's dt
-    term = diffrax.ODETerm(lambda t, y, args: rhs(t, y, params, grid, step))
-    if config.steps_per_period > 0:
-        n = config.periods * config.steps_per_period
-        controller = diffrax.StepTo(ts=t0 + period * (np.arange(n + 1) / config.steps_per_period))
-        saveat, dt0, max_steps = diffrax.SaveAt(steps=True, fn=_health), None, n + 1
-    else:
-        controller = diffrax.PIDController(rtol=config.rtol, atol=config.atol)
-        ts = t0 + period * (np.arange(1, config.periods * 64 + 1) / 64)
-        saveat, dt0, max_steps = diffrax.SaveAt(ts=ts, fn=_health), period / 64, config.max_steps
-    sol = diffrax.diffeqsolve(
-        term, SOLVERS[config.method](), t0, t1, dt0, state, args=_periodic(grid), saveat=saveat,
-        stepsize_controller=controller, max_steps=max_steps, throw=False,
-    )
-    return sol.ts, sol.ys, sol.result._value
-
-
-def _result_message(code: int) -> str:
-    msg = diffrax.RESULTS._index_to_message[int(code)].split("\n")[0]
-    return f"the solver stopped early: {msg}"
-
-
-def locate_failure(state, params, t0, grid, config, t_end):
-    """When, where and why a member first went bad within a segment (host side).
-
-    **Returns:** (time of the first bad step, the last good time, (i, j), reason).
-    """
-    ts, health, code = _health_run(state, params, jnp.asarray(t0), grid, config)
-    ts = np.asarray(ts)
-    reached = np.isfinite(ts)
-    bad = (np.asarray(health["bad"]) > 0.5) & reached
-    if bad.any():
-        k = int(np.argmax(bad))
-        c = int(np.asarray(health["cell"])[k])
-        reason = "non-finite state (NaN or inf)" if np.asarray(health["nonfinite"])[k] > 0.5 else "vacuum: the density reached zero or below"
-        before = float(ts[k - 1]) if k > 0 else float(t0)
-        return float(ts[k]), before, (c // grid.nz, c % grid.nz), reason
-    if int(code) != 0:
-        last = float(ts[reached][-1]) if reached.any() else float(t0)
-        return math.nan, last, (-1, -1), _result_message(code)
-    return float(t_end), float(t0), (-1, -1), "bad at the end of the segment (not reproduced when re-run alone)"
 
 
 # --------------------------------------------------------------------------------------------------
@@ -743,7 +654,7 @@ def sweep(
         else:
             failed_time[m], failed_after[m] = t_end, t_start
             failed_cell[m] = (cell // nz, cell % nz)
-            reason[m] = _result_message(code) if code else "bad state at the end of the segment"
+            reason[m] = result_message(code) if code else "bad state at the end of the segment"
         for key in out:
             out[key][m] = np.nan
         for f in final:

@@ -221,7 +221,8 @@ def _main(args) -> int:
 
     from ..analysis.diagnostics import summary
     from ..files.io import run_dataset, write_dataset
-    from ..integrate.solve import BlowUpError, simulate
+    from ..integrate.health import BlowUpError
+    from ..integrate.solve import simulate
 
     start = time.perf_counter()
     if not pieces:

@@ -36,8 +36,8 @@ from jax.flatten_util import ravel_pytree
 
 from ..core.grid import Grid
 from ..core.params import Params
+from .health import BlowUpError, check_blowup
 from ..integrate.solve import (
-    BlowUpError,
     Carry,
     Integrals,
     Run,
@@ -46,7 +46,6 @@ from ..integrate.solve import (
     SOLVERS,
     solve_jit,
     vector_field,
-    check_blowup,
     plan,
 )
 from ..core.state import State, check_state

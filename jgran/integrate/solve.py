@@ -28,6 +28,7 @@ from ..core.grid import Grid
 from ..core.model import face_fluxes, rhs
 from ..core.params import Params, check_params
 from ..core.state import State, check_state
+from .health import BlowUpError, blowup_advice, check_blowup, where_in_box  # noqa: F401  (jgran.solve's, as before)
 from ..integrate.stepper import LoopedBosh3, LoopedSSPRK3
 from ..integrate.timestep import advective_limit, describe_limit, stability_limit
 
@@ -561,59 +562,6 @@ class Run:
     @property
     def final_state(self) -> State:
         return jax.tree_util.tree_map(lambda a: a[..., -1, :, :], self.solution.state)
-
-
-class BlowUpError(RuntimeError):
-    """The state became non-finite or the density left (0, inf)."""
-
-
-def check_blowup(solution: Solution, grid: Grid, member: str = "", law=None) -> None:
-    """Raise BlowUpError naming when and where a solution first went bad (host side)."""
-    rho = np.asarray(solution.state.rho)
-    bad = ~np.isfinite(rho) | (rho <= 0)
-    for v in (solution.state.vx, solution.state.vz):
-        bad_v = ~np.all(np.isfinite(np.asarray(v)), axis=(-2, -1))
-        bad |= bad_v[..., None, None]
-    if not bad.any():
-        return
-    k = int(np.argmax(bad.any(axis=(-2, -1))))
-    i, j = np.argwhere(bad[k])[0]
-    t = float(np.asarray(solution.t)[k])
-    cause = "vacuum: density reached zero" if np.isfinite(rho[k, i, j]) else "non-finite state"
-    raise BlowUpError(
-        f"run{member} blew up before t = {t:.6g} (period {int(np.asarray(solution.period_index)[k])}), "
-        f"first bad cell (i, j) = ({i}, {j}) at x = {(i + 0.5) * float(grid.dx):g}, z = {(j + 0.5) * float(grid.dz):g} "
-        f"({where_in_box(grid, i, j)}): {cause}. {blowup_advice(grid, law)}"
-    )
-
-
-def where_in_box(grid: Grid, i: int, j: int) -> str:
-    """Plain words for where cell (i, j) sits: at the plate, the lid, a side wall, or in the interior."""
-    parts = []
-    if j == 0:
-        parts.append("at the plate")
-    elif j == grid.nz - 1:
-        parts.append("at the lid")
-    if not grid.periodic and i in (0, grid.nx - 1):
-        parts.append("at the side wall")
-    return ", ".join(parts) or "in the interior"
-
-
-def blowup_advice(grid: Grid, law=None) -> str:
-    """What helps when a run blows up, for the grid's scheme (and the law, where the law is the cause)."""
-    from ..core.laws import EnskogLaw
-
-    if isinstance(law, EnskogLaw) and not law.voids:
-        return ("The Enskog law V0 = (g/gamma)(4 - 17 rho + 8 rho^2)/(4 (1 - rho)^2) is negative above rho = 0.269 "
-                "(the forcing pushes dense grains up) and infinite at rho = 1, which a bed filled above about 0.27 is "
-                "driven into: no scheme can integrate past it. Use a fill below 0.27 (e.g. --mean-density 0.2 "
-                "with --scheme robust runs).")
-    if grid.scheme == "centred":
-        return ("The centred scheme loses positivity where the density falls steeply or a vacuum opens (strong "
-                "shaking, small T, a thin bed): rerun with --scheme robust (well-balanced, positivity-preserving; "
-                "docs/robust-scheme.md), or keep the centred scheme with --flux-limit 2.")
-    return ("The upwind scheme keeps rho > 0 at its planned step, so the velocities grew past what the step resolves: "
-            "give a smaller --dt, a finer grid, or gentler parameters.")
 
 
 def save_schedule(periods: int, save_every: int, average_periods: int) -> tuple:
