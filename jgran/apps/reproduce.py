@@ -46,7 +46,7 @@ from ..core.laws import CutoffLaw, LongTailLaw
 from ..core.model import rhs
 from ..core.params import Params
 from ..integrate.health import BlowUpError, check_blowup, describe_blowup, first_bad
-from ..integrate.solve import Run, SolverConfig, choose_steps_per_period, solve_batch
+from ..integrate.solve import Run, save_schedule, SolverConfig, choose_steps_per_period, solve_batch
 from ..core.state import initial_state, uniform_fixed_bed
 
 # The analysis below runs on host (NumPy) copies of the solutions: eager jax.numpy calls would
@@ -158,9 +158,7 @@ class Case:
 
 def save_periods(periods: int, dense: int, every: int, tail: int = 0, average: int = 4) -> tuple:
     """Saved period indices: each of the first `dense` and last `tail`, every `every`, and the average window."""
-    marks = set(range(0, min(dense, periods) + 1)) | set(range(0, periods + 1, every))
-    marks |= set(range(max(periods - tail, 0), periods + 1)) | {periods, periods - average}
-    return tuple(sorted(m for m in marks if 0 <= m <= periods))
+    return save_schedule(periods, every, average, dense=dense, tail=tail)
 
 
 def _stack(members):

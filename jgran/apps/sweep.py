@@ -42,7 +42,7 @@ from ..core.laws import with_optional_leaves
 from ..files.io import sweep_dataset  # noqa: F401  (the sweep file is io's; re-exported, as documented)
 from ..core.params import NUMBERS, SLIP_LENGTHS, Params, check_params, number_path, numbers
 from ..integrate.health import bad_cells, is_periodic, locate_failure, nonfinite, result_message  # noqa: F401  (bad_cells, locate_failure: jgran.sweep's, as before)
-from ..integrate.solve import METHODS, SolverConfig, check_fill, default_method, planned_steps, solve
+from ..integrate.solve import METHODS, save_schedule, SolverConfig, check_fill, default_method, planned_steps, solve
 from ..core.state import State, check_state, initial_state
 
 PARAM_NAMES = NUMBERS  # the model's own numbers; law leaves are resolved from the law
@@ -292,12 +292,11 @@ def segment_length(periods: int, average_periods: int, segments: int) -> int:
 
 def segment_config(method, length, steps_per_period, average_periods, rtol, atol, max_steps) -> SolverConfig:
     """The SolverConfig of one segment: saves only its start, the start of its averaging window, its end."""
-    saves = sorted({0, length - average_periods, length})
     return SolverConfig(
         method=method,
         periods=int(length),
         steps_per_period=int(steps_per_period),
-        save_periods=tuple(saves),
+        save_periods=save_schedule(int(length), int(length), int(average_periods)),
         rtol=float(rtol),
         atol=float(atol),
         max_steps=int(max_steps),

@@ -38,6 +38,7 @@ from ..core.grid import Grid
 from ..core.params import Params
 from .health import BlowUpError, check_blowup
 from ..integrate.solve import (
+    save_schedule,
     Carry,
     Integrals,
     Run,
@@ -387,7 +388,7 @@ def validate_checkpoint(ck: Checkpoint, grid: Grid, config: SolverConfig, path="
 
 def piece_config(config: SolverConfig, periods: int) -> SolverConfig:
     """The config of one piece of `periods` periods: every period end saved (the run's schedule is picked out)."""
-    return dataclasses.replace(config, periods=int(periods), save_periods=tuple(range(periods + 1)), progress=False)
+    return dataclasses.replace(config, periods=int(periods), save_periods=save_schedule(int(periods), 1, 1), progress=False)
 
 
 def initial_carry(state0: State, params: Params, grid: Grid, config: SolverConfig, t0=0.0) -> Carry:

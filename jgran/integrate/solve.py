@@ -564,9 +564,11 @@ class Run:
         return jax.tree_util.tree_map(lambda a: a[..., -1, :, :], self.solution.state)
 
 
-def save_schedule(periods: int, save_every: int, average_periods: int) -> tuple:
-    """Period indices at which the state is saved: 0, every `save_every`, the averaging window, the end."""
+def save_schedule(periods: int, save_every: int, average_periods: int, dense: int = 0, tail: int = 0) -> tuple:
+    """Period indices at which the state is saved: 0, every `save_every`, the averaging window and the
+    end; also each of the first `dense` and of the last `tail` periods (reproduce's time series)."""
     marks = set(range(0, periods + 1, save_every)) | {periods, max(periods - average_periods, 0)}
+    marks |= set(range(0, min(dense, periods) + 1)) | set(range(max(periods - tail, 0), periods + 1))
     return tuple(sorted(marks))
 
 
