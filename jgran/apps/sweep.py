@@ -34,7 +34,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from jax.sharding import Mesh, PartitionSpec
 
 from ..analysis.diagnostics import MAIN_FRACTION, convection_amplitude, count_rolls, lid_residual, streamfunction, window_mean
 from ..core.grid import Grid
@@ -42,14 +42,14 @@ from ..core.laws import with_optional_leaves
 from ..files.io import sweep_dataset  # noqa: F401  (the sweep file is io's; re-exported, as documented)
 from ..core.params import NUMBERS, SLIP_LENGTHS, Params, check_params, number_path, numbers
 from ..integrate.health import bad_cells, is_periodic, locate_failure, nonfinite, result_message  # noqa: F401  (bad_cells, locate_failure: jgran.sweep's, as before)
-from ..integrate.solve import METHODS, save_schedule, SolverConfig, check_fill, default_method, planned_steps, solve
+from ..integrate.batch import AXIS, members_mesh, place, solve_members, split_over, to_host  # noqa: F401  (to_host: jgran.sweep's)
+from ..integrate.solve import METHODS, save_schedule, SolverConfig, check_fill, default_method, planned_steps
 from ..core.state import State, check_state, initial_state
 
 PARAM_NAMES = NUMBERS  # the model's own numbers; law leaves are resolved from the law
 STATE_NAMES = ("mean_density",)
 FINISHED, FAILED = 0, 1
 STATUS_MEANINGS = ("finished", "failed")
-AXIS = "batch"  # name of the mesh axis the batch is split over
 
 
 # --------------------------------------------------------------------------------------------------
@@ -308,9 +308,8 @@ def segment_config(method, length, steps_per_period, average_periods, rtol, atol
 # --------------------------------------------------------------------------------------------------
 
 
-def _member_segment(state, params, t0, grid, config, k0, k1):
-    """One member over one segment: final state, window means, psi, amplitude, health."""
-    sol = solve(state, params, grid, config, t0)
+def _segment_summary(sol, grid, k0, k1):
+    """One member's segment, reduced on the device: final state, window means, psi, amplitude, health."""
     mean = window_mean(sol, k0, k1)
     psi = streamfunction(mean.jx, grid)
     final = jax.tree_util.tree_map(lambda a: a[-1], sol.state)
@@ -332,58 +331,23 @@ def _member_segment(state, params, t0, grid, config, k0, k1):
 
 @eqx.filter_jit
 def _run_segment(state, params, t0, grid, config, k0, k1, mesh):
-    """Every member of a chunk over one segment; split over `mesh` (None: one device)."""
+    """Every member of a chunk over one segment (the one batch runner, vmap layout: each member
+    on its own clock t0), reduced per member; split over `mesh` (None: one device)."""
     dynamic, static = eqx.partition(params, eqx.is_array)
 
     def local(state, dynamic, t0, grid):
-        p = eqx.combine(dynamic, static)
-        return jax.vmap(lambda s, q, t: _member_segment(s, q, t, grid, config, k0, k1))(state, p, t0)
+        sol = solve_members(state, eqx.combine(dynamic, static), grid, config, t0, lanes=False)
+        return jax.vmap(lambda m: _segment_summary(m, grid, k0, k1))(sol)
 
-    if mesh is None:
-        return local(state, dynamic, t0, grid)
-    batch, shared = PartitionSpec(AXIS), PartitionSpec()
-    # check_vma=False: the body has no collectives; each device runs its own members (own while loop).
-    fn = jax.shard_map(local, mesh=mesh, in_specs=(batch, batch, batch, shared), out_specs=batch, check_vma=False)
-    return fn(state, dynamic, t0, grid)
+    return split_over(mesh, local, (state, dynamic, t0, grid), (0, 0, 0, None))
 
 
 def device_mesh(devices=None) -> Mesh | None:
     """A one-axis mesh over `devices` (default: every device of every process); None for a single device."""
-    devs = list(jax.devices() if devices is None else devices)
-    if len(devs) <= 1:
-        return None
-    return Mesh(np.asarray(devs), (AXIS,))
+    return members_mesh(devices)
 
 
-def _place(tree, mesh, spec, device=None):
-    """Host arrays -> device arrays: split along the member axis over `mesh` (or replicated), multi-host safe;
-    without a mesh, on `device` (None: the default device)."""
-    if mesh is None:
-        put = (lambda a: jax.device_put(a, device)) if device is not None else jnp.asarray
-        return jax.tree_util.tree_map(lambda a: put(a) if eqx.is_array(a) else a, tree)
-    sharding = NamedSharding(mesh, spec)
-
-    def place(a):
-        if not eqx.is_array(a):
-            return a
-        a = np.asarray(a)
-        return jax.make_array_from_callback(a.shape, sharding, lambda idx: a[idx])
-
-    return jax.tree_util.tree_map(place, tree)
-
-
-def to_host(x) -> np.ndarray:
-    """A (possibly sharded over several processes) array, whole, on this host."""
-    if isinstance(x, jax.Array) and not x.is_fully_addressable:
-        from jax.experimental import multihost_utils
-
-        return np.asarray(multihost_utils.process_allgather(x, tiled=True))
-    return np.asarray(x)
-
-
-# --------------------------------------------------------------------------------------------------
-# locating a failure
-# --------------------------------------------------------------------------------------------------
+_place = place  # the sweep's old name
 
 
 # --------------------------------------------------------------------------------------------------

@@ -29,6 +29,7 @@ from ..core.model import face_fluxes, rhs
 from ..core.params import Params, check_params
 from ..core.state import State, check_state
 from .health import BlowUpError, blowup_advice, check_blowup, where_in_box  # noqa: F401  (jgran.solve's, as before)
+from .batch import batch_axes, batch_size, members_mesh, solve_members, split_over  # noqa: F401  (batch_axes: jgran.solve's)
 from ..integrate.stepper import LoopedBosh3, LoopedSSPRK3
 from ..integrate.timestep import advective_limit, describe_limit, stability_limit
 
@@ -313,34 +314,6 @@ def _solve_segments(y0, solver_state, params: Params, grid: Grid, config: Solver
 solve_jit = eqx.filter_jit(solve)
 
 
-def batch_axes(tree):
-    """vmap axes of a pytree: 0 for array leaves with a leading batch axis, None for shared ones.
-
-    Params leaves are scalars, so any leaf with ndim > 0 is batched; State
-    fields are 2-D, so a 3-D field is batched.
-    """
-
-    def axis(x, base):
-        return 0 if eqx.is_array(x) and jnp.ndim(x) > base else None
-
-    if isinstance(tree, State):
-        return State(rho=axis(tree.rho, 2), vx=axis(tree.vx, 2), vz=axis(tree.vz, 2))
-    return jax.tree_util.tree_map(lambda x: axis(x, 0), tree)
-
-
-def _batch_size(params, state0):
-    none_leaf = {"is_leaf": lambda v: v is None}
-    sizes = {
-        int(np.shape(x)[0])
-        for x, ax in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(batch_axes(params), **none_leaf))
-        if ax == 0
-    }
-    sizes |= {int(np.shape(x)[0]) for x, ax in zip(jax.tree_util.tree_leaves(state0), jax.tree_util.tree_leaves(batch_axes(state0), is_leaf=lambda v: v is None)) if ax == 0}
-    if len(sizes) != 1:
-        raise ValueError(f"batched leaves have different sizes {sorted(sizes)}: broadcast them to one batch size")
-    return sizes.pop()
-
-
 def solve_batch(state0: State, params: Params, grid: Grid, config: SolverConfig, t0=0.0, lanes: bool | None = None,
                 devices: Sequence | None = None) -> Solution:
     """`solve` over every batched leaf of `params` (and of `state0`, if batched), in one compiled call.
@@ -352,76 +325,38 @@ def solve_batch(state0: State, params: Params, grid: Grid, config: SolverConfig,
     Two layouts, the same numbers (to rounding): `lanes=True` carries the batch
     as the innermost (fastest) array axis and lets the right-hand side
     broadcast over it (about 1.3x faster on the CPU); it needs one clock for
-    all members, so it is used when w is shared. Otherwise `jax.vmap`.
+    all members, so it is used when w is shared. Otherwise `jax.vmap`
+    (`jgran.integrate.batch.solve_members`).
 
     `devices` (e.g. `jax.local_devices()`; default None: the default device
     only): the members are split over as many of them as divide the batch
-    size (`jax.shard_map`), each device running its own members; the numbers
+    size (`jgran.integrate.batch.split_over`), each device running its own members; the numbers
     are bitwise those of one device. On a CPU, `jgran.use_cpu_cores()` before
     any computation makes one device per core (about 1.35-1.5x the throughput
     of XLA's own threading on 2 cores). Reverse-mode `jax.grad` through a
     split solve fails inside diffrax's checkpointed adjoint; differentiate an
     unsplit one.
     """
-    n = _batch_size(params, state0)
+    n = batch_size(params, state0)
     mesh = None if devices is None else batch_mesh(n, devices)
     return _solve_batch_jit(state0, params, grid, config, t0, lanes, mesh)
 
 
 def batch_mesh(n: int, devices: Sequence | None = None):
     """A one-axis `Mesh` over as many of `devices` (None: the local ones) as divide `n`; None for one."""
-    devs = list(jax.local_devices() if devices is None else devices)
-    k = math.gcd(int(n), len(devs))
-    if k <= 1:
-        return None
-    return jax.sharding.Mesh(np.asarray(devs[:k]), ("batch",))
+    return members_mesh(jax.local_devices() if devices is None else devices, n)
 
 
 @eqx.filter_jit
 def _solve_batch_jit(state0, params, grid, config, t0, lanes, mesh) -> Solution:
-    if mesh is None:
-        return _solve_batch_local(state0, params, grid, config, t0, lanes)
-    P = jax.sharding.PartitionSpec
     (p_dyn, p_static), (s_dyn, s_static) = eqx.partition(params, eqx.is_array), eqx.partition(state0, eqx.is_array)
-    p_axes, s_axes = batch_axes(params), batch_axes(state0)
-    spec = lambda ax: P("batch") if ax == 0 else P()  # noqa: E731
-    none_leaf = {"is_leaf": lambda v: v is None}
-    p_specs = jax.tree_util.tree_map(lambda x, ax: spec(ax), p_dyn, p_axes, **none_leaf)
-    s_specs = jax.tree_util.tree_map(lambda x, ax: spec(ax), s_dyn, s_axes, **none_leaf)
 
     def local(s_dyn, p_dyn, grid, t0):
         s, p = eqx.combine(s_dyn, s_static), eqx.combine(p_dyn, p_static)
-        return _solve_batch_local(s, p, grid, config, t0, lanes)
+        return solve_members(s, p, grid, config, t0, lanes)
 
-    # no collectives: each device integrates its own members
-    fn = jax.shard_map(local, mesh=mesh, in_specs=(s_specs, p_specs, P(), P()), out_specs=P("batch"), check_vma=False)
-    return fn(s_dyn, p_dyn, grid, jnp.asarray(t0))
-
-
-def _solve_batch_local(state0, params, grid, config, t0, lanes) -> Solution:
-    p_axes, s_axes = batch_axes(params), batch_axes(state0)
-    if lanes is None:
-        lanes = np.ndim(params.omega) == 0 and config.steps_per_period > 0
-    if not lanes:
-        fn = eqx.filter_vmap(lambda s, p: solve(s, p, grid, config, t0), in_axes=(s_axes, p_axes))
-        return fn(state0, params)
-    n = _batch_size(params, state0)
-    s_in = jax.tree_util.tree_map(
-        lambda a, ax: jnp.moveaxis(a, 0, -1) if ax == 0 else jnp.broadcast_to(a[..., None], a.shape + (n,)), state0, s_axes
-    )
-    sol = solve(s_in, params, grid, config, t0)
-    # fields: (saves, nx, nz, n) -> (n, saves, nx, nz); per-save scalars -> (n, saves)
-    move = lambda a: jnp.moveaxis(a, -1, 0) if jnp.ndim(a) else jnp.broadcast_to(a, (n,))  # noqa: E731
-    return Solution(
-        t=jnp.broadcast_to(sol.t, (n,) + sol.t.shape),
-        period_index=jnp.broadcast_to(sol.period_index, (n,) + sol.period_index.shape),
-        state=jax.tree_util.tree_map(move, sol.state),
-        integrals=jax.tree_util.tree_map(move, sol.integrals),
-        probe_t=jnp.broadcast_to(sol.probe_t, (n,) + sol.probe_t.shape),
-        probe=jax.tree_util.tree_map(move, sol.probe),
-        result=jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (n,) + jnp.shape(a)), sol.result),
-        carry=jax.tree_util.tree_map(move, sol.carry),
-    )
+    axes = (batch_axes(s_dyn), batch_axes(p_dyn), None, None)
+    return split_over(mesh, local, (s_dyn, p_dyn, grid, jnp.asarray(t0)), axes)
 
 
 def speed_bound(state0: State, params: Params) -> np.ndarray:

@@ -1,0 +1,144 @@
+"""The one batch runner: many members of one model solved in one compiled call, split over devices.
+
+A *member* is one set of parameter values (and its own initial state, if the state is
+batched). Members sit on a leading axis of every batched leaf (`batch_axes` says which).
+`solve_members` integrates them all with `jgran.solve.solve` in one of two layouts (vmap, or
+the batch as the fastest array axis, "lanes"); `split_over` runs any such function with the
+members split over a one-axis device `Mesh` (`members_mesh`), each device integrating its
+own members with no collectives, so the numbers are bitwise those of one device.
+`solve_batch` (a plain batched solve), sweeps (a solve plus per-member diagnostics per
+segment), fits and `reproduce` all run through these. `place` and `to_host` move member
+arrays between host and a (possibly multi-process) mesh.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from ..core.state import State
+
+AXIS = "batch"  # name of the mesh axis the members are split over
+_NONE_LEAF = {"is_leaf": lambda v: v is None}
+
+
+def batch_axes(tree):
+    """vmap axes of a pytree: 0 for array leaves with a leading batch axis, None for shared ones.
+
+    Params leaves are scalars, so any leaf with ndim > 0 is batched; State
+    fields are 2-D, so a 3-D field is batched.
+    """
+
+    def axis(x, base):
+        return 0 if eqx.is_array(x) and jnp.ndim(x) > base else None
+
+    if isinstance(tree, State):
+        return State(rho=axis(tree.rho, 2), vx=axis(tree.vx, 2), vz=axis(tree.vz, 2))
+    return jax.tree_util.tree_map(lambda x: axis(x, 0), tree)
+
+
+def batch_size(*trees) -> int:
+    """The one member count of the batched leaves of `trees` (ValueError if they differ)."""
+    sizes = set()
+    for tree in trees:
+        for x, ax in zip(jax.tree_util.tree_leaves(tree), jax.tree_util.tree_leaves(batch_axes(tree), **_NONE_LEAF)):
+            if ax == 0:
+                sizes.add(int(np.shape(x)[0]))
+    if len(sizes) != 1:
+        raise ValueError(f"batched leaves have different sizes {sorted(sizes)}: broadcast them to one batch size")
+    return sizes.pop()
+
+
+def members_mesh(devices: Sequence | None = None, n: int | None = None) -> Mesh | None:
+    """A one-axis mesh over `devices` (None: every device of every process); with `n` members, over
+    as many of them as divide `n` (no padding). None when that is a single device."""
+    devs = list(jax.devices() if devices is None else devices)
+    k = len(devs) if n is None else math.gcd(int(n), len(devs))
+    if k <= 1:
+        return None
+    return Mesh(np.asarray(devs[:k]), (AXIS,))
+
+
+def split_over(mesh: Mesh | None, fn, args: tuple, axes: tuple):
+    """`fn(*args)` with the members split over `mesh` (None: called as is, on one device).
+
+    `axes[i]` says how `args[i]` is split: a pytree of 0 (members along the leading axis) /
+    None (shared) matching the arg's array leaves (as `batch_axes` gives), or one 0 / None for
+    the whole arg. The outputs are split along their leading (member) axis. No collectives:
+    each device runs its own members (its own while loops), hence `check_vma=False`.
+    """
+    if mesh is None:
+        return fn(*args)
+
+    def spec(ax):
+        return PartitionSpec(AXIS) if ax == 0 else PartitionSpec()
+
+    in_specs = tuple(jax.tree_util.tree_map(spec, ax, **_NONE_LEAF) if ax is not None else PartitionSpec() for ax in axes)
+    return jax.shard_map(fn, mesh=mesh, in_specs=in_specs, out_specs=PartitionSpec(AXIS), check_vma=False)(*args)
+
+
+def solve_members(state0: State, params, grid, config, t0=0.0, lanes: bool | None = None):
+    """`solve` of every member, on this device: vmap, or the members as the fastest array axis (lanes).
+
+    `t0` may be one time or one per member (vmap only). lanes=None: lanes where they apply
+    (a shared omega, fixed steps, a shared t0), about 1.3x faster on the CPU, the same
+    numbers to rounding.
+    """
+    from .solve import Solution, solve
+
+    p_axes, s_axes = batch_axes(params), batch_axes(state0)
+    t_axis = 0 if jnp.ndim(t0) > 0 else None
+    if lanes is None:
+        lanes = np.ndim(params.omega) == 0 and config.steps_per_period > 0 and t_axis is None
+    if not lanes:
+        fn = eqx.filter_vmap(lambda s, p, t: solve(s, p, grid, config, t), in_axes=(s_axes, p_axes, t_axis))
+        return fn(state0, params, t0)
+    n = batch_size(params, state0)
+    s_in = jax.tree_util.tree_map(
+        lambda a, ax: jnp.moveaxis(a, 0, -1) if ax == 0 else jnp.broadcast_to(a[..., None], a.shape + (n,)), state0, s_axes
+    )
+    sol = solve(s_in, params, grid, config, t0)
+    # fields: (saves, nx, nz, n) -> (n, saves, nx, nz); per-save scalars -> (n, saves)
+    move = lambda a: jnp.moveaxis(a, -1, 0) if jnp.ndim(a) else jnp.broadcast_to(a, (n,))  # noqa: E731
+    return Solution(
+        t=jnp.broadcast_to(sol.t, (n,) + sol.t.shape),
+        period_index=jnp.broadcast_to(sol.period_index, (n,) + sol.period_index.shape),
+        state=jax.tree_util.tree_map(move, sol.state),
+        integrals=jax.tree_util.tree_map(move, sol.integrals),
+        probe_t=jnp.broadcast_to(sol.probe_t, (n,) + sol.probe_t.shape),
+        probe=jax.tree_util.tree_map(move, sol.probe),
+        result=jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (n,) + jnp.shape(a)), sol.result),
+        carry=jax.tree_util.tree_map(move, sol.carry),
+    )
+
+
+def place(tree, mesh: Mesh | None, spec: PartitionSpec, device=None):
+    """Host arrays -> device arrays: split along the member axis over `mesh` (or replicated), multi-host safe;
+    without a mesh, on `device` (None: the default device)."""
+    if mesh is None:
+        put = (lambda a: jax.device_put(a, device)) if device is not None else jnp.asarray
+        return jax.tree_util.tree_map(lambda a: put(a) if eqx.is_array(a) else a, tree)
+    sharding = NamedSharding(mesh, spec)
+
+    def put_split(a):
+        if not eqx.is_array(a):
+            return a
+        a = np.asarray(a)
+        return jax.make_array_from_callback(a.shape, sharding, lambda idx: a[idx])
+
+    return jax.tree_util.tree_map(put_split, tree)
+
+
+def to_host(x) -> np.ndarray:
+    """A (possibly sharded over several processes) array, whole, on this host."""
+    if isinstance(x, jax.Array) and not x.is_fully_addressable:
+        from jax.experimental import multihost_utils
+
+        return np.asarray(multihost_utils.process_allgather(x, tiled=True))
+    return np.asarray(x)
