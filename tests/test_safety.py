@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 import jgran.cli.stability as cli_stability
 import jgran.stability as stability_mod
 import jgran.sweep as sweep_mod
+import jgran.apps.sweep.run as sweep_run  # where sweep() calls its compiled segment
 from cli_helpers import run_cli
 
 FAST = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -33,7 +34,7 @@ def tripwires(monkeypatch):
     def tripwire(*a, **k):
         raise AssertionError("computed before the input was checked")
 
-    monkeypatch.setattr(sweep_mod, "_run_segment", tripwire)  # the compiled solve of every sweep and continuation
+    monkeypatch.setattr(sweep_run, "_run_segment", tripwire)  # the compiled solve of every sweep and continuation
     monkeypatch.setattr(stability_mod, "plot_fig10", tripwire)
     monkeypatch.setattr(stability_mod, "critical_gamma", tripwire)
 
@@ -75,17 +76,17 @@ def test_sweep_refuses_before_computing(flags, words, tripwires, tmp_path, monke
 def test_sweep_bad_numbers_are_one_line(flag, value, tmp_path_factory):
     """Whatever number: one line and no computing, or a valid sweep that would have run (not run here)."""
     d = tmp_path_factory.mktemp("fuzz")
-    old = sweep_mod._run_segment
+    old = sweep_run._run_segment
 
     def tripwire(*a, **k):
         raise ValueError("tripwire: the input passed every check")
 
-    sweep_mod._run_segment = tripwire
+    sweep_run._run_segment = tripwire
     try:
         code, _, err = run_cli(["sweep", "--no-progress", "--nx", "8", "--nz", "8", "--periods", "4", "--average-periods", "2",
                                 "--out", str(d / "s.nc"), flag, str(value)])
     finally:
-        sweep_mod._run_segment = old
+        sweep_run._run_segment = old
     one_line_error(code, err)
 
 

@@ -207,7 +207,7 @@ def sweep_dataset(result, onset: dict | None = None, cont=None, attrs: dict | No
     `amplitude_up`/`amplitude_down` of a continuation. Attributes:
     every shared parameter, the run's settings, the onset analysis.
     """
-    from ..apps.sweep import FAILED, FINISHED, STATUS_MEANINGS
+    from ..integrate.health import FAILED, FINISHED, STATUS_MEANINGS
 
     grid = result.grid
     one_axis_per_name = result.product or len(result.names) == 1

@@ -29,6 +29,9 @@ from ..core.state import State
 
 VACUUM = "vacuum: the density reached zero or below"
 NONFINITE = "non-finite state (NaN or inf)"
+# the outcome of one member of a batch (a sweep member's `status`, as written to the sweep file)
+FINISHED, FAILED = 0, 1
+STATUS_MEANINGS = ("finished", "failed")
 
 
 class BlowUpError(RuntimeError):

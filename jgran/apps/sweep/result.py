@@ -1,0 +1,155 @@
+"""What a sweep returns: `SweepResult` (one entry per member) and `subset`."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import equinox as eqx
+import jax
+import numpy as np
+
+from ...core.grid import Grid
+from ...core.params import Params
+from ...core.state import State
+from ...integrate.health import (
+    FAILED,
+    FINISHED,
+    STATUS_MEANINGS,
+)
+from ...integrate.solve import SolverConfig
+
+# --------------------------------------------------------------------------------------------------
+# what a sweep returns
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class SweepResult:
+    """Per-member results of a sweep; every array has the flat member axis first.
+
+    `shape` is the sweep's own shape (`(n,)`, or `(n1, n2)` for a product);
+    `reshape(a)` folds a member axis into it. Members are ordered as
+    `np.meshgrid(..., indexing="ij")` orders a product.
+
+    **Fields:**
+
+    - `names`, `axes`: the swept names and, for each, its values along its own
+      axis (for a zipped sweep, the member values).
+    - `values`: name -> (members,) value of every member.
+    - `amplitude`: max |psi| of the mean mass flux over the last
+      `average_periods` periods (NaN for failed members).
+    - `n_rolls`: number of rolls (`jgran.diagnostics.count_rolls`; -1 if failed);
+      `n_main_rolls`: of those, the main ones (at least `MAIN_FRACTION` of max |psi|).
+    - `status`: `FINISHED` (0) or `FAILED` (1); `failed_time` (the first step
+      at which the state was bad), `failed_after` (the last time it was known
+      good), `failed_cell` (i, j), `reason`.
+    - `lid_residual`: periodicity of the averaging window (0 if exactly periodic).
+    - `history`: (members, segments) amplitude of each segment's last window;
+      `history_periods` the period at which each segment ends.
+    - `rho_mean` (members, nx, nz), `jx_mean` (members,) + grid.shapes["vx"], `jz_mean`
+      (members, nx, nz-1) on the staggered grid, `psi` (members, nx+1, nz+1).
+    - `final_state`: the State at the end, batched (NaN for failed members; their fields and
+      amplitude too, while `history` keeps the segments before the failure).
+    - `grid`, `params` (every leaf batched), `config` (the segment's; of the finest-stepped
+      group where members run in groups of their own step), `dt` and `steps_per_period`
+      (members,), `periods`, `average_periods`, `wall_time`, `devices`.
+    """
+
+    names: tuple
+    axes: dict
+    values: dict
+    shape: tuple
+    amplitude: np.ndarray
+    n_rolls: np.ndarray
+    status: np.ndarray
+    failed_time: np.ndarray
+    failed_after: np.ndarray
+    failed_cell: np.ndarray
+    reason: np.ndarray
+    lid_residual: np.ndarray
+    history: np.ndarray
+    history_periods: np.ndarray
+    rho_mean: np.ndarray
+    jx_mean: np.ndarray
+    jz_mean: np.ndarray
+    psi: np.ndarray
+    final_state: State
+    grid: Grid
+    params: Params
+    config: SolverConfig
+    dt: np.ndarray
+    periods: int
+    average_periods: int
+    wall_time: float
+    devices: int
+    product: bool = True
+    steps_per_period: np.ndarray | None = None
+    n_main_rolls: np.ndarray | None = None
+
+    @property
+    def size(self) -> int:
+        return int(self.amplitude.shape[0])
+
+    @property
+    def ok(self) -> np.ndarray:
+        """True for members that finished."""
+        return self.status == FINISHED
+
+    def reshape(self, a):
+        """Fold the leading member axis of `a` into the sweep's shape."""
+        a = np.asarray(a)
+        return a.reshape(tuple(self.shape) + a.shape[1:])
+
+    def member(self, k: int) -> dict:
+        """The scalar results of member k, as a dict (values, amplitude, rolls, status...)."""
+        out = {name: float(v[k]) for name, v in self.values.items()}
+        out.update(
+            amplitude=float(self.amplitude[k]),
+            n_rolls=int(self.n_rolls[k]),
+            status=STATUS_MEANINGS[int(self.status[k])],
+            lid_residual=float(self.lid_residual[k]),
+        )
+        if self.status[k] == FAILED:
+            out.update(
+                failed_time=float(self.failed_time[k]),
+                failed_after=float(self.failed_after[k]),
+                failed_cell=tuple(int(c) for c in self.failed_cell[k]),
+                reason=str(self.reason[k]),
+            )
+        return out
+
+    def failures(self) -> list[str]:
+        """One line per failed member: values, time, cell, reason."""
+        lines = []
+        for k in np.nonzero(self.status == FAILED)[0]:
+            vals = ", ".join(f"{n} = {float(v[k]):g}" for n, v in self.values.items())
+            i, j = self.failed_cell[k]
+            lines.append(
+                f"member {k} ({vals}) failed at t = {self.failed_time[k]:.6g} (good until t = {self.failed_after[k]:.6g}), "
+                f"cell (i, j) = ({i}, {j}): {self.reason[k]}"
+            )
+        return lines
+
+
+
+
+def subset(result: SweepResult, index) -> SweepResult:
+    """The members `index` (indices or a boolean mask) of a sweep, as a one-axis sweep of their own."""
+    idx = np.arange(result.size)[np.asarray(index)]
+    take = lambda a: np.asarray(a)[idx]  # noqa: E731
+    values = {n: take(v) for n, v in result.values.items()}
+    fields = {
+        f.name: take(getattr(result, f.name))
+        for f in dataclasses.fields(result)
+        if isinstance(getattr(result, f.name), np.ndarray) and getattr(result, f.name).shape[:1] == (result.size,)
+    }
+    return dataclasses.replace(
+        result,
+        values=values,
+        axes=dict(values),
+        shape=(idx.size,),
+        product=len(values) == 1,
+        final_state=jax.tree_util.tree_map(take, result.final_state),
+        params=jax.tree_util.tree_map(lambda a: take(a) if eqx.is_array(a) else a, result.params),
+        **fields,
+    )

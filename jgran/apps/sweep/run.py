@@ -1,0 +1,444 @@
+"""The run loop of `sweep`: members in step groups and chunks, each chunk over its segments through
+the one batch runner (`jgran.integrate.batch`), failures located afterwards (`jgran.integrate.health`).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, PartitionSpec
+
+from ...analysis.diagnostics import (
+    MAIN_FRACTION,
+    convection_amplitude,
+    count_rolls,
+    lid_residual,
+    streamfunction,
+    window_mean,
+)
+from ...core.grid import Grid
+from ...core.params import Params, check_params
+from ...core.state import State, check_state
+from ...integrate.batch import (
+    AXIS,
+    members_mesh,
+    place,
+    solve_members,
+    split_over,
+    to_host,
+)
+from ...integrate.health import (
+    FAILED,
+    FINISHED,
+    bad_cells,
+    is_periodic,
+    locate_failure,
+    nonfinite,
+    result_message,
+)
+from ...integrate.solve import (
+    METHODS,
+    SolverConfig,
+    check_fill,
+    default_method,
+    planned_steps,
+    save_schedule,
+)
+from .members import (
+    STATE_NAMES,
+    _pad,
+    _take,
+    batched_params,
+    batched_state,
+    member_table,
+    parameter_path,
+)
+from .result import SweepResult
+
+
+def segment_length(periods: int, average_periods: int, segments: int) -> int:
+    """The divisor of `periods` closest to periods / segments that still holds the averaging window."""
+    if segments <= 1:
+        return periods
+    target = periods / segments
+    divisors = [d for d in range(max(average_periods, 1), periods + 1) if periods % d == 0]
+    return min(divisors, key=lambda d: (abs(d - target), -d))
+
+
+def segment_config(method, length, steps_per_period, average_periods, rtol, atol, max_steps) -> SolverConfig:
+    """The SolverConfig of one segment: saves only its start, the start of its averaging window, its end."""
+    return SolverConfig(
+        method=method,
+        periods=int(length),
+        steps_per_period=int(steps_per_period),
+        save_periods=save_schedule(int(length), int(length), int(average_periods)),
+        rtol=float(rtol),
+        atol=float(atol),
+        max_steps=int(max_steps),
+    )
+
+
+# --------------------------------------------------------------------------------------------------
+# the compiled segment
+# --------------------------------------------------------------------------------------------------
+
+
+def _segment_summary(sol, grid, k0, k1):
+    """One member's segment, reduced on the device: final state, window means, psi, amplitude, health."""
+    mean = window_mean(sol, k0, k1)
+    psi = streamfunction(mean.jx, grid)
+    final = jax.tree_util.tree_map(lambda a: a[-1], sol.state)
+    bad = bad_cells(final, is_periodic(grid))
+    return {
+        "state": final,
+        "rho_mean": mean.rho,
+        "jx_mean": mean.jx,
+        "jz_mean": mean.jz,
+        "psi": psi,
+        "amplitude": convection_amplitude(psi),
+        "lid_residual": lid_residual(psi),
+        "bad": jnp.any(bad),
+        "nonfinite": nonfinite(final),
+        "cell": jnp.argmax(bad.ravel()),
+        "result": sol.result._value,
+    }
+
+
+@eqx.filter_jit
+def _run_segment(state, params, t0, grid, config, k0, k1, mesh):
+    """Every member of a chunk over one segment (the one batch runner, vmap layout: each member
+    on its own clock t0), reduced per member; split over `mesh` (None: one device)."""
+    dynamic, static = eqx.partition(params, eqx.is_array)
+
+    def local(state, dynamic, t0, grid):
+        sol = solve_members(state, eqx.combine(dynamic, static), grid, config, t0, lanes=False)
+        return jax.vmap(lambda m: _segment_summary(m, grid, k0, k1))(sol)
+
+    return split_over(mesh, local, (state, dynamic, t0, grid), (0, 0, 0, None))
+
+
+def device_mesh(devices=None) -> Mesh | None:
+    """A one-axis mesh over `devices` (default: every device of every process); None for a single device."""
+    return members_mesh(devices)
+
+
+_place = place  # the sweep's old name
+
+
+
+
+# --------------------------------------------------------------------------------------------------
+# the sweep
+# --------------------------------------------------------------------------------------------------
+
+
+def _progress_bar(total, enabled, desc, unit="segment"):
+    if not enabled or total < 1:
+        return None
+    try:
+        from tqdm.auto import tqdm
+    except ImportError:  # pragma: no cover - tqdm is a dependency
+        return None
+    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, leave=True, dynamic_ncols=True)
+
+
+MAX_STEPS = 10**9  # steps of one sweep member, as `jgran run` allows
+
+
+def _check_size(size: int, grid: Grid) -> None:
+    """Refuse, before allocating anything, a sweep whose results alone would not fit in memory."""
+    from ...integrate.checkpoint import MEMORY_FRACTION, physical_memory
+
+    per_member = 8 * (4 * (grid.nx + 1) * (grid.nz + 1) + 64)  # mean fields, psi and the scalars, float64
+    ram = physical_memory()
+    if ram and size * per_member > MEMORY_FRACTION * ram:
+        raise ValueError(
+            f"{size} members on {grid.nx} x {grid.nz} cells hold {size * per_member / 2**30:.3g} GiB of results, more than "
+            f"the {MEMORY_FRACTION * ram / 2**30:.3g} GiB allowed here: sweep fewer values (or several sweeps)"
+        )
+
+
+def _check_fill(params: Params, per_member: dict, mean_density, state0) -> None:
+    """The members' fills, checked as `jgran run` checks one (`jgran.solve.check_fill`)."""
+    if "rho_c" in per_member:
+        return
+    if state0 is not None:
+        fill = np.mean(np.asarray(state0.rho), axis=(-2, -1))
+    else:
+        fill = per_member.get("mean_density", mean_density)
+    check_fill(params.law, fill)
+
+
+def _default_chunk(size, n_dev, grid, config, memory_limit):
+    cells = sum(a * b for a, b in grid.shapes.values())
+    n_saved = len(config.save_periods)
+    per_member = 8 * cells * (2 * n_saved + 24)  # saves of state + integrals, and the solver's working copies
+    chunk = max(1, int(memory_limit // per_member))
+    padded = -(-size // n_dev) * n_dev
+    chunk = max(n_dev, (min(chunk, padded) // n_dev) * n_dev)
+    return chunk
+
+
+#: Members whose own planned steps per period differ by more than this factor run in separate
+#: groups (one compile each), so that a member is not stepped at another's much finer step.
+STEP_GROUP_RATIO = 2.0
+
+
+def step_groups(member_spp, ratio: float = STEP_GROUP_RATIO) -> list[np.ndarray]:
+    """Members (indices) grouped by their steps per period: sorted, a new group begins where a
+    member needs more than `ratio` times the steps of its group's first. One group (all
+    members, in order) when they are all within the ratio."""
+    member_spp = np.asarray(member_spp)
+    order = np.argsort(member_spp, kind="stable")
+    groups, start = [], 0
+    for k in range(1, order.size + 1):
+        if k == order.size or member_spp[order[k]] > ratio * member_spp[order[start]]:
+            groups.append(np.sort(order[start:k]))
+            start = k
+    return groups if len(groups) > 1 else [np.arange(member_spp.size)]
+
+
+def sweep(
+    grid: Grid,
+    params: Params | None = None,
+    values=None,
+    *,
+    product: bool = True,
+    state0: State | None = None,
+    mean_density=0.35,
+    noise=1e-3,
+    seed=0,
+    periods: int = 200,
+    average_periods: int = 4,
+    method: str | None = None,
+    dt: float | None = None,
+    steps_per_period: int | None = None,
+    segments: int = 10,
+    chunk_size: int | None = None,
+    devices: Sequence | None = None,
+    progress: bool | None = None,
+    locate_failures: bool = True,
+    min_fraction: float = 0.05,
+    rtol: float = 1e-6,
+    atol: float = 1e-9,
+    max_steps: int = 1_000_000,
+    memory_limit: float = 2**31,
+) -> SweepResult:
+    """Run a batch of parameter values of model B in one compiled, vectorised (and sharded) call.
+
+    **Arguments:**
+
+    - `grid`, `params`: the model; `params` holds the values not swept
+      (default `Params()`), with scalar leaves.
+    - `values`: what to sweep: an array of Gamma values, or a dict
+      `{name: values}` with names of `Params` fields (`gamma`, `omega`, `tau`,
+      `mu`, `te`), law leaves (`beta`, `rho_c`, `alpha`, ...; see
+      `parameter_path`) or `mean_density` (one initial state per value).
+    - `product`: with two names, sweep their product (True) or zip them.
+    - `state0`: the initial state of every member (default `initial_state(grid,
+      mean_density, noise, seed)`); may be batched (members first).
+    - `periods`, `average_periods`: forcing periods to integrate, and how many
+      at the end are averaged for the mean flow.
+    - `method`, `dt`: as `jgran.solve.simulate`; one step per member's period
+      fraction for the whole batch, chosen for its most demanding member.
+    - `steps_per_period`: force the step count per period (no stability check).
+    - `segments`: cut the run into about this many equal segments (progress,
+      amplitude history, failure checks between them).
+    - `chunk_size`: members per compiled call (default: all, unless the memory
+      estimate exceeds `memory_limit` bytes); rounded up to a multiple of the
+      device count.
+    - `devices`: devices to split the batch over (default: all visible, every
+      process; one device: no sharding).
+    - `progress`: show a progress bar (default: when stderr is a terminal).
+    - `locate_failures`: re-run each failed member alone to find the step and
+      cell of its failure.
+    - `min_fraction`: the smallest roll counted, relative to max |psi|.
+
+    **Returns:** a `SweepResult`. Raises `ValueError` for bad input before compiling.
+    """
+    start = time.perf_counter()
+    params = Params() if params is None else params
+    method = default_method(grid) if method is None else method
+    if method not in METHODS:
+        raise ValueError(f"method = {method!r}: choose one of {', '.join(METHODS)}")
+    for name, v in (("periods", periods), ("average_periods", average_periods), ("segments", segments)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            raise ValueError(f"{name} = {v!r}: must be a positive integer")
+    if average_periods > periods:
+        raise ValueError(f"average_periods = {average_periods} exceeds periods = {periods}")
+    shape, axes, per_member = member_table(values, product)
+    for name in per_member:
+        if name not in STATE_NAMES:
+            parameter_path(name, params)  # raises for an unknown name
+    size = int(np.prod(shape))
+    _check_size(size, grid)
+    _check_fill(params, per_member, mean_density, state0)
+    bparams = batched_params(params, per_member, size)
+    check_params(bparams, grid)
+    bstate = batched_state(grid, state0, per_member, size, mean_density, noise, seed)
+    check_state(State(*(np.asarray(getattr(bstate, f)) for f in ("rho", "vx", "vz"))), grid)
+
+    member_spp = None  # each member's own planned steps, where the plan is jgran's
+    if method == "tsit5":
+        if dt is not None or steps_per_period:
+            raise ValueError("method tsit5 chooses its own steps; give dt or steps_per_period only with euler or rk3")
+        spp = 0
+    elif steps_per_period is not None:
+        if isinstance(steps_per_period, bool) or int(steps_per_period) < 1:
+            raise ValueError(f"steps_per_period = {steps_per_period!r}: must be a positive integer")
+        spp = int(steps_per_period)
+    else:
+        spp, _, member_spp = planned_steps(method, bparams, grid, bstate, dt, periods, MAX_STEPS, per_member=True)
+    # members far apart in their own step (e.g. a map over omega and Gamma) run in groups of their own
+    groups = step_groups(member_spp) if member_spp is not None else [np.arange(size)]
+    group_spp = [spp] if len(groups) == 1 else [int(member_spp[g].max()) for g in groups]
+    period = 2 * np.pi / np.asarray(bparams.omega)
+    length = segment_length(periods, average_periods, segments)
+    n_seg = periods // length
+    configs = [segment_config(method, length, s, average_periods, rtol, atol, max_steps) for s in group_spp]
+    config = configs[int(np.argmax(group_spp))]
+    k0, k1 = len(config.save_periods) - 2, len(config.save_periods) - 1
+    if average_periods < length:
+        k0 = config.save_periods.index(length - average_periods)
+
+    devs = list(jax.devices() if devices is None else devices)
+    if not devs:
+        raise ValueError("devices is empty: give at least one device, or None for all")
+    mesh = device_mesh(devs)
+    n_dev = len(devs) if mesh is not None else 1
+    one = devs[0] if mesh is None else None  # no mesh: everything committed to this one device
+    if chunk_size is not None and (isinstance(chunk_size, bool) or int(chunk_size) < 1):
+        raise ValueError(f"chunk_size = {chunk_size!r}: must be a positive integer")
+    pieces = []  # (member indices, config, chunk) of every compiled call, group by group
+    for g, cfg in zip(groups, configs):
+        chunk = _default_chunk(g.size, n_dev, grid, cfg, memory_limit) if chunk_size is None else -(-int(chunk_size) // n_dev) * n_dev
+        pieces += [(g[lo:lo + chunk], cfg, chunk) for lo in range(0, g.size, chunk)]
+    n_chunks = len(pieces)
+    batch_spec, shared_spec = PartitionSpec(AXIS), PartitionSpec()
+    grid_dev = _place(grid, mesh, shared_spec, one)
+
+    nx, nz = grid.nx, grid.nz
+    out = {
+        "rho_mean": np.full((size, nx, nz), np.nan),
+        "jx_mean": np.full((size,) + grid.shapes["vx"], np.nan),
+        "jz_mean": np.full((size,) + grid.shapes["vz"], np.nan),
+        "psi": np.full((size, nx + 1, nz + 1), np.nan),
+        "amplitude": np.full(size, np.nan),
+        "lid_residual": np.full(size, np.nan),
+    }
+    final = {f: np.zeros((size,) + grid.shapes[f]) for f in ("rho", "vx", "vz")}
+    history = np.full((size, n_seg), np.nan)
+    status = np.zeros(size, dtype=np.int8)
+    failed_time = np.full(size, np.nan)
+    failed_after = np.full(size, np.nan)
+    failed_cell = np.full((size, 2), -1, dtype=int)
+    reason = np.array([""] * size, dtype=object)
+    failed_segment = {}  # member -> (segment index, host state at its start, code, cell, config)
+    steps = np.zeros(size, dtype=int)
+
+    show = (sys.stderr.isatty() if progress is None else bool(progress)) and jax.process_index() == 0
+    bar = _progress_bar(n_chunks * n_seg, show, f"sweep of {size} ({n_dev} device{'s' if n_dev > 1 else ''})")
+    try:
+        for idx, cfg, chunk in pieces:
+            n = idx.size
+            steps[idx] = cfg.steps_per_period
+            p_host = _pad(_take(bparams, idx), chunk)
+            s_host = _pad(_take(bstate, idx), chunk)
+            per_host = _pad(period[idx], chunk)
+            p_dev = _place(p_host, mesh, batch_spec, one)
+            s_dev = _place(s_host, mesh, batch_spec, one)
+            dead = np.zeros(chunk, dtype=bool)
+            for k in range(n_seg):
+                t0 = _place(k * length * per_host, mesh, batch_spec, one)
+                res = _run_segment(s_dev, p_dev, t0, grid_dev, cfg, k0, k1, mesh)
+                bad = to_host(res["bad"]) | (to_host(res["result"]) != 0)
+                amp = to_host(res["amplitude"])
+                history[idx, k] = amp[:n]
+                new = np.nonzero(bad & ~dead)[0]
+                if new.size:
+                    rows = [m for m in new if m < n]
+                    if rows:
+                        s_start = jax.tree_util.tree_map(to_host, s_dev)
+                        codes, cells = to_host(res["result"]), to_host(res["cell"])
+                        for m in rows:
+                            failed_segment[int(idx[m])] = (k, _take(s_start, m), int(codes[m]), int(cells[m]), cfg)
+                    dead[new] = True
+                    # a dead member restarts from its initial state: it is discarded anyway, and a NaN
+                    # state would keep an adaptive solver rejecting steps up to max_steps
+                    s_next = jax.tree_util.tree_map(to_host, res["state"])
+                    s_next = jax.tree_util.tree_map(lambda a, b: np.where(dead.reshape((-1,) + (1,) * (a.ndim - 1)), b, a), s_next, s_host)
+                    s_dev = _place(s_next, mesh, batch_spec, one)
+                else:
+                    s_dev = res["state"]
+                if bar is not None:
+                    bar.update(1)
+                    ok_amp = history[:, k][np.isfinite(history[:, k])]
+                    bar.set_postfix(failed=len(failed_segment), max_amp=f"{ok_amp.max():.3g}" if ok_amp.size else "-")
+            for key in out:
+                out[key][idx] = to_host(res[key])[:n]
+            for f in final:
+                final[f][idx] = to_host(getattr(res["state"], f))[:n]
+    finally:
+        if bar is not None:
+            bar.close()
+
+    for m, (k, s_start, code, cell, cfg) in sorted(failed_segment.items()):
+        status[m] = FAILED
+        t_start = k * length * period[m]
+        t_end = (k + 1) * length * period[m]
+        if locate_failures:
+            p_m = _take(bparams, m)
+            p_m = jax.tree_util.tree_map(lambda a: jnp.asarray(a) if eqx.is_array(a) else a, p_m)
+            s_m = State(*(jnp.asarray(getattr(s_start, f)) for f in ("rho", "vx", "vz")))
+            failed_time[m], failed_after[m], failed_cell[m], reason[m] = locate_failure(s_m, p_m, t_start, grid, cfg, t_end)
+        else:
+            failed_time[m], failed_after[m] = t_end, t_start
+            failed_cell[m] = (cell // nz, cell % nz)
+            reason[m] = result_message(code) if code else "bad state at the end of the segment"
+        for key in out:
+            out[key][m] = np.nan
+        for f in final:
+            final[f][m] = np.nan
+        history[m, k:] = np.nan
+    n_rolls = np.array(
+        [count_rolls(out["psi"][m], grid, min_fraction) if status[m] == FINISHED else -1 for m in range(size)], dtype=int
+    )
+    return SweepResult(
+        names=tuple(axes),
+        axes=axes,
+        values=per_member,
+        shape=tuple(shape),
+        amplitude=out["amplitude"],
+        n_rolls=n_rolls,
+        n_main_rolls=np.array([count_rolls(out["psi"][m], grid, MAIN_FRACTION) if status[m] == FINISHED else -1
+                               for m in range(size)], dtype=int),
+        status=status,
+        failed_time=failed_time,
+        failed_after=failed_after,
+        failed_cell=failed_cell,
+        reason=reason,
+        lid_residual=out["lid_residual"],
+        history=history,
+        history_periods=np.arange(1, n_seg + 1) * length,
+        rho_mean=out["rho_mean"],
+        jx_mean=out["jx_mean"],
+        jz_mean=out["jz_mean"],
+        psi=out["psi"],
+        final_state=State(**final),
+        grid=grid,
+        params=bparams,
+        config=config,
+        dt=period / steps if spp else np.full(size, np.nan),
+        periods=int(periods),
+        average_periods=int(average_periods),
+        wall_time=time.perf_counter() - start,
+        devices=n_dev,
+        product=bool(product),
+        steps_per_period=steps,
+    )
