@@ -507,6 +507,20 @@ def save_schedule(periods: int, save_every: int, average_periods: int, dense: in
     return tuple(sorted(marks))
 
 
+def check_run_numbers(method, grid: Grid, **counts) -> str:
+    """The method (None: the scheme's default) and the run's counts (periods, average_periods, ...:
+    positive integers, the averaging window within the run), checked for a run or a sweep."""
+    method = default_method(grid) if method is None else method
+    if method not in METHODS:
+        raise ValueError(f"method = {method!r}: choose one of {', '.join(METHODS)}")
+    for name, v in counts.items():
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            raise ValueError(f"{name} = {v!r}: must be a positive integer")
+    if counts.get("average_periods", 0) > counts.get("periods", math.inf):
+        raise ValueError(f"average_periods = {counts['average_periods']} exceeds periods = {counts['periods']}")
+    return method
+
+
 def plan(
     state0: State,
     params: Params,
@@ -531,14 +545,7 @@ def plan(
     `(config, dt, limit)`: the step used and the stable limit of the estimate
     (both None for the adaptive tsit5). Raises `ValueError` with what to change.
     """
-    method = default_method(grid) if method is None else method
-    if method not in METHODS:
-        raise ValueError(f"method = {method!r}: choose one of {', '.join(METHODS)}")
-    for name, v in (("periods", periods), ("save_every", save_every), ("average_periods", average_periods)):
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-            raise ValueError(f"{name} = {v!r}: must be a positive integer")
-    if average_periods > periods:
-        raise ValueError(f"average_periods = {average_periods} exceeds periods = {periods}")
+    method = check_run_numbers(method, grid, periods=periods, save_every=save_every, average_periods=average_periods)
     check_params(params, grid)
     check_state(state0, grid)
     if not is_batched(params):

@@ -4,6 +4,7 @@ the one batch runner (`jgran.integrate.batch`), failures located afterwards (`jg
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from typing import Sequence
@@ -43,10 +44,9 @@ from ...integrate.health import (
     result_message,
 )
 from ...integrate.solve import (
-    METHODS,
+    check_run_numbers,
     SolverConfig,
     check_fill,
-    default_method,
     planned_steps,
     save_schedule,
 )
@@ -264,14 +264,66 @@ def sweep(
     """
     start = time.perf_counter()
     params = Params() if params is None else params
-    method = default_method(grid) if method is None else method
-    if method not in METHODS:
-        raise ValueError(f"method = {method!r}: choose one of {', '.join(METHODS)}")
-    for name, v in (("periods", periods), ("average_periods", average_periods), ("segments", segments)):
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-            raise ValueError(f"{name} = {v!r}: must be a positive integer")
-    if average_periods > periods:
-        raise ValueError(f"average_periods = {average_periods} exceeds periods = {periods}")
+    plan = _plan_sweep(grid, params, values, product, state0, mean_density, noise, seed, periods, average_periods,
+                       method, dt, steps_per_period, segments, rtol, atol, max_steps)
+    devs = list(jax.devices() if devices is None else devices)
+    if not devs:
+        raise ValueError("devices is empty: give at least one device, or None for all")
+    if chunk_size is not None and (isinstance(chunk_size, bool) or int(chunk_size) < 1):
+        raise ValueError(f"chunk_size = {chunk_size!r}: must be a positive integer")
+    mesh = device_mesh(devs)
+    n_dev = len(devs) if mesh is not None else 1
+    one = devs[0] if mesh is None else None  # no mesh: everything committed to this one device
+    pieces = []  # (member indices, config, chunk) of every compiled call, group by group
+    for g, cfg in zip(plan.groups, plan.configs):
+        chunk = _default_chunk(g.size, n_dev, grid, cfg, memory_limit) if chunk_size is None else -(-int(chunk_size) // n_dev) * n_dev
+        pieces += [(g[lo:lo + chunk], cfg, chunk) for lo in range(0, g.size, chunk)]
+
+    acc = _Accumulator(grid, plan.size, plan.n_seg)
+    show = (sys.stderr.isatty() if progress is None else bool(progress)) and jax.process_index() == 0
+    bar = _progress_bar(len(pieces) * plan.n_seg, show, f"sweep of {plan.size} ({n_dev} device{'s' if n_dev > 1 else ''})")
+    try:
+        for idx, cfg, chunk in pieces:
+            _run_chunk(plan, acc, idx, cfg, chunk, mesh, one, bar)
+    finally:
+        if bar is not None:
+            bar.close()
+    _mark_failures(plan, acc, locate_failures)
+    return _result(plan, acc, min_fraction, time.perf_counter() - start, n_dev)
+
+
+@dataclasses.dataclass
+class _Plan:
+    """A sweep's members and steps, checked and chosen before anything is compiled."""
+
+    grid: Grid
+    shape: tuple
+    axes: dict
+    per_member: dict
+    size: int
+    bparams: Params
+    bstate: State
+    spp: int  # the batch's steps per period (0: adaptive)
+    groups: list  # member indices run together (similar own steps)
+    configs: list  # one segment config per group
+    config: SolverConfig  # the most demanding group's
+    length: int  # periods per segment
+    n_seg: int
+    k0: int  # the averaging window, as save indices of a segment
+    k1: int
+    period: np.ndarray  # each member's forcing period
+    periods: int
+    average_periods: int
+    product: bool
+
+
+def _plan_sweep(grid, params, values, product, state0, mean_density, noise, seed, periods, average_periods,
+                method, dt, steps_per_period, segments, rtol, atol, max_steps) -> _Plan:
+    """Check a sweep's input and choose its members, steps, step groups and segments (host side).
+
+    The same checks as `jgran.solve.plan` for a single run (`check_run_numbers`, `check_params`,
+    `check_state`, `planned_steps`), over every member."""
+    method = check_run_numbers(method, grid, periods=periods, average_periods=average_periods, segments=segments)
     shape, axes, per_member = member_table(values, product)
     for name in per_member:
         if name not in STATE_NAMES:
@@ -298,147 +350,145 @@ def sweep(
     # members far apart in their own step (e.g. a map over omega and Gamma) run in groups of their own
     groups = step_groups(member_spp) if member_spp is not None else [np.arange(size)]
     group_spp = [spp] if len(groups) == 1 else [int(member_spp[g].max()) for g in groups]
-    period = 2 * np.pi / np.asarray(bparams.omega)
     length = segment_length(periods, average_periods, segments)
-    n_seg = periods // length
     configs = [segment_config(method, length, s, average_periods, rtol, atol, max_steps) for s in group_spp]
     config = configs[int(np.argmax(group_spp))]
     k0, k1 = len(config.save_periods) - 2, len(config.save_periods) - 1
     if average_periods < length:
         k0 = config.save_periods.index(length - average_periods)
+    return _Plan(grid=grid, shape=tuple(shape), axes=axes, per_member=per_member, size=size, bparams=bparams,
+                 bstate=bstate, spp=spp, groups=groups, configs=configs, config=config, length=length,
+                 n_seg=periods // length, k0=k0, k1=k1, period=2 * np.pi / np.asarray(bparams.omega),
+                 periods=int(periods), average_periods=int(average_periods), product=bool(product))
 
-    devs = list(jax.devices() if devices is None else devices)
-    if not devs:
-        raise ValueError("devices is empty: give at least one device, or None for all")
-    mesh = device_mesh(devs)
-    n_dev = len(devs) if mesh is not None else 1
-    one = devs[0] if mesh is None else None  # no mesh: everything committed to this one device
-    if chunk_size is not None and (isinstance(chunk_size, bool) or int(chunk_size) < 1):
-        raise ValueError(f"chunk_size = {chunk_size!r}: must be a positive integer")
-    pieces = []  # (member indices, config, chunk) of every compiled call, group by group
-    for g, cfg in zip(groups, configs):
-        chunk = _default_chunk(g.size, n_dev, grid, cfg, memory_limit) if chunk_size is None else -(-int(chunk_size) // n_dev) * n_dev
-        pieces += [(g[lo:lo + chunk], cfg, chunk) for lo in range(0, g.size, chunk)]
-    n_chunks = len(pieces)
+
+class _Accumulator:
+    """The host arrays a sweep fills, chunk by chunk (NaN until a member finishes)."""
+
+    def __init__(self, grid: Grid, size: int, n_seg: int):
+        nx, nz = grid.nx, grid.nz
+        self.out = {
+            "rho_mean": np.full((size, nx, nz), np.nan),
+            "jx_mean": np.full((size,) + grid.shapes["vx"], np.nan),
+            "jz_mean": np.full((size,) + grid.shapes["vz"], np.nan),
+            "psi": np.full((size, nx + 1, nz + 1), np.nan),
+            "amplitude": np.full(size, np.nan),
+            "lid_residual": np.full(size, np.nan),
+        }
+        self.final = {f: np.zeros((size,) + grid.shapes[f]) for f in ("rho", "vx", "vz")}
+        self.history = np.full((size, n_seg), np.nan)
+        self.status = np.zeros(size, dtype=np.int8)
+        self.failed_time = np.full(size, np.nan)
+        self.failed_after = np.full(size, np.nan)
+        self.failed_cell = np.full((size, 2), -1, dtype=int)
+        self.reason = np.array([""] * size, dtype=object)
+        self.failed_segment = {}  # member -> (segment index, host state at its start, code, cell, config)
+        self.steps = np.zeros(size, dtype=int)
+
+
+def _run_chunk(plan: _Plan, acc: _Accumulator, idx, cfg, chunk, mesh, one, bar) -> None:
+    """One chunk of members (padded to `chunk`) through all segments; a member that goes bad is
+    recorded with the state at the start of its segment, and restarted from its initial state."""
     batch_spec, shared_spec = PartitionSpec(AXIS), PartitionSpec()
-    grid_dev = _place(grid, mesh, shared_spec, one)
-
-    nx, nz = grid.nx, grid.nz
-    out = {
-        "rho_mean": np.full((size, nx, nz), np.nan),
-        "jx_mean": np.full((size,) + grid.shapes["vx"], np.nan),
-        "jz_mean": np.full((size,) + grid.shapes["vz"], np.nan),
-        "psi": np.full((size, nx + 1, nz + 1), np.nan),
-        "amplitude": np.full(size, np.nan),
-        "lid_residual": np.full(size, np.nan),
-    }
-    final = {f: np.zeros((size,) + grid.shapes[f]) for f in ("rho", "vx", "vz")}
-    history = np.full((size, n_seg), np.nan)
-    status = np.zeros(size, dtype=np.int8)
-    failed_time = np.full(size, np.nan)
-    failed_after = np.full(size, np.nan)
-    failed_cell = np.full((size, 2), -1, dtype=int)
-    reason = np.array([""] * size, dtype=object)
-    failed_segment = {}  # member -> (segment index, host state at its start, code, cell, config)
-    steps = np.zeros(size, dtype=int)
-
-    show = (sys.stderr.isatty() if progress is None else bool(progress)) and jax.process_index() == 0
-    bar = _progress_bar(n_chunks * n_seg, show, f"sweep of {size} ({n_dev} device{'s' if n_dev > 1 else ''})")
-    try:
-        for idx, cfg, chunk in pieces:
-            n = idx.size
-            steps[idx] = cfg.steps_per_period
-            p_host = _pad(_take(bparams, idx), chunk)
-            s_host = _pad(_take(bstate, idx), chunk)
-            per_host = _pad(period[idx], chunk)
-            p_dev = _place(p_host, mesh, batch_spec, one)
-            s_dev = _place(s_host, mesh, batch_spec, one)
-            dead = np.zeros(chunk, dtype=bool)
-            for k in range(n_seg):
-                t0 = _place(k * length * per_host, mesh, batch_spec, one)
-                res = _run_segment(s_dev, p_dev, t0, grid_dev, cfg, k0, k1, mesh)
-                bad = to_host(res["bad"]) | (to_host(res["result"]) != 0)
-                amp = to_host(res["amplitude"])
-                history[idx, k] = amp[:n]
-                new = np.nonzero(bad & ~dead)[0]
-                if new.size:
-                    rows = [m for m in new if m < n]
-                    if rows:
-                        s_start = jax.tree_util.tree_map(to_host, s_dev)
-                        codes, cells = to_host(res["result"]), to_host(res["cell"])
-                        for m in rows:
-                            failed_segment[int(idx[m])] = (k, _take(s_start, m), int(codes[m]), int(cells[m]), cfg)
-                    dead[new] = True
-                    # a dead member restarts from its initial state: it is discarded anyway, and a NaN
-                    # state would keep an adaptive solver rejecting steps up to max_steps
-                    s_next = jax.tree_util.tree_map(to_host, res["state"])
-                    s_next = jax.tree_util.tree_map(lambda a, b: np.where(dead.reshape((-1,) + (1,) * (a.ndim - 1)), b, a), s_next, s_host)
-                    s_dev = _place(s_next, mesh, batch_spec, one)
-                else:
-                    s_dev = res["state"]
-                if bar is not None:
-                    bar.update(1)
-                    ok_amp = history[:, k][np.isfinite(history[:, k])]
-                    bar.set_postfix(failed=len(failed_segment), max_amp=f"{ok_amp.max():.3g}" if ok_amp.size else "-")
-            for key in out:
-                out[key][idx] = to_host(res[key])[:n]
-            for f in final:
-                final[f][idx] = to_host(getattr(res["state"], f))[:n]
-    finally:
+    grid_dev = _place(plan.grid, mesh, shared_spec, one)
+    n = idx.size
+    acc.steps[idx] = cfg.steps_per_period
+    s_host = _pad(_take(plan.bstate, idx), chunk)
+    per_host = _pad(plan.period[idx], chunk)
+    p_dev = _place(_pad(_take(plan.bparams, idx), chunk), mesh, batch_spec, one)
+    s_dev = _place(s_host, mesh, batch_spec, one)
+    dead = np.zeros(chunk, dtype=bool)
+    for k in range(plan.n_seg):
+        t0 = _place(k * plan.length * per_host, mesh, batch_spec, one)
+        res = _run_segment(s_dev, p_dev, t0, grid_dev, cfg, plan.k0, plan.k1, mesh)
+        bad = to_host(res["bad"]) | (to_host(res["result"]) != 0)
+        acc.history[idx, k] = to_host(res["amplitude"])[:n]
+        new = np.nonzero(bad & ~dead)[0]
+        if new.size:
+            rows = [m for m in new if m < n]
+            if rows:
+                s_start = jax.tree_util.tree_map(to_host, s_dev)
+                codes, cells = to_host(res["result"]), to_host(res["cell"])
+                for m in rows:
+                    acc.failed_segment[int(idx[m])] = (k, _take(s_start, m), int(codes[m]), int(cells[m]), cfg)
+            dead[new] = True
+            # a dead member restarts from its initial state: it is discarded anyway, and a NaN
+            # state would keep an adaptive solver rejecting steps up to max_steps
+            s_next = jax.tree_util.tree_map(to_host, res["state"])
+            s_next = jax.tree_util.tree_map(lambda a, b: np.where(dead.reshape((-1,) + (1,) * (a.ndim - 1)), b, a), s_next, s_host)
+            s_dev = _place(s_next, mesh, batch_spec, one)
+        else:
+            s_dev = res["state"]
         if bar is not None:
-            bar.close()
+            bar.update(1)
+            ok_amp = acc.history[:, k][np.isfinite(acc.history[:, k])]
+            bar.set_postfix(failed=len(acc.failed_segment), max_amp=f"{ok_amp.max():.3g}" if ok_amp.size else "-")
+    for key in acc.out:
+        acc.out[key][idx] = to_host(res[key])[:n]
+    for f in acc.final:
+        acc.final[f][idx] = to_host(getattr(res["state"], f))[:n]
 
-    for m, (k, s_start, code, cell, cfg) in sorted(failed_segment.items()):
-        status[m] = FAILED
-        t_start = k * length * period[m]
-        t_end = (k + 1) * length * period[m]
+
+def _mark_failures(plan: _Plan, acc: _Accumulator, locate_failures: bool) -> None:
+    """Failed members: located to the step and cell (a re-run alone, `locate_failure`), or to their
+    segment; their results blanked (NaN), the rest kept."""
+    for m, (k, s_start, code, cell, cfg) in sorted(acc.failed_segment.items()):
+        acc.status[m] = FAILED
+        t_start = k * plan.length * plan.period[m]
+        t_end = (k + 1) * plan.length * plan.period[m]
         if locate_failures:
-            p_m = _take(bparams, m)
+            p_m = _take(plan.bparams, m)
             p_m = jax.tree_util.tree_map(lambda a: jnp.asarray(a) if eqx.is_array(a) else a, p_m)
             s_m = State(*(jnp.asarray(getattr(s_start, f)) for f in ("rho", "vx", "vz")))
-            failed_time[m], failed_after[m], failed_cell[m], reason[m] = locate_failure(s_m, p_m, t_start, grid, cfg, t_end)
+            acc.failed_time[m], acc.failed_after[m], acc.failed_cell[m], acc.reason[m] = locate_failure(
+                s_m, p_m, t_start, plan.grid, cfg, t_end)
         else:
-            failed_time[m], failed_after[m] = t_end, t_start
-            failed_cell[m] = (cell // nz, cell % nz)
-            reason[m] = result_message(code) if code else "bad state at the end of the segment"
-        for key in out:
-            out[key][m] = np.nan
-        for f in final:
-            final[f][m] = np.nan
-        history[m, k:] = np.nan
-    n_rolls = np.array(
-        [count_rolls(out["psi"][m], grid, min_fraction) if status[m] == FINISHED else -1 for m in range(size)], dtype=int
-    )
+            acc.failed_time[m], acc.failed_after[m] = t_end, t_start
+            acc.failed_cell[m] = (cell // plan.grid.nz, cell % plan.grid.nz)
+            acc.reason[m] = result_message(code) if code else "bad state at the end of the segment"
+        for key in acc.out:
+            acc.out[key][m] = np.nan
+        for f in acc.final:
+            acc.final[f][m] = np.nan
+        acc.history[m, k:] = np.nan
+
+
+def _result(plan: _Plan, acc: _Accumulator, min_fraction: float, wall_time: float, n_dev: int) -> SweepResult:
+    grid, out, size = plan.grid, acc.out, plan.size
+
+    def rolls(fraction):
+        return np.array([count_rolls(out["psi"][m], grid, fraction) if acc.status[m] == FINISHED else -1
+                         for m in range(size)], dtype=int)
+
     return SweepResult(
-        names=tuple(axes),
-        axes=axes,
-        values=per_member,
-        shape=tuple(shape),
+        names=tuple(plan.axes),
+        axes=plan.axes,
+        values=plan.per_member,
+        shape=plan.shape,
         amplitude=out["amplitude"],
-        n_rolls=n_rolls,
-        n_main_rolls=np.array([count_rolls(out["psi"][m], grid, MAIN_FRACTION) if status[m] == FINISHED else -1
-                               for m in range(size)], dtype=int),
-        status=status,
-        failed_time=failed_time,
-        failed_after=failed_after,
-        failed_cell=failed_cell,
-        reason=reason,
+        n_rolls=rolls(min_fraction),
+        n_main_rolls=rolls(MAIN_FRACTION),
+        status=acc.status,
+        failed_time=acc.failed_time,
+        failed_after=acc.failed_after,
+        failed_cell=acc.failed_cell,
+        reason=acc.reason,
         lid_residual=out["lid_residual"],
-        history=history,
-        history_periods=np.arange(1, n_seg + 1) * length,
+        history=acc.history,
+        history_periods=np.arange(1, plan.n_seg + 1) * plan.length,
         rho_mean=out["rho_mean"],
         jx_mean=out["jx_mean"],
         jz_mean=out["jz_mean"],
         psi=out["psi"],
-        final_state=State(**final),
+        final_state=State(**acc.final),
         grid=grid,
-        params=bparams,
-        config=config,
-        dt=period / steps if spp else np.full(size, np.nan),
-        periods=int(periods),
-        average_periods=int(average_periods),
-        wall_time=time.perf_counter() - start,
+        params=plan.bparams,
+        config=plan.config,
+        dt=plan.period / acc.steps if plan.spp else np.full(size, np.nan),
+        periods=plan.periods,
+        average_periods=plan.average_periods,
+        wall_time=wall_time,
         devices=n_dev,
-        product=bool(product),
-        steps_per_period=steps,
+        product=plan.product,
+        steps_per_period=acc.steps,
     )
