@@ -19,8 +19,6 @@ import pytest
 
 from jgran import Grid, Params, initial_state
 from jgran import checkpoint as ckm
-from jgran import model
-from jgran.boundaries import with_wall_faces
 from jgran.solve import BlowUpError, check_blowup, simulate, solve_batch
 
 pytestmark = pytest.mark.slow
@@ -70,8 +68,8 @@ CENTRED_FAILS_OMEGA_1 = {(2.25, 0.5, 0.1), (2.25, 0.5, 0.35), (3.5, 0.5, 0.1), (
                          (5.0, 0.5, 0.1), (5.0, 0.5, 0.35), (5.0, 0.5, 0.49), (5.0, 2.0, 0.1)}
 
 
-def _batch(omega, periods, **kw):
-    g = Grid(32, 32)
+def _batch(omega, periods, flux_limit=None, **kw):
+    g = Grid(32, 32, flux_limit=flux_limit)
     p = Params(gamma=jnp.array([c[0] for c in COMBOS]), omega=omega, te=jnp.array([c[1] for c in COMBOS]))
     s0 = jax.vmap(lambda m: initial_state(g, m))(jnp.array([c[2] for c in COMBOS]))
     cfg, _ = ckm.plan_run(s0, p, g, periods=periods, average_periods=1, **kw)  # one step for all: the most demanding
@@ -86,29 +84,6 @@ def _batch(omega, periods, **kw):
         except BlowUpError:
             failed.add(c)
     return failed, rho_min, drift, cfg
-
-
-def limited_mass_fluxes(kappa=2.0):
-    """The proposed remedy (docs/reliability.md): face density min(mean of the two cells, kappa * donor cell)."""
-
-    def mass_fluxes(state, grid):
-        def face(left, right, v):
-            return jnp.minimum(0.5 * (left + right), kappa * jnp.where(v >= 0, left, right)) * v
-
-        fx = with_wall_faces(face(state.rho[:-1], state.rho[1:], state.vx), axis=0)
-        fz = with_wall_faces(face(state.rho[:, :-1], state.rho[:, 1:], state.vz), axis=1)
-        return fx, fz
-
-    return mass_fluxes
-
-
-@pytest.fixture
-def limited(monkeypatch):
-    jax.clear_caches()  # compiled solves of the unpatched model must not be reused
-    monkeypatch.setattr(model, "mass_fluxes", limited_mass_fluxes(2.0))
-    yield
-    monkeypatch.undo()
-    jax.clear_caches()
 
 
 def _report(title, failed, rho_min, drift):
@@ -133,21 +108,16 @@ def test_positivity_omega_15_resolved_forcing():
     assert all(d < 1e-13 for d in drift.values())
 
 
-def test_positivity_with_a_donor_bounded_face_density(limited):
-    failed, rho_min, drift, _ = _batch(1.0, 100)
+def test_positivity_with_a_donor_bounded_face_density():
+    failed, rho_min, drift, _ = _batch(1.0, 100, flux_limit=2.0)  # Grid(flux_limit=2): min(mean, 2 x donor cell)
     _report("donor-bounded face density (kappa = 2), omega = 1, 100 periods", failed, rho_min, drift)
     assert failed == set()
     assert all(r > 0 for r in rho_min.values()) and all(d < 1e-13 for d in drift.values())
 
 
 def test_the_remedy_leaves_the_default_case_bitwise_unchanged():
-    g = Grid(32, 32)
-    s0 = initial_state(g, 0.35)
+    g, s0 = Grid(32, 32), initial_state(Grid(32, 32), 0.35)
     ref = simulate(s0, Params(), g, periods=50, average_periods=4)
-    jax.clear_caches()
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(model, "mass_fluxes", limited_mass_fluxes(2.0))
-        new = simulate(s0, Params(), g, periods=50, average_periods=4)
-        jax.clear_caches()
+    new = simulate(s0, Params(), Grid(32, 32, flux_limit=2.0), periods=50, average_periods=4)
     assert np.array_equal(np.asarray(ref.solution.state.rho), np.asarray(new.solution.state.rho))
     assert np.array_equal(np.asarray(ref.solution.state.vz), np.asarray(new.solution.state.vz))

@@ -18,8 +18,8 @@ from ...integrate.health import (
     FAILED,
 )
 from ...integrate.solve import default_method, planned_steps
-from .members import _as_values, batched_params
-from .run import MAX_STEPS, _progress_bar, sweep
+from .members import sweep_values, batched_params
+from .run import MAX_STEPS, progress_bar, sweep
 
 # --------------------------------------------------------------------------------------------------
 # continuation in Gamma
@@ -113,7 +113,7 @@ def continuation(
     """
     start = time.perf_counter()
     params = Params() if params is None else params
-    g = np.unique(np.asarray(_as_values(gamma)["gamma"], dtype=float))
+    g = np.unique(np.asarray(sweep_values(gamma)["gamma"], dtype=float))
     method = default_method(grid) if method is None else method
     if method != "tsit5" and steps_per_period is None:
         probe = batched_params(params, {"gamma": g}, g.size)
@@ -125,7 +125,7 @@ def continuation(
     devices = [jax.local_devices()[0] if device is None else device]
     order = list(g) + (list(g[::-1]) if down else [])
     show = (sys.stderr.isatty() if progress is None else bool(progress)) and jax.process_index() == 0
-    bar = _progress_bar(len(order), show, "continuation", unit="member")
+    bar = progress_bar(len(order), show, "continuation", unit="member")
     rows = []
     state = fresh
     try:

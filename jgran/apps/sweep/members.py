@@ -35,7 +35,7 @@ def parameter_path(name: str, params: Params) -> Callable:
                          f"choose one of {', '.join(known)}") from None
 
 
-def _as_values(values) -> dict:
+def sweep_values(values) -> dict:
     if values is None:
         raise ValueError("give the values to sweep: an array of Gamma values or a dict {name: values}")
     if not isinstance(values, Mapping):
@@ -60,7 +60,7 @@ def member_table(values, product: bool = True) -> tuple[tuple, dict, dict]:
     A product of up to two names (`indexing="ij"` order), or with
     `product=False` a zip of any number of equally long value lists.
     """
-    axes = _as_values(values)
+    axes = sweep_values(values)
     names = tuple(axes)
     if product:
         if len(names) > 2:
@@ -116,11 +116,11 @@ def batched_state(grid: Grid, state0: State | None, per_member: dict, size: int,
     return jax.tree_util.tree_map(lambda a: np.broadcast_to(np.asarray(a), (size,) + np.shape(a)).copy(), state0)
 
 
-def _take(tree, idx):
+def take_members(tree, idx):
     return jax.tree_util.tree_map(lambda a: a[idx] if eqx.is_array(a) else a, tree)
 
 
-def _pad(tree, size):
+def pad_members(tree, size):
     """Pad the member axis to `size` by repeating the last member (padding is discarded afterwards)."""
 
     def pad(a):

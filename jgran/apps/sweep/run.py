@@ -52,8 +52,8 @@ from ...integrate.solve import (
 )
 from .members import (
     STATE_NAMES,
-    _pad,
-    _take,
+    pad_members,
+    take_members,
     batched_params,
     batched_state,
     member_table,
@@ -138,7 +138,7 @@ _place = place  # the sweep's old name
 # --------------------------------------------------------------------------------------------------
 
 
-def _progress_bar(total, enabled, desc, unit="segment"):
+def progress_bar(total, enabled, desc, unit="segment"):
     if not enabled or total < 1:
         return None
     try:
@@ -281,7 +281,7 @@ def sweep(
 
     acc = _Accumulator(grid, plan.size, plan.n_seg)
     show = (sys.stderr.isatty() if progress is None else bool(progress)) and jax.process_index() == 0
-    bar = _progress_bar(len(pieces) * plan.n_seg, show, f"sweep of {plan.size} ({n_dev} device{'s' if n_dev > 1 else ''})")
+    bar = progress_bar(len(pieces) * plan.n_seg, show, f"sweep of {plan.size} ({n_dev} device{'s' if n_dev > 1 else ''})")
     try:
         for idx, cfg, chunk in pieces:
             _run_chunk(plan, acc, idx, cfg, chunk, mesh, one, bar)
@@ -393,9 +393,9 @@ def _run_chunk(plan: _Plan, acc: _Accumulator, idx, cfg, chunk, mesh, one, bar) 
     grid_dev = _place(plan.grid, mesh, shared_spec, one)
     n = idx.size
     acc.steps[idx] = cfg.steps_per_period
-    s_host = _pad(_take(plan.bstate, idx), chunk)
-    per_host = _pad(plan.period[idx], chunk)
-    p_dev = _place(_pad(_take(plan.bparams, idx), chunk), mesh, batch_spec, one)
+    s_host = pad_members(take_members(plan.bstate, idx), chunk)
+    per_host = pad_members(plan.period[idx], chunk)
+    p_dev = _place(pad_members(take_members(plan.bparams, idx), chunk), mesh, batch_spec, one)
     s_dev = _place(s_host, mesh, batch_spec, one)
     dead = np.zeros(chunk, dtype=bool)
     for k in range(plan.n_seg):
@@ -410,7 +410,7 @@ def _run_chunk(plan: _Plan, acc: _Accumulator, idx, cfg, chunk, mesh, one, bar) 
                 s_start = jax.tree_util.tree_map(to_host, s_dev)
                 codes, cells = to_host(res["result"]), to_host(res["cell"])
                 for m in rows:
-                    acc.failed_segment[int(idx[m])] = (k, _take(s_start, m), int(codes[m]), int(cells[m]), cfg)
+                    acc.failed_segment[int(idx[m])] = (k, take_members(s_start, m), int(codes[m]), int(cells[m]), cfg)
             dead[new] = True
             # a dead member restarts from its initial state: it is discarded anyway, and a NaN
             # state would keep an adaptive solver rejecting steps up to max_steps
@@ -437,7 +437,7 @@ def _mark_failures(plan: _Plan, acc: _Accumulator, locate_failures: bool) -> Non
         t_start = k * plan.length * plan.period[m]
         t_end = (k + 1) * plan.length * plan.period[m]
         if locate_failures:
-            p_m = _take(plan.bparams, m)
+            p_m = take_members(plan.bparams, m)
             p_m = jax.tree_util.tree_map(lambda a: jnp.asarray(a) if eqx.is_array(a) else a, p_m)
             s_m = State(*(jnp.asarray(getattr(s_start, f)) for f in ("rho", "vx", "vz")))
             acc.failed_time[m], acc.failed_after[m], acc.failed_cell[m], acc.reason[m] = locate_failure(
