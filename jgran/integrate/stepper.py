@@ -1,4 +1,6 @@
-"""The 3rd-order Runge-Kutta method of the paper, as a diffrax solver whose stages run in a loop.
+"""The fixed-step Runge-Kutta methods: one tableau each (`TABLEAUX`), a generic step
+(`rk_step`, used by Floquet's period map), and the diffrax solvers of `jgran.solve` whose
+stages run in a loop (`LoopedBosh3`, `LoopedSSPRK3`; constants derived from `TABLEAUX`).
 
 diffrax's `Bosh3` writes its stages out one after another; XLA on the CPU then
 compiles the right-hand side once per stage and fuses the stage combinations
@@ -18,22 +20,71 @@ vector field of model B has no jumps, so `made_jump` is not needed.
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import ClassVar, NamedTuple
 
 import diffrax
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-_C = np.array([0.5, 0.75, 1.0])  # times of the three new stages
+
+class Tableau(NamedTuple):
+    """An explicit Runge-Kutta method in Butcher form: stage times `c`, the strictly lower
+    triangular rows `a` (row i: the weights of k_0..k_{i-1} in stage i's input) and the
+    solution weights `b`. Plain Python floats, so that zero entries are skipped at trace time."""
+
+    c: tuple
+    a: tuple
+    b: tuple
+
+
+#: The fixed-step methods of `jgran.solve`, each defined once. "rk3" is Bogacki-Shampine 3(2)'s
+#: 3rd-order solution (diffrax.Bosh3, `LoopedBosh3`); "ssprk3" is Shu & Osher's SSP RK3
+#: (`LoopedSSPRK3`, which steps in the equivalent Shu-Osher form `_SSP_ALPHA`, equal to rounding).
+TABLEAUX = {
+    "euler": Tableau(c=(0.0,), a=((),), b=(1.0,)),
+    "rk3": Tableau(c=(0.0, 0.5, 0.75), a=((), (0.5,), (0.0, 0.75)), b=(2.0 / 9.0, 1.0 / 3.0, 4.0 / 9.0)),
+    "ssprk3": Tableau(c=(0.0, 1.0, 0.5), a=((), (1.0,), (0.25, 0.25)), b=(1.0 / 6.0, 1.0 / 6.0, 2.0 / 3.0)),
+}
+
+
+def _axpy(y, h, ks, coeffs):
+    """y + h sum_j coeffs[j] ks[j] over pytrees, terms with a zero coefficient left out."""
+    out = y
+    for c, k in zip(coeffs, ks):
+        if c != 0.0:
+            out = jax.tree_util.tree_map(lambda a, b: a + (h * c) * b, out, k)
+    return out
+
+
+def rk_step(f, t, y, h, tableau):
+    """One explicit Runge-Kutta step of `f(t, y)` (any pytree y) from (t, y) with step h.
+
+    `tableau` is a `Tableau` or a name in `TABLEAUX`. The stages are unrolled at trace time
+    (a Python loop), so the step is plain JAX: `jax.jvp`, `vmap` and a `lax.fori_loop` over
+    steps go through it (Floquet's period map, `jgran.floquet`, is built from it).
+    """
+    c, a, b = TABLEAUX[tableau] if isinstance(tableau, str) else tableau
+    ks = []
+    for stage in range(len(c)):
+        ks.append(f(t + c[stage] * h, _axpy(y, h, ks, a[stage])))
+    return _axpy(y, h, ks, b)
+
+
+# LoopedBosh3's constants, derived from TABLEAUX["rk3"] (the same floats as the literals they
+# replaced: tests/test_floquet.py checks them).
+_RK3 = TABLEAUX["rk3"]
+_C = np.array([_RK3.c[1], _RK3.c[2], 1.0])  # times of the three new stages (the last: FSAL k4 at t1)
 # Two running registers, both written from the stage just computed (so XLA fuses each update
 # into the right-hand side's output): acc = y0 + dt sum_j b_j k_j (y1 once complete) and Y,
 # the next stage's input. After stage i: acc += dt W[i] k_i; Y = y0 + dt A[i] k_i, or acc
 # itself after the last weighted stage (Bosh3's y1 is the input of its FSAL stage k4):
 #   Y2 = y0 + dt/2 k1,  Y3 = y0 + 3dt/4 k2,  y1 = y0 + dt (2/9 k1 + 1/3 k2 + 4/9 k3).
-_B1, _A1 = 2.0 / 9.0, 0.5
-_W = np.array([1.0 / 3.0, 4.0 / 9.0, 0.0])
-_A = np.array([0.75, 0.0, 0.0])
+# (rk3's a[2][0] is 0: Y3 depends on k2 only, which is what lets one register hold it.)
+assert _RK3.a[2][0] == 0.0
+_B1, _A1 = _RK3.b[0], _RK3.a[1][0]
+_W = np.array([_RK3.b[1], _RK3.b[2], 0.0])
+_A = np.array([_RK3.a[2][1], 0.0, 0.0])
 _Y_IS_ACC = 1  # after stage 1 (k3) the next input is y1 = acc
 
 
@@ -123,5 +174,8 @@ class LoopedSSPRK3(diffrax.AbstractSolver):
         return y1, None, dict(y0=y0, y1=y1), None, diffrax.RESULTS.successful
 
 
+# Shu-Osher form of TABLEAUX["ssprk3"]: its Butcher rows follow from these weights (a[2] = (1 -
+# alpha[1]) (1, 1), b = (1 - alpha[2]) (a[2], 1)) only to rounding (1 - 1/3 != 2/3 in floats), so
+# the weights stay literal; tests/test_floquet.py checks them against the tableau.
 _SSP_ALPHA = np.array([0.0, 0.75, 1.0 / 3.0])  # weight of y0 in each Shu-Osher stage
-_SSP_C = np.array([0.0, 1.0, 0.5])  # stage times
+_SSP_C = np.array(TABLEAUX["ssprk3"].c)  # stage times

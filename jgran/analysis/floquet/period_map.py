@@ -1,0 +1,260 @@
+"""The period map of model B: one forcing period of the fixed-step integrator of `jgran.solve`,
+as a `lax.fori_loop` of `jgran.integrate.stepper.rk_step` (the tableaux of `TABLEAUX`), on the
+flattened state, with its forward-mode Jacobian-vector products, the mirror and the projections."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ...core.grid import Grid
+from ...core.model import face_fluxes, rhs
+from ...core.params import Params
+from ...core.state import State
+from ...integrate.solve import period_times
+from ...integrate.stepper import TABLEAUX, rk_step
+
+METHODS = tuple(TABLEAUX)  # the fixed-step methods of jgran.solve that the period map can use
+
+def _augmented_rhs(t, y, params, grid, h=None):
+    """rhs and face fluxes of the grid's scheme; `h`, the step, feeds the upwind scheme's positivity limiter."""
+    state, _ = y
+    d = rhs(t, state, params, grid, h)
+    jx, jz = face_fluxes(state, grid, h)  # the scheme's own face fluxes (walled or periodic box)
+    flux = (state.rho, jx, jz)
+    return d, flux
+
+
+def integrate_periods(state: State, params: Params, grid: Grid, steps_per_period: int, periods: int = 1,
+                      method: str = "rk3", t0=0.0):
+    """Integrate `periods` forcing periods with fixed steps; returns (final state, integrals).
+
+    The integrals are the time integrals over the whole interval of rho and of
+    the interior-face mass fluxes (as `jgran.solve.Integrals`), as a tuple
+    ``(rho, jx, jz)``. The steps are those of ``jgran.solve.solve`` with
+    ``SolverConfig(method, periods, steps_per_period)``: t_k = t0 + k T / spp.
+    """
+    if method not in TABLEAUX:
+        raise ValueError(f"method = {method!r}: choose one of {', '.join(METHODS)}")
+    period = params.period
+    h = period / steps_per_period
+    n = int(periods) * int(steps_per_period)
+    zeros = (jnp.zeros_like(state.rho), jnp.zeros_like(state.vx), jnp.zeros_like(state.vz))
+
+    def f(t, y):
+        return _augmented_rhs(t, y, params, grid, h)
+
+    def body(k, y):
+        return rk_step(f, period_times(t0, period, k, steps_per_period), y, h, method)  # jgran.solve's step times
+
+    final, integ = jax.lax.fori_loop(0, n, body, (state, zeros))
+    return final, integ
+
+
+def flatten_state(state: State):
+    """A state as one vector: rho, then vx, then vz, each raveled in C order (ravel_pytree's order)."""
+    return jnp.concatenate([jnp.ravel(state.rho), jnp.ravel(state.vx), jnp.ravel(state.vz)])
+
+
+def unflatten_state(y, grid: Grid) -> State:
+    sh = grid.shapes
+    n1 = sh["rho"][0] * sh["rho"][1]
+    n2 = n1 + sh["vx"][0] * sh["vx"][1]
+    return State(rho=y[:n1].reshape(sh["rho"]), vx=y[n1:n2].reshape(sh["vx"]), vz=y[n2:].reshape(sh["vz"]))
+
+
+def mirror(state: State, grid: Grid | None = None) -> State:
+    """The mirror image x -> Lx - x of a state (vx changes sign).
+
+    In a walled box the nx - 1 interior x-faces map onto each other in reverse;
+    in a laterally periodic box (nx faces, the last at x = Lx = 0) face i maps
+    to face nx - 2 - i (mod nx)."""
+    vx = state.vx[::-1, :]
+    if grid is not None and getattr(grid, "periodic", False):
+        vx = jnp.roll(vx, -1, axis=0)
+    return State(rho=state.rho[::-1, :], vx=-vx, vz=state.vz[::-1, :])
+
+
+# Symmetry classes as numbers (a, b): u -> a u + b S u after removing the mass component, so
+# that one compiled function serves all three.
+_CLASSES = {"all": (1.0, 0.0), "symmetric": (0.5, 0.5), "antisymmetric": (0.5, -0.5)}
+
+
+def band(u, grid: Grid):
+    """In a laterally periodic box, the projection onto the 2/3-rule Fourier band in which the
+    pseudo-spectral scheme keeps its state (`jgran.spectral.project`); above the band the
+    scheme's tendencies are zero, so those components would be frozen, each a spurious
+    multiplier exactly 1. Identity in a walled box."""
+    if not grid.spectral_x:
+        return u
+    from ...core import spectral
+
+    return flatten_state(spectral.project(unflatten_state(u, grid)))
+
+
+def _project(u, grid, ab):
+    n_rho = grid.nx * grid.nz
+    u = band(u, grid)
+    u = u.at[:n_rho].add(-jnp.mean(u[:n_rho]))
+    su = flatten_state(mirror(unflatten_state(u, grid), grid))
+    return ab[0] * u + ab[1] * su
+
+
+def _pmap(y, params, grid, spp, method):
+    s, _ = integrate_periods(unflatten_state(y, grid), params, grid, spp, 1, method)
+    return flatten_state(s)
+
+
+def _pmap_integrals(y, params, grid, spp, method):
+    s, integ = integrate_periods(unflatten_state(y, grid), params, grid, spp, 1, method)
+    return flatten_state(s), integ
+
+
+def _jvp(y, params, grid, v, spp, method):
+    return jax.jvp(lambda u: _pmap(u, params, grid, spp, method), (y,), (v,))[1]
+
+
+def _jvp_integrals(y, params, grid, v, spp, method):
+    return jax.jvp(lambda u: _pmap_integrals(u, params, grid, spp, method), (y,), (v,))[1]
+
+
+def _iterate(y, params, grid, periods, spp, method):
+    """`periods` (traced) periods: one compile for every spin-up length."""
+    period = params.period
+    h = period / spp
+    zeros = (jnp.zeros(grid.shapes["rho"]), jnp.zeros(grid.shapes["vx"]), jnp.zeros(grid.shapes["vz"]))
+
+    def f(t, yy):
+        return _augmented_rhs(t, yy, params, grid, h)
+
+    def one_period(_, carry):
+        def body(k, c):
+            return rk_step(f, period_times(0.0, period, k, spp), c, h, method)
+
+        return jax.lax.fori_loop(0, spp, body, carry)
+
+    s, _ = jax.lax.fori_loop(0, periods, one_period, (unflatten_state(y, grid), zeros))
+    return flatten_state(s)
+
+
+def _monodromy(y, params, grid, u, ab, spp, method):
+    pu = _project(u, grid, ab)
+    return _project(_jvp(y, params, grid, pu, spp, method), grid, ab)
+
+
+def _trajectory(y, params, grid, spp, method):
+    period = params.period
+    h = period / spp
+    state = unflatten_state(y, grid)
+    zeros = (jnp.zeros_like(state.rho), jnp.zeros_like(state.vx), jnp.zeros_like(state.vz))
+
+    def f(t, yy):
+        return _augmented_rhs(t, yy, params, grid, h)
+
+    def body(carry, k):
+        new = rk_step(f, period_times(0.0, period, k, spp), carry, h, method)
+        return new, new[0]
+
+    _, states = jax.lax.scan(body, (state, zeros), jnp.arange(spp))
+    return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), state, states)
+
+
+_S = ("spp", "method")
+_pmap_jit = jax.jit(_pmap, static_argnames=_S)
+_pmap_integrals_jit = jax.jit(_pmap_integrals, static_argnames=_S)
+_jvp_jit = jax.jit(_jvp, static_argnames=_S)
+_jvp_integrals_jit = jax.jit(_jvp_integrals, static_argnames=_S)
+_iterate_jit = jax.jit(_iterate, static_argnames=_S)
+_monodromy_jit = jax.jit(_monodromy, static_argnames=_S)
+_monodromy_many_jit = jax.jit(
+    jax.vmap(_monodromy, in_axes=(None, None, None, 0, None, None, None)), static_argnums=(5, 6)
+)
+_project_jit = jax.jit(_project)
+_trajectory_jit = jax.jit(_trajectory, static_argnames=_S)
+
+
+class PeriodMap:
+    """The period map of model B on a grid, flattened, with its Jacobian-vector products.
+
+    **Arguments:**
+
+    - `grid`: the grid (its shapes and wall kinds are static).
+    - `steps_per_period`: fixed steps per forcing period (keep it fixed across a
+      Gamma scan so that the discretised map does not jump).
+    - `method`: a name in ``jgran.integrate.stepper.TABLEAUX``: ``"rk3"`` (Bogacki-Shampine, as
+      ``jgran.solve``'s rk3), ``"ssprk3"`` (Shu-Osher, in Butcher form: ``jgran.solve``'s to rounding)
+      or ``"euler"``.
+
+    Vectors hold rho, then vx, then vz, each raveled (``ravel_pytree(State)``'s
+    order). ``params`` is an argument of every call; the compiled functions are
+    module-level and shared by every PeriodMap of the same grid shape, step
+    count and method (no recompilation when numbers change).
+    """
+
+    def __init__(self, grid: Grid, steps_per_period: int, method: str = "rk3"):
+        if method not in TABLEAUX:
+            raise ValueError(f"method = {method!r}: choose one of {', '.join(METHODS)}")
+        if isinstance(steps_per_period, bool) or int(steps_per_period) != steps_per_period or steps_per_period < 1:
+            raise ValueError("steps_per_period must be a positive integer")
+        self.grid = grid
+        self.steps_per_period = int(steps_per_period)
+        self.method = method
+        sh = grid.shapes
+        self.n_rho = grid.nx * grid.nz
+        self.size = int(sum(a * b for a, b in sh.values()))
+        m = np.zeros(self.size)
+        m[: self.n_rho] = 1.0
+        self.mass_vector = m  # the mass functional (left eigenvector of the neutral multiplier 1)
+        self._kw = {"spp": self.steps_per_period, "method": method}
+
+    # -- the map and its derivatives -----------------------------------------------------------
+    def apply(self, y, params):
+        """P(y)."""
+        return _pmap_jit(jnp.asarray(y), params, self.grid, **self._kw)
+
+    def apply_integrals(self, y, params):
+        """P(y) and the one-period integrals (rho, jx, jz) of rho and of the mass fluxes."""
+        return _pmap_integrals_jit(jnp.asarray(y), params, self.grid, **self._kw)
+
+    def jvp(self, y, params, v):
+        """dP/dy v (forward mode)."""
+        return _jvp_jit(jnp.asarray(y), params, self.grid, jnp.asarray(v), **self._kw)
+
+    def jvp_integrals(self, y, params, v):
+        """The tangents of (P(y), one-period integrals) along v."""
+        return _jvp_integrals_jit(jnp.asarray(y), params, self.grid, jnp.asarray(v), **self._kw)
+
+    def iterate(self, y, params, periods: int):
+        """P applied `periods` times."""
+        return _iterate_jit(jnp.asarray(y), params, self.grid, jnp.asarray(int(periods)), **self._kw)
+
+    def trajectory(self, y, params) -> State:
+        """The states at every step t_k = k T / spp, k = 0..spp, of one period from `y` (leading axis k)."""
+        return _trajectory_jit(jnp.asarray(y), params, self.grid, **self._kw)
+
+    def monodromy(self, y, params, u, symmetry: str = "all"):
+        """Pi M Pi u, with Pi the projection onto the zero-mass subspace (and a symmetry class)."""
+        return _monodromy_jit(jnp.asarray(y), params, self.grid, jnp.asarray(u), _CLASSES[symmetry], **self._kw)
+
+    def monodromy_many(self, y, params, us, symmetry: str = "all"):
+        return _monodromy_many_jit(jnp.asarray(y), params, self.grid, jnp.asarray(us), _CLASSES[symmetry],
+                                   self.steps_per_period, self.method)
+
+    def project(self, u, symmetry: str = "all"):
+        """Projection onto the zero-mass subspace sum(d rho) = 0 (orthogonal), then onto a mirror class."""
+        return _project_jit(jnp.asarray(u), self.grid, _CLASSES[symmetry])
+
+    # -- vectors <-> states --------------------------------------------------------------------
+    def flatten(self, state: State):
+        return flatten_state(State(rho=jnp.asarray(state.rho), vx=jnp.asarray(state.vx), vz=jnp.asarray(state.vz)))
+
+    def unflatten(self, y) -> State:
+        return unflatten_state(jnp.asarray(y), self.grid)
+
+    def project_mass(self, u):
+        """Orthogonal projection onto the zero-mass-perturbation subspace sum(d rho) = 0."""
+        return self.project(u, "all")
+
+    def mirror_vector(self, u):
+        return self.flatten(mirror(self.unflatten(u), self.grid))
