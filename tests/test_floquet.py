@@ -58,15 +58,71 @@ def test_flattening_is_ravel_pytree(pm):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
-def test_period_map_is_jgran_solve(pm, periodic, direct):
-    """The fori_loop RK3 of the period map is the diffrax Bosh3 run of jgran.solve, step for step."""
+@pytest.mark.parametrize("method", ["rk3", "ssprk3"])
+def test_period_map_is_jgran_solve(method, pm, periodic, request):
+    """The fori_loop of stepper.rk_step in the period map is jgran.solve's run (LoopedBosh3 for rk3,
+    LoopedSSPRK3 in Shu-Osher form for ssprk3: equal to rounding), step for step."""
     params, _ = periodic
-    y0, ys = direct
+    if method == "rk3":
+        y0, ys = request.getfixturevalue("direct")
+        pmm = pm
+    else:
+        y0 = jnp.asarray(periodic[1].y)
+        y0 = y0.at[0].add(1e-3)  # off the periodic state, so that the steps differ
+        pmm = PeriodMap(GRID, SPP, method)
+        sol = solve(pmm.unflatten(y0), params, GRID,
+                    SolverConfig(method=method, periods=3, steps_per_period=SPP, save_periods=(0, 1, 2, 3)))
+        ys = np.asarray(jax.vmap(pmm.flatten)(sol.state))
     y = y0
     for k in (1, 2, 3):
-        y = pm.apply(y, params)
+        y = pmm.apply(y, params)
         np.testing.assert_allclose(np.asarray(y), ys[k], rtol=0, atol=1e-13)
-    np.testing.assert_allclose(np.asarray(pm.iterate(y0, params, 3)), ys[3], rtol=0, atol=1e-13)
+    np.testing.assert_allclose(np.asarray(pmm.iterate(y0, params, 3)), ys[3], rtol=0, atol=1e-13)
+
+
+def test_one_tableau_per_method():
+    """stepper.TABLEAUX is the one definition: diffrax's Bosh3, the looped solvers' constants and
+    the Shu-Osher weights of LoopedSSPRK3 all agree with it, and rk_step has each method's
+    stability polynomial."""
+    import diffrax
+
+    from jgran.integrate import stepper
+    from jgran.integrate.stepper import TABLEAUX, rk_step
+
+    rk3 = TABLEAUX["rk3"]
+    bt = diffrax.Bosh3.tableau
+    np.testing.assert_array_equal(np.asarray(rk3.c[1:]), bt.c[:2])
+    for row, ref in zip(rk3.a[1:], bt.a_lower[:2]):
+        np.testing.assert_array_equal(np.asarray(row), ref)
+    np.testing.assert_array_equal(np.asarray(rk3.b), bt.b_sol[:3])
+    assert bt.b_sol[3] == 0.0
+    # LoopedBosh3's registers: bitwise the literals they replaced
+    assert (stepper._B1, stepper._A1) == (2.0 / 9.0, 0.5)
+    np.testing.assert_array_equal(stepper._W, [1.0 / 3.0, 4.0 / 9.0, 0.0])
+    np.testing.assert_array_equal(stepper._A, [0.75, 0.0, 0.0])
+    np.testing.assert_array_equal(stepper._C, [0.5, 0.75, 1.0])
+    # LoopedSSPRK3's Shu-Osher weights give TABLEAUX["ssprk3"] (to rounding)
+    ssp, al = TABLEAUX["ssprk3"], stepper._SSP_ALPHA
+    np.testing.assert_array_equal(stepper._SSP_C, ssp.c)
+    a2 = (1 - al[1]) * np.ones(2)
+    np.testing.assert_allclose(a2, ssp.a[2], rtol=1e-15, atol=0)
+    np.testing.assert_allclose((1 - al[2]) * np.array([a2[0], a2[1], 1.0]), ssp.b, rtol=1e-15, atol=0)
+    assert ssp.a[1] == (1.0,) and al[0] == 0.0
+    # y' = lam y: one step is the stability polynomial
+    z = -0.3
+    for name, poly in (("euler", 1 + z), ("rk3", 1 + z + z**2 / 2 + z**3 / 6), ("ssprk3", 1 + z + z**2 / 2 + z**3 / 6)):
+        y1 = rk_step(lambda t, y: -0.6 * y, 0.0, jnp.asarray(1.0), 0.5, name)
+        assert abs(float(y1) - poly) < 1e-15, name
+        assert float(rk_step(lambda t, y: -0.6 * y, 0.0, jnp.asarray(1.0), 0.5, TABLEAUX[name])) == float(y1)
+
+
+def test_flat_name_is_the_package():
+    import jgran.analysis.floquet as pkg
+    import jgran.floquet as flat
+
+    assert flat is pkg
+    for name in pkg.__all__:
+        assert getattr(flat, name) is getattr(pkg, name)
 
 
 def test_jvp_matches_finite_differences(pm):

@@ -29,7 +29,12 @@ def _newton_operator(y, params, grid, spp, method):
 
 
 def _newton_step(y, params, grid, r, tol, spp, method, restart, maxiter):
-    """GMRES (``jax.scipy.sparse.linalg.gmres``) for the Newton correction: op(d) = -r."""
+    """GMRES (``jax.scipy.sparse.linalg.gmres``) for the Newton correction: op(d) = -r.
+
+    ``lineax.GMRES`` on a ``FunctionLinearOperator`` was tried in its place (docs/floquet.md):
+    the same periodic state and cost on 8 x 8, but on 16 x 16 at Gamma = 3 it took 172 jvps
+    where this takes 132 (its stopping test also asks the change of d over a restart cycle to
+    be small: one more restart cycle of 40 there), so this one stays."""
     op = _newton_operator(y, params, grid, spp, method)
     d, _ = jax.scipy.sparse.linalg.gmres(op, -r, tol=tol, atol=0.0, restart=restart, maxiter=maxiter,
                                          solve_method="batched")
@@ -37,21 +42,7 @@ def _newton_step(y, params, grid, r, tol, spp, method, restart, maxiter):
     return d, lin_res
 
 
-def _newton_step_lineax(y, params, grid, r, tol, spp, method, restart, maxiter):
-    """The same correction by ``lineax.GMRES`` on a ``FunctionLinearOperator`` (2-norm, |r| tol)."""
-    import lineax as lx
-
-    op = _newton_operator(y, params, grid, spp, method)
-    A = lx.FunctionLinearOperator(op, jax.ShapeDtypeStruct(r.shape, r.dtype))
-    solver = lx.GMRES(rtol=0.0, atol=tol * jnp.linalg.norm(r), norm=lx.two_norm, restart=restart, max_steps=maxiter)
-    d = lx.linear_solve(A, -r, solver, throw=False).value
-    lin_res = jnp.linalg.norm(op(d) + r) / jnp.maximum(jnp.linalg.norm(r), 1e-300)
-    return d, lin_res
-
-
 _newton_step_jit = jax.jit(_newton_step, static_argnames=_S + ("restart", "maxiter"))
-_newton_step_lineax_jit = jax.jit(_newton_step_lineax, static_argnames=_S + ("restart", "maxiter"))
-_NEWTON = {"gmres": _newton_step_jit, "lineax": _newton_step_lineax_jit}
 
 
 @dataclasses.dataclass
@@ -80,7 +71,7 @@ class PeriodicState:
 
 def find_periodic_state(pm: PeriodMap, params: Params, y0, *, spinup_periods: int = 200, tol: float = 1e-11,
                         max_newton: int = 8, gmres_tol: float = 1e-9, restart: int = 40,
-                        maxiter: int = 4, symmetrise: bool = False, linear_solver: str = "gmres") -> PeriodicState:
+                        maxiter: int = 4, symmetrise: bool = False) -> PeriodicState:
     """Spin up for `spinup_periods` periods from `y0`, then Newton-shooting on P(y) - y = 0.
 
     Each Newton step solves ``(Pi (M - I) Pi + m m^T/|m|^2) dy = -(P(y) - y)`` by GMRES
@@ -115,7 +106,7 @@ def find_periodic_state(pm: PeriodMap, params: Params, y0, *, spinup_periods: in
             break
         if it == max_newton:
             break
-        d, lres = _NEWTON[linear_solver](jnp.asarray(y), params, pm.grid, r, gmres_tol, restart=restart,
+        d, lres = _newton_step_jit(jnp.asarray(y), params, pm.grid, r, gmres_tol, restart=restart,
                                          maxiter=maxiter, spp=pm.steps_per_period, method=pm.method)
         lin.append(float(lres))
         y = y + d
