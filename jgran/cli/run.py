@@ -202,57 +202,85 @@ def _main(args) -> int:
              f"{ckm.describe_duration(seconds)} on a 2-core CPU (a GPU is much faster); --dry-run shows the plan, "
              "--checkpoint-every N makes it resumable, Ctrl-C stops it")
     if args.dry_run:
-        steps = f"{config.steps_per_period} steps/period, dt = {dt:.6g}" if dt else "adaptive steps"
-        plan = (
-            f"plan: {grid.nx} x {grid.nz} cells, {config.method}, {steps}, {config.periods} periods, "
-            f"{len(config.save_periods)} snapshots (~{ckm.estimate_bytes(config, grid) / 2**20:.3g} MiB) -> {args.out}"
-        )
-        if seconds is not None and seconds >= 60:  # below a minute compile and start-up dominate
-            plan += f"; roughly {ckm.describe_duration(seconds)} on a 2-core CPU"
-        if ck is not None:
-            plan += f"; resumes at period {ck.period}"
-        if pieces:
-            plan += f"; checkpoints every {every} periods to {ck_path}"
-        if args.movie:
-            plan += (f"; then a movie of periods {movie_start}..{config.periods} "
-                     f"({args.movie_periods * args.frames_per_period} frames) -> {args.movie}")
-        print(plan)
+        print(_plan_text(args, grid, config, dt, seconds, ck, pieces, every, ck_path, movie_start))
         return 0
-
-    from ..analysis.diagnostics import summary
-    from ..files.io import run_dataset, write_dataset
-    from ..integrate.health import BlowUpError
-    from ..integrate.solve import simulate
-
     start = time.perf_counter()
     if not pieces:
+        from ..integrate.solve import simulate
+
         run = simulate(state0, params, grid, **run_options)
         if run.config != config:  # plan_run mirrors simulate; a run in pieces relies on it
             raise RuntimeError("jgran.checkpoint.plan_run no longer plans what simulate runs (a bug in jgran)")
         elapsed = time.perf_counter() - start
     else:
-        last = {"period": ck.period if ck else 0, "printed": 0.0}
-
-        def on_checkpoint(c):
-            ckm.write_checkpoint(ck_path, c)
-            last["period"] = c.period
-            now = time.perf_counter()
-            if now - last["printed"] > 5 or c.period == config.periods:
-                print(f"checkpoint: period {c.period}/{config.periods} -> {ck_path}", flush=True)
-                last["printed"] = now
-
-        try:
-            run = ckm.run_in_pieces(
-                state0, params, grid, config, dt, every=every, resume=ck, flags=stored_flags(args), on_checkpoint=on_checkpoint
-            )
-        except BlowUpError as e:
-            kept = f"; the last checkpoint (period {last['period']}) is kept in {ck_path}" if last["period"] else ""
-            raise BlowUpError(f"{e}{kept}") from None
-        except KeyboardInterrupt:
-            where = f"; continue with: jgran run --resume {ck_path}" if last["period"] else ""
-            print(f"jgran run: interrupted at period {last['period']}/{config.periods}{where}", file=sys.stderr)
+        run = _run_in_pieces(args, state0, params, grid, config, dt, every, ck, ck_path)
+        if run is None:
             return 130
         elapsed = run.elapsed
+    info = _write_outputs(args, run, params, grid, elapsed, plot_path)
+    if pieces and os.path.exists(ck_path):
+        os.remove(ck_path)  # the output now holds the whole run
+    if args.movie:
+        _make_movie(args, run, movie_start)
+    print(json.dumps({k: v for k, v in info.items() if k != "rolls"}))
+    return 0
+
+
+def _plan_text(args, grid, config, dt, seconds, ck, pieces, every, ck_path, movie_start) -> str:
+    """`--dry-run`'s one line: what the run would do, and roughly how long it would take."""
+    from ..integrate import checkpoint as ckm
+
+    steps = f"{config.steps_per_period} steps/period, dt = {dt:.6g}" if dt else "adaptive steps"
+    plan = (
+        f"plan: {grid.nx} x {grid.nz} cells, {config.method}, {steps}, {config.periods} periods, "
+        f"{len(config.save_periods)} snapshots (~{ckm.estimate_bytes(config, grid) / 2**20:.3g} MiB) -> {args.out}"
+    )
+    if seconds is not None and seconds >= 60:  # below a minute compile and start-up dominate
+        plan += f"; roughly {ckm.describe_duration(seconds)} on a 2-core CPU"
+    if ck is not None:
+        plan += f"; resumes at period {ck.period}"
+    if pieces:
+        plan += f"; checkpoints every {every} periods to {ck_path}"
+    if args.movie:
+        plan += (f"; then a movie of periods {movie_start}..{config.periods} "
+                 f"({args.movie_periods * args.frames_per_period} frames) -> {args.movie}")
+    return plan
+
+
+def _run_in_pieces(args, state0, params, grid, config, dt, every, ck, ck_path):
+    """The run in pieces of `every` periods, a checkpoint after each; None if interrupted (Ctrl-C),
+    having said how to continue."""
+    from ..integrate import checkpoint as ckm
+    from ..integrate.health import BlowUpError
+
+    last = {"period": ck.period if ck else 0, "printed": 0.0}
+
+    def on_checkpoint(c):
+        ckm.write_checkpoint(ck_path, c)
+        last["period"] = c.period
+        now = time.perf_counter()
+        if now - last["printed"] > 5 or c.period == config.periods:
+            print(f"checkpoint: period {c.period}/{config.periods} -> {ck_path}", flush=True)
+            last["printed"] = now
+
+    try:
+        return ckm.run_in_pieces(
+            state0, params, grid, config, dt, every=every, resume=ck, flags=stored_flags(args), on_checkpoint=on_checkpoint
+        )
+    except BlowUpError as e:
+        kept = f"; the last checkpoint (period {last['period']}) is kept in {ck_path}" if last["period"] else ""
+        raise BlowUpError(f"{e}{kept}") from None
+    except KeyboardInterrupt:
+        where = f"; continue with: jgran run --resume {ck_path}" if last["period"] else ""
+        print(f"jgran run: interrupted at period {last['period']}/{config.periods}{where}", file=sys.stderr)
+        return None
+
+
+def _write_outputs(args, run, params, grid, elapsed, plot_path) -> dict:
+    """The run file first, then its summary line and the picture (which may fail alone)."""
+    from ..analysis.diagnostics import summary
+    from ..files.io import run_dataset, write_dataset
+
     ds = run_dataset(run, args.average_periods, attrs={"mean_density": args.mean_density, "noise": args.noise, "seed": args.seed, "wall_time_s": elapsed})
     dense = _packing_warning(run, params)
     if dense:
@@ -263,13 +291,11 @@ def _main(args) -> int:
     info = summary(run, args.average_periods)
     print(
         f"wrote {args.out}: {args.periods} periods ({run.config.method}, dt = {run.dt if run.dt else 'adaptive'}) in {elapsed:.1f} s; "
-        f"{info['n_rolls']} rolls, convection amplitude max|psi| = {info['amplitude']:.4g}, mass drift {info['mass_drift']:.1e}"
+        f"{info['n_rolls']} rolls ({ds.attrs['n_main_rolls']} main), convection amplitude max|psi| = {info['amplitude']:.4g}, mass drift {info['mass_drift']:.1e}"
     )
-    if pieces and os.path.exists(ck_path):
-        os.remove(ck_path)  # the output now holds the whole run
     if plot_path:
-        from ..theory.fixed_bed import fixed_bed_profile
         from ..plots.plot import plot_run
+        from ..theory.fixed_bed import fixed_bed_profile
 
         fixed = None
         try:
@@ -281,10 +307,7 @@ def _main(args) -> int:
             print(f"wrote {plot_path}")
         except Exception as e:  # noqa: BLE001
             warn(f"the picture {plot_path} could not be drawn ({type(e).__name__}: {e}); the data are in {args.out}")
-    if args.movie:
-        _make_movie(args, run, movie_start)
-    print(json.dumps({k: v for k, v in info.items() if k != "rolls"}))
-    return 0
+    return info
 
 
 def _check_movie_flags(args, config, plot_path, ck_path):

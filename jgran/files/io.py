@@ -10,7 +10,7 @@ import numpy as np
 import xarray as xr
 
 from ..core.boundaries import centre_vx, centre_vz
-from ..analysis.diagnostics import centred_fluxes, find_rolls, mean_fields, streamfunction, convection_amplitude, lid_residual
+from ..analysis.diagnostics import MAIN_FRACTION, centred_fluxes, count_rolls, find_rolls, mean_fields, streamfunction, convection_amplitude, lid_residual
 
 
 def law_attrs(law) -> dict:
@@ -146,6 +146,7 @@ def run_dataset(run, average_periods: int = 4, attrs: dict | None = None) -> xr.
             "average_periods": average_periods,
             "amplitude": float(convection_amplitude(psi)),
             "n_rolls": len(rolls),
+            "n_main_rolls": count_rolls(psi, grid, MAIN_FRACTION),  # the ones of at least half the strongest
             "lid_residual": float(lid_residual(psi)),
             "probe_cell": "none" if run.config.probe is None else f"{run.config.probe[0]},{run.config.probe[1]}",
             "software": "jgran",

@@ -59,7 +59,7 @@ def draw_mean_flow(ax, ds, title=None, contours=True, colorbars=False):
     ax.set_aspect("equal")
     ax.set_xlabel("x")
     ax.set_ylabel("z")
-    ax.set_title(title or f"mean flow, Γ = {ds.attrs.get('gamma', float('nan')):g}: {ds.attrs.get('n_rolls', '?')} rolls, max|ψ| = {ds.attrs.get('amplitude', float('nan')):.3g}", fontsize=9)
+    ax.set_title(title or f"mean flow, Γ = {ds.attrs.get('gamma', float('nan')):g}: {_rolls_text(ds.attrs)}, max|ψ| = {ds.attrs.get('amplitude', float('nan')):.3g}", fontsize=9)
 
 
 def draw_profile(ax, ds, column=None, fixed_bed=None):
@@ -89,3 +89,9 @@ def plot_run(ds, path, fixed_bed=None):
         save_png(fig, path, dpi=110)
     finally:
         plt.close(fig)
+
+
+def _rolls_text(attrs) -> str:
+    """'4 rolls (2 main)': every roll of at least 5 % of max|psi|, and those of at least half."""
+    n, main = attrs.get("n_rolls", "?"), attrs.get("n_main_rolls")
+    return f"{n} rolls" + ("" if main is None or main == n else f" ({main} main)")
