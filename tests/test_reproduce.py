@@ -83,16 +83,12 @@ def test_corner_rolls_counts_small_counter_rotating_rolls_in_the_top_corners():
     assert (c["n"], c["counter_rotating"]) == (2, 2)
 
 
-def test_numpy_helpers_equal_the_library_diagnostics():
+def test_interval_amplitudes_equal_the_library_period_amplitudes():
+    """reproduce keeps no copies of the diagnostics: its all-intervals-at-once call gives period_amplitudes' numbers."""
     rng = np.random.default_rng(0)
     grid = Grid(7, 5, dx=0.5)
-    jx, jz = rng.normal(size=grid.shapes["vx"]), rng.normal(size=grid.shapes["vz"])
-    np.testing.assert_allclose(R.np_streamfunction(jx, grid.dz), np.asarray(diagnostics.streamfunction(jx, grid)), rtol=0, atol=1e-15)
-    mean = diagnostics.MeanFields(rho=np.ones(grid.shapes["rho"]), jx=jx, jz=jz, duration=1.0)
-    ref = diagnostics.centred_fluxes(mean, grid)
-    for a, b in zip(R._centred(mean, grid), ref):
-        np.testing.assert_allclose(a, np.asarray(b), rtol=0, atol=1e-15)
-    # interval amplitudes against diagnostics.period_amplitudes, on made-up integrals
+    assert not hasattr(R, "np_streamfunction") and not hasattr(R, "_centred")
+    # on made-up integrals
     k = 5
     t = np.cumsum(rng.uniform(1, 2, size=k))
     integ = SimpleNamespace(rho=rng.normal(size=(k, *grid.shapes["rho"])), jx=rng.normal(size=(k, *grid.shapes["vx"])),
