@@ -15,9 +15,12 @@ compile per grid and scheme):
 - Fig. 3 also with Euler, and both methods on 64^2 cells of the same box;
 - Figs. 4-5: Nx/Nz = 0.5, 2, 4 at Nz = 32, Gamma = 2.25;
 - Figs. 6-9: long-tail law, beta = 0.5, Gamma = 2, alpha in {0.1, 0.5, 5.1}, one
-  batch per omega in {1, 15}; at omega = 15 the stability-limited step is about a
-  period (2 steps per period on 32^2), so the alpha = 0.5 case is rerun with 16
-  steps per period to show what the time step changes.
+  batch per omega in {1, 15}. The steps per period are the library's plan, as for
+  `jgran run` (`jgran.integrate.solve.planned_steps`: stable, and at least
+  `MIN_STEPS_PER_PERIOD` = 16 so that the forcing is resolved); at omega = 15 that
+  floor decides (the stability limit alone allowed about 3 steps a period on 32^2).
+  The alpha = 0.5 case is also run with `hf_resolved_steps` (16 in `FULL`: since
+  the planner's floor, the same step as the automatic one).
 
 `FAST` shrinks the grid (16^2 cells of the same box) and the run lengths; its
 numbers are for checking that everything runs, not for comparison with the paper.

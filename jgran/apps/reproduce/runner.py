@@ -15,7 +15,7 @@ from ...core.laws import CutoffLaw, LongTailLaw
 from ...core.params import Params
 from ...core.state import initial_state
 from ...integrate.health import BlowUpError, check_blowup, describe_blowup, first_bad
-from ...integrate.solve import Run, SolverConfig, choose_steps_per_period, solve_batch
+from ...integrate.solve import Run, SolverConfig, planned_steps, solve_batch
 from .settings import Case, Settings, save_periods
 
 
@@ -31,19 +31,18 @@ def run_members(key, labels, grid, state0, members, *, method, periods, schedule
                 min_steps=1, probe_per_period=32, log=print):
     """Run `members` (unbatched `Params` sharing grid and scheme) as one batched solve.
 
-    The steps per period are those of the most demanding member (`choose_steps_per_period`),
-    raised to `min_steps`; `steps` fixes them instead (checked against the stability limit).
-    A member that blows up keeps its error message; the others are unaffected.
+    The steps per period are the library's plan, as for `jgran run` (`jgran.integrate.solve.planned_steps`:
+    the stability limit of the most demanding member, and at least `MIN_STEPS_PER_PERIOD` so that the
+    forcing is resolved), raised to reproduce's `min_steps`; `steps` fixes them instead (checked against the
+    stability limit and the same resolution floor). A member that blows up keeps its error message;
+    the others are unaffected.
     """
     stacked = _stack(members)
     period = float(np.asarray(members[0].period))
     if any(abs(float(np.asarray(p.period)) - period) > 1e-12 for p in members):
         raise ValueError("members of one batch must share omega (the step is a fraction of the period)")
-    if steps is None:
-        spp, _ = choose_steps_per_period(method, stacked, grid, state0)
-        spp = max(spp, int(min_steps))
-    else:
-        spp, _ = choose_steps_per_period(method, stacked, grid, state0, dt=period / steps)
+    spp, _ = planned_steps(method, stacked, grid, state0, None if steps is None else period / steps, int(periods))
+    spp = max(int(spp), int(min_steps)) if steps is None else int(spp)
     config = SolverConfig(method=method, periods=int(periods), steps_per_period=int(spp), save_periods=tuple(schedule),
                           probe=probe, probe_per_period=int(probe_per_period))
     start = time.perf_counter()
