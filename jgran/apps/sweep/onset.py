@@ -6,11 +6,6 @@ import math
 
 import numpy as np
 
-# --------------------------------------------------------------------------------------------------
-# the onset of convection
-# --------------------------------------------------------------------------------------------------
-
-
 def _linear_fit(x, y):
     """Least squares y = a x + b: (a, b), their covariance, and the residuals."""
     A = np.stack([x, np.ones_like(x)], axis=1)
@@ -71,16 +66,7 @@ def onset_analysis(
     floor_level = floor_factor * float(floor) if floor is not None and floor > 0 else 0.0
     resolved = a > floor_level
     small = g[0] + (g[-1] - g[0]) / 3 if small is None else float(small)
-
-    # threshold inside the range: unresolved members below, resolved above
-    threshold_inside = (not resolved[0]) and resolved.any()
-    if threshold_inside:
-        first = int(np.argmax(resolved))
-        window = np.arange(first, min(first + max(min_points, 6), g.size))
-    else:
-        window = np.nonzero((g <= small) & resolved)[0]
-        if window.size < min_points:
-            window = np.nonzero(resolved)[0][:min_points]
+    window, threshold_inside = _fit_window(g, resolved, small, min_points)
     gw, aw = g[window], a[window]
     if gw.size < 2 or np.count_nonzero(aw > 0) < 2:
         out.update(verdict="unclear", summary=(
@@ -90,48 +76,74 @@ def onset_analysis(
         return out
     out["fit_range"] = [float(gw[0]), float(gw[-1])]
     out["fit_points"] = int(gw.size)
+    out.update(_power_law(gw, aw))
+    out.update(_threshold(gw, aw))
+    local = _local_exponents(g[resolved], a[resolved], local_window)
+    if local is not None:
+        out["local_exponent"] = local
+    out["verdict"], out["summary"] = _verdict(out, g, gw, resolved, threshold_inside)
+    return out
 
-    # smooth: ln A = p ln Gamma + ln c
+
+def _fit_window(g, resolved, small, min_points):
+    """The members the two models are fitted to: the first resolved ones above a threshold inside the
+    range (unresolved members below, resolved above), else the resolved ones with Gamma <= `small`."""
+    threshold_inside = bool((not resolved[0]) and resolved.any())
+    if threshold_inside:
+        first = int(np.argmax(resolved))
+        return np.arange(first, min(first + max(min_points, 6), g.size)), True
+    window = np.nonzero((g <= small) & resolved)[0]
+    if window.size < min_points:
+        window = np.nonzero(resolved)[0][:min_points]
+    return window, False
+
+
+def _power_law(gw, aw) -> dict:
+    """smooth: ln A = p ln Gamma + ln c."""
     pos = aw > 0
     (p, lnc), cov, res = _linear_fit(np.log(gw[pos]), np.log(aw[pos]))
-    out.update(exponent=float(p), exponent_err=float(np.sqrt(cov[0, 0])), prefactor=float(np.exp(lnc)),
-               power_rms=float(np.sqrt(np.mean(res**2))))
+    return dict(exponent=float(p), exponent_err=float(np.sqrt(cov[0, 0])), prefactor=float(np.exp(lnc)),
+                power_rms=float(np.sqrt(np.mean(res**2))))
 
-    # sharp: A^2 = k Gamma + b, Gamma_c = -b / k
+
+def _threshold(gw, aw) -> dict:
+    """sharp: A^2 = k Gamma + b, Gamma_c = -b / k, its error by the delta method."""
     (k, b), cov2, _ = _linear_fit(gw, aw**2)
     gc = -b / k if k != 0 else math.nan
     grad = np.array([b / k**2, -1.0 / k]) if k != 0 else np.array([math.nan, math.nan])
     gc_err = float(np.sqrt(grad @ cov2 @ grad))
     model = np.sqrt(np.clip(k * (gw - gc), 0.0, None))
-    out.update(gamma_c=float(gc), gamma_c_err=gc_err, slope=float(k),
-               threshold_rms=float(np.sqrt(np.mean(((aw - model) / aw) ** 2))))
+    return dict(gamma_c=float(gc), gamma_c_err=gc_err, slope=float(k),
+                threshold_rms=float(np.sqrt(np.mean(((aw - model) / aw) ** 2))))
 
-    # local exponents over the whole range: slope of ln A against ln Gamma over `local_window` neighbours
-    lg, la = np.log(g[resolved]), np.log(a[resolved])
-    if lg.size >= 3:
-        h = max(1, min(local_window, lg.size) // 2)
-        slopes = [np.polyfit(lg[max(0, i - h): i + h + 1], la[max(0, i - h): i + h + 1], 1)[0] for i in range(lg.size)]
-        out["local_exponent"] = {"gamma": [float(x) for x in np.exp(lg)], "exponent": [float(x) for x in slopes], "window": 2 * h + 1}
 
+def _local_exponents(g, a, local_window):
+    """d ln A / d ln Gamma over the whole range: least-squares slopes over `local_window` neighbours."""
+    lg, la = np.log(g), np.log(a)
+    if lg.size < 3:
+        return None
+    h = max(1, min(local_window, lg.size) // 2)
+    slopes = [np.polyfit(lg[max(0, i - h): i + h + 1], la[max(0, i - h): i + h + 1], 1)[0] for i in range(lg.size)]
+    return {"gamma": [float(x) for x in np.exp(lg)], "exponent": [float(x) for x in slopes], "window": 2 * h + 1}
+
+
+def _verdict(out, g, gw, resolved, threshold_inside) -> tuple[str, str]:
+    """The verdict and its sentence, from the two fits."""
+    p, gc, gc_err = out["exponent"], out["gamma_c"], out["gamma_c_err"]
     if threshold_inside:
-        out["verdict"] = "sharp"
-        out["summary"] = (
+        return "sharp", (
             f"sharp onset: A is at the numerical floor below Gamma = {g[int(np.argmax(resolved))]:.3g}; "
             f"A^2 = k (Gamma - Gamma_c) on {gw[0]:.3g}..{gw[-1]:.3g} gives Gamma_c = {gc:.3f} +- {gc_err:.3f}"
         )
-    elif out["power_rms"] < 0.1 and p > 0 and out["power_rms"] <= out["threshold_rms"]:
-        out["verdict"] = "smooth"
-        out["summary"] = (
+    if out["power_rms"] < 0.1 and p > 0 and out["power_rms"] <= out["threshold_rms"]:
+        return "smooth", (
             f"no threshold: A > 0 down to the smallest Gamma = {g[0]:.3g} and grows as a power law, "
-            f"A = {np.exp(lnc):.3g} Gamma^{p:.3f} (+- {out['exponent_err']:.3f}) on {gw[0]:.3g}..{gw[-1]:.3g} "
+            f"A = {out['prefactor']:.3g} Gamma^{p:.3f} (+- {out['exponent_err']:.3f}) on {gw[0]:.3g}..{gw[-1]:.3g} "
             f"(rms log residual {out['power_rms']:.2g}); the threshold model A^2 = k (Gamma - Gamma_c) fits worse "
             f"(rms relative residual {out['threshold_rms']:.2g}, formal Gamma_c = {gc:.3f} +- {gc_err:.3f})"
         )
-    else:
-        out["verdict"] = "unclear"
-        out["summary"] = (
-            f"neither model is clearly preferred on {gw[0]:.3g}..{gw[-1]:.3g}: power law p = {p:.3f} "
-            f"(rms log residual {out['power_rms']:.2g}), threshold Gamma_c = {gc:.3f} +- {gc_err:.3f} "
-            f"(rms relative residual {out['threshold_rms']:.2g})"
-        )
-    return out
+    return "unclear", (
+        f"neither model is clearly preferred on {gw[0]:.3g}..{gw[-1]:.3g}: power law p = {p:.3f} "
+        f"(rms log residual {out['power_rms']:.2g}), threshold Gamma_c = {gc:.3f} +- {gc_err:.3f} "
+        f"(rms relative residual {out['threshold_rms']:.2g})"
+    )
