@@ -36,7 +36,7 @@ from jax.flatten_util import ravel_pytree
 
 from ..core.grid import Grid
 from ..core.params import Params
-from .health import BlowUpError, check_blowup
+from .health import check_solution
 from ..integrate.solve import (
     save_schedule,
     Carry,
@@ -443,43 +443,15 @@ def run_in_pieces(
         raise ValueError(f"checkpoint every {every!r} periods: must be a positive integer")
     schedule = set(config.save_periods)
     flags = dict(flags or {})
-    if resume is not None:
-        p = int(resume.period)
-        state = jax.tree_util.tree_map(jnp.asarray, resume.state)
-        solver_state = unflatten_solver_state(resume.solver_state, state, params, grid, config, t0)
-        carry = Carry(integrals=jax.tree_util.tree_map(jnp.asarray, resume.integrals), solver_state=solver_state)
-        saved = {k: [np.asarray(resume.saved[k])] for k in _SAVED}
-        probe = {k: [np.asarray(resume.probe[k])] for k in resume.probe}
-        elapsed0 = float(resume.elapsed)
-    else:
-        # The first piece starts exactly as an uninterrupted solve does (carry=None: the
-        # integrator initialises itself inside the compiled program); later pieces continue.
-        p, state, carry = 0, state0, None
-        saved = {k: [] for k in _SAVED}
-        probe = {k: [] for k in _PROBE} if config.probe is not None else {}
-        elapsed0 = 0.0
+    p, state, carry, saved, probe, elapsed0 = _starting_point(resume, state0, params, grid, config, t0)
     start = clock()
     result = diffrax.RESULTS.successful
     while p < config.periods:
         n = min(int(every), config.periods - p)
         sol = solve_jit(state, params, grid, piece_config(config, n), t0, jnp.asarray(p), carry)
         if check:
-            check_blowup(sol, grid, law=params.law)
-            if not bool(np.asarray(sol.result == diffrax.RESULTS.successful)):
-                raise BlowUpError(f"the solver stopped early in periods {p}..{p + n}: {sol.result}")
-        host = jax.tree_util.tree_map(np.asarray, (sol.t, sol.state, sol.integrals))
-        ts, st, ig = host
-        keep = [r for r in range(n + 1) if p + r in schedule and (r > 0 or p == 0)]
-        saved["t"].append(ts[keep])
-        saved["period"].append(np.asarray([p + r for r in keep], dtype=np.int64))
-        for k in ("rho", "vx", "vz"):
-            saved[k].append(getattr(st, k)[keep])
-        for k in ("rho", "jx", "jz"):
-            saved[f"int_{k}"].append(getattr(ig, k)[keep])
-        if config.probe is not None:
-            probe["t"].append(np.asarray(sol.probe_t))
-            for k in ("rho", "vx", "vz"):
-                probe[k].append(np.asarray(sol.probe[k]))
+            check_solution(sol, grid, law=params.law, where=f" in periods {p}..{p + n}")
+        _keep(saved, probe, sol, p, n, schedule, config)
         state = jax.tree_util.tree_map(lambda a: a[-1], sol.state)
         carry = sol.carry
         result = sol.result
@@ -502,9 +474,48 @@ def run_in_pieces(
                     elapsed=elapsed0 + clock() - start,
                 )
             )
+    solution = _solution(saved, probe, config, result, carry)
+    run = Run(solution=solution, grid=grid, params=params, config=config, dt=dt, t0=float(t0))
+    run.elapsed = elapsed0 + clock() - start
+    return run
+
+
+def _starting_point(resume, state0, params, grid, config, t0):
+    """(period, state, carry, saved, probe, elapsed) a run in pieces starts from: its checkpoint's, or the start."""
+    if resume is not None:
+        state = jax.tree_util.tree_map(jnp.asarray, resume.state)
+        solver_state = unflatten_solver_state(resume.solver_state, state, params, grid, config, t0)
+        carry = Carry(integrals=jax.tree_util.tree_map(jnp.asarray, resume.integrals), solver_state=solver_state)
+        saved = {k: [np.asarray(resume.saved[k])] for k in _SAVED}
+        probe = {k: [np.asarray(resume.probe[k])] for k in resume.probe}
+        return int(resume.period), state, carry, saved, probe, float(resume.elapsed)
+    # The first piece starts exactly as an uninterrupted solve does (carry=None: the
+    # integrator initialises itself inside the compiled program); later pieces continue.
+    probe = {k: [] for k in _PROBE} if config.probe is not None else {}
+    return 0, state0, None, {k: [] for k in _SAVED}, probe, 0.0
+
+
+def _keep(saved, probe, sol, p, n, schedule, config) -> None:
+    """Append a piece's snapshots that the run's schedule keeps (host arrays), and its probe samples."""
+    ts, st, ig = jax.tree_util.tree_map(np.asarray, (sol.t, sol.state, sol.integrals))
+    keep = [r for r in range(n + 1) if p + r in schedule and (r > 0 or p == 0)]
+    saved["t"].append(ts[keep])
+    saved["period"].append(np.asarray([p + r for r in keep], dtype=np.int64))
+    for k in ("rho", "vx", "vz"):
+        saved[k].append(getattr(st, k)[keep])
+    for k in ("rho", "jx", "jz"):
+        saved[f"int_{k}"].append(getattr(ig, k)[keep])
+    if config.probe is not None:
+        probe["t"].append(np.asarray(sol.probe_t))
+        for k in ("rho", "vx", "vz"):
+            probe[k].append(np.asarray(sol.probe[k]))
+
+
+def _solution(saved, probe, config, result, carry) -> Solution:
+    """The whole run's `Solution` from the kept pieces (as `simulate` returns it)."""
     saved = {k: np.concatenate(v) for k, v in saved.items()}
     probe = {k: np.concatenate(v) for k, v in probe.items()}
-    solution = Solution(
+    return Solution(
         t=jnp.asarray(saved["t"]),
         period_index=jnp.asarray(saved["period"]),
         state=State(rho=jnp.asarray(saved["rho"]), vx=jnp.asarray(saved["vx"]), vz=jnp.asarray(saved["vz"])),
@@ -514,6 +525,3 @@ def run_in_pieces(
         result=result,
         carry=carry,
     )
-    run = Run(solution=solution, grid=grid, params=params, config=config, dt=dt, t0=float(t0))
-    run.elapsed = elapsed0 + clock() - start
-    return run

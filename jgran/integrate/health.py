@@ -107,6 +107,14 @@ def check_blowup(solution, grid: Grid, member: str = "", law=None) -> None:
     )
 
 
+def check_solution(solution, grid: Grid, law=None, where: str = "") -> None:
+    """`check_blowup`, then the solver's own verdict (an adaptive solver may stop early): the one
+    health check of a finished single run or piece (`simulate`, `run_in_pieces`)."""
+    check_blowup(solution, grid, law=law)
+    if not bool(np.asarray(solution.result == diffrax.RESULTS.successful)):
+        raise BlowUpError(f"the solver stopped early{where}: {solution.result}")
+
+
 def where_in_box(grid: Grid, i: int, j: int) -> str:
     """Plain words for where cell (i, j) sits: at the plate, the lid, a side wall, or in the interior."""
     parts = []
@@ -203,4 +211,4 @@ def locate_failure(state, params, t0, grid, config, t_end):
 
 
 __all__ = ["BlowUpError", "VACUUM", "NONFINITE", "bad_cells", "nonfinite", "first_bad", "describe_blowup",
-           "check_blowup", "where_in_box", "blowup_advice", "locate_failure", "result_message", "is_periodic"]
+           "check_blowup", "check_solution", "where_in_box", "blowup_advice", "locate_failure", "result_message", "is_periodic"]

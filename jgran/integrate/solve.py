@@ -28,7 +28,7 @@ from ..core.grid import Grid
 from ..core.model import face_fluxes, rhs
 from ..core.params import Params, check_params
 from ..core.state import State, check_state
-from .health import BlowUpError, blowup_advice, check_blowup, where_in_box  # noqa: F401  (jgran.solve's, as before)
+from .health import BlowUpError, blowup_advice, check_blowup, check_solution, where_in_box  # noqa: F401  (jgran.solve's, as before)
 from .batch import batch_axes, batch_size, members_mesh, solve_members, split_over  # noqa: F401  (batch_axes: jgran.solve's)
 from ..integrate.stepper import LoopedBosh3, LoopedSSPRK3
 from ..integrate.timestep import advective_limit, describe_limit, stability_limit
@@ -624,10 +624,6 @@ def simulate(
                               rtol=rtol, atol=atol, progress=progress)
     solution = solve_jit(state0, params, grid, config, t0)
     run = Run(solution=solution, grid=grid, params=params, config=config, dt=dt_used, t0=float(t0))
-    if check:
-        res = solution.result
-        if not is_batched(params):
-            check_blowup(solution, grid, law=params.law)
-            if not bool(np.asarray(res == diffrax.RESULTS.successful)):
-                raise BlowUpError(f"the solver stopped early: {res}")
+    if check and not is_batched(params):
+        check_solution(solution, grid, law=params.law)
     return run
