@@ -18,7 +18,7 @@ def add_parser(subparsers):
             "Fit parameters to one or more netCDF files written by `jgran run`. The model of each file is "
             "rebuilt from its attributes (grid, parameters, initial state, method, step, periods); files that "
             "share a grid and solver configuration are solved in one batched call. Adam (reverse-mode "
-            "gradients through diffrax) then a Levenberg-Marquardt refinement; uncertainties and correlations "
+            "gradients through diffrax) then a Levenberg-Marquardt refinement (optimistix); uncertainties and correlations "
             "from the Gauss-Newton approximation at the optimum. See docs/fit.md."
         ),
     )
@@ -87,7 +87,7 @@ def main(args) -> int:
 
 
 def _main(args) -> int:
-    from ..apps.fit import FitWarning, fit, load_conditions, peak_rss_mb, plot_fit
+    from ..apps.fit import FitWarning, fit, load_conditions, peak_rss_mb, plot_fit, summary_lines
     from ..files.io import write_json
     from .common import apply_precision, check_writable, warn
 
@@ -154,23 +154,8 @@ def _main(args) -> int:
     out["peak_rss_mb"] = peak_rss_mb()
     out["wall_time_s"] = time.perf_counter() - start
     write_json(args.out, out)  # the result first: the picture below may fail alone
-    for lab in result.labels:
-        name = lab.split("[", 1)[0]
-        v = result.values[name]
-        if isinstance(v, list):
-            v = v[[x for x in result.labels if x.startswith(name + "[")].index(lab)]
-        print(f"{lab} = {v:.6g} ± {result.uncertainties[lab]:.2g}")
-    if len(result.labels) > 1:
-        rows = ", ".join(
-            f"{a}/{b} {result.correlation[i, j]:+.3f}"
-            for i, a in enumerate(result.labels) for j, b in enumerate(result.labels) if j > i
-        )
-        print(f"correlation: {rows}")
-    print(
-        f"{result.message}; {result.adam_steps} Adam + {result.lm_steps} LM iterations, "
-        f"{result.n_gradient} gradients, {result.n_forward} forward runs, loss {result.loss:.6e} "
-        f"(at the files' values {result.loss_at_file_values:.6e}); {out['wall_time_s']:.1f} s, peak RSS {out['peak_rss_mb']:.0f} MB"
-    )
+    for line in summary_lines(result, out["wall_time_s"], out["peak_rss_mb"]):
+        print(line)
     if args.profile:
         c = out["cost"]
         print(

@@ -392,3 +392,78 @@ def open_run(path) -> xr.Dataset:
     if missing:
         raise ValueError(f"{path}: not a jgran run file (missing {', '.join(missing)})")
     return ds
+
+
+# --- the run file's reader: what a model rebuilt from a run file (jgran fit) reads from it ---------
+
+
+def _run_attr(attrs, key, name, cast=float):
+    if key not in attrs:
+        raise ValueError(f"{name}: attribute {key!r} missing: not a file written by `jgran run` (rebuild the Condition in Python)")
+    return cast(attrs[key])
+
+
+def run_scheme(attrs) -> str:
+    """The spatial scheme a run file was written with (files from before the upwind scheme: centred)."""
+    from ..core.grid import scheme_name
+
+    return scheme_name(str(attrs.get("scheme", "centred")))
+
+
+def params_from_attrs(attrs, name="file", law=None):
+    """The Params a run file's attributes describe (`params_attrs`); `law` replaces the stored
+    law (`law_from_attrs`); slip lengths missing (files from before slip walls) are 0."""
+    from ..core.params import SLIP_LENGTHS, Params
+
+    return Params(
+        gamma=_run_attr(attrs, "gamma", name),
+        omega=_run_attr(attrs, "omega", name),
+        tau=_run_attr(attrs, "tau", name),
+        mu=_run_attr(attrs, "mu", name),
+        te=_run_attr(attrs, "te", name),
+        **{k: float(attrs.get(k, 0.0)) for k in SLIP_LENGTHS},
+        law=law_from_attrs(attrs, name) if law is None else law,
+    )
+
+
+def run_schedule(attrs, name="file") -> dict:
+    """How a run was integrated: `method`, `periods`, `average_periods` (the averaging window at
+    the end) and `dt` (the fixed step; None for an adaptive run)."""
+    method = str(attrs.get("method", "rk3"))
+    adaptive = method == "tsit5" or str(attrs.get("dt")) == "adaptive"
+    return {
+        "method": method,
+        "periods": _run_attr(attrs, "periods", name, int),
+        "average_periods": _run_attr(attrs, "average_periods", name, int),
+        "dt": None if adaptive else _run_attr(attrs, "dt", name),
+    }
+
+
+def run_initial_state(ds, grid, name="file"):
+    """(State, t0): the run's stored snapshot at period 0 (the exact state it started from, with its
+    staggered velocities), or, without one, the state rebuilt from `mean_density`, `noise`, `seed`."""
+    import jax.numpy as jnp
+
+    from ..core.state import State, initial_state
+
+    if "period" in ds.coords and 0 in np.asarray(ds["period"].values) and "vx_face" in ds and "vz_face" in ds:
+        k = int(np.flatnonzero(np.asarray(ds["period"].values) == 0)[0])
+        state0 = State(rho=jnp.asarray(ds["rho"].values[k]), vx=jnp.asarray(ds["vx_face"].values[k]),
+                       vz=jnp.asarray(ds["vz_face"].values[k]))
+        return state0, float(ds["t"].values[k])
+    a = ds.attrs
+    state0 = initial_state(grid, _run_attr(a, "mean_density", name), _run_attr(a, "noise", name), _run_attr(a, "seed", name, int))
+    return state0, 0.0
+
+
+def run_probe(ds, name="file"):
+    """(cell, samples per period) of the run's probe series; (None, 0) where it saved none.
+    Refuses a series that is not a whole number of samples per period."""
+    cell = str(ds.attrs.get("probe_cell", "none"))
+    if cell == "none" or "probe_t" not in ds:
+        return None, 0
+    periods = _run_attr(ds.attrs, "periods", name, int)
+    n_t = ds.sizes["probe_t"]
+    if n_t % periods:
+        raise ValueError(f"{name}: {n_t} probe samples is not a whole number per period over {periods} periods")
+    return tuple(int(v) for v in cell.split(",")), n_t // periods

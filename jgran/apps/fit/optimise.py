@@ -1,0 +1,291 @@
+"""The fit: Adam (optax, exact reverse-mode gradients) into the basin, optimistix's
+Levenberg-Marquardt to finish (`lm.py`), the Gauss-Newton covariance at the optimum, and the
+`FitResult` that records the path."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import resource
+import time
+import warnings
+from typing import Callable, Mapping, Sequence
+
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from .data import Condition, _check_observables, add_noise, load_conditions
+from .lm import levenberg_marquardt
+from .problem import FitProblem
+
+
+class FitWarning(UserWarning):
+    """A fit finished but something about it deserves a look (stability of the step, identifiability)."""
+
+
+@dataclasses.dataclass
+class FitResult:
+    """Fitted values, Gauss-Newton uncertainties and correlations, and the path taken."""
+
+    names: tuple
+    labels: list
+    values: dict
+    uncertainties: dict
+    correlation: np.ndarray
+    covariance: np.ndarray
+    initial: dict
+    loss: float
+    loss_history: list
+    phase_history: list
+    value_history: list
+    adam_steps: int
+    lm_steps: int
+    n_gradient: int
+    n_forward: int
+    residual_variance: float
+    n_residuals: int
+    converged: bool
+    message: str
+    wall_time_s: float
+    peak_rss_mb: float
+    transforms: dict
+    observables: tuple
+    weights: dict
+    conditions: list
+    jacobian_condition: float
+    lm_trials: int = 0
+    model: list = dataclasses.field(default_factory=list, repr=False)
+    model_initial: list = dataclasses.field(default_factory=list, repr=False)
+    warnings: list = dataclasses.field(default_factory=list)
+    loss_at_file_values: float = math.nan
+    u: np.ndarray | None = dataclasses.field(default=None, repr=False)
+    problem: object = dataclasses.field(default=None, repr=False)
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary (no arrays of model fields)."""
+        return {
+            "parameters": list(self.names),
+            "labels": self.labels,
+            "values": self.values,
+            "uncertainties": self.uncertainties,
+            "correlation": np.asarray(self.correlation).tolist(),
+            "covariance": np.asarray(self.covariance).tolist(),
+            "initial": self.initial,
+            "loss": self.loss,
+            "loss_history": self.loss_history,
+            "phase_history": self.phase_history,
+            "value_history": self.value_history,
+            "iterations": {"adam": self.adam_steps, "levenberg_marquardt": self.lm_steps,
+                           "levenberg_marquardt_trials": self.lm_trials},
+            "evaluations": {"gradient": self.n_gradient, "forward": self.n_forward},
+            "residual_variance": self.residual_variance,
+            "n_residuals": self.n_residuals,
+            "converged": self.converged,
+            "message": self.message,
+            "wall_time_s": self.wall_time_s,
+            "peak_rss_mb": self.peak_rss_mb,
+            "transforms": self.transforms,
+            "observables": list(self.observables),
+            "weights": self.weights,
+            "conditions": self.conditions,
+            "jacobian_condition_number": self.jacobian_condition,
+            "warnings": self.warnings,
+            "loss_at_file_values": self.loss_at_file_values,
+        }
+
+
+def peak_rss_mb() -> float:
+    """Peak resident memory of this process so far (MB; Linux reports kB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def fit(
+    data,
+    params: Sequence[str],
+    init: Mapping | None = None,
+    *,
+    observables: Sequence[str] = ("rho_mean",),
+    weights: Mapping | None = None,
+    per_condition: Sequence[str] = (),
+    transforms: Mapping | None = None,
+    scales: Mapping | None = None,
+    adam_steps: int = 100,
+    learning_rate: float = 0.05,
+    adam_patience: int = 5,
+    adam_rtol: float = 1e-2,
+    lm_steps: int = 20,
+    lm_tol: float = 1e-2,
+    jacobian: str = "fd",
+    checkpoints: int | None = None,
+    probe_periods: int | None = None,
+    noise: float = 0.0,
+    noise_seed: int = 0,
+    callback: Callable | None = None,
+) -> FitResult:
+    """Fit Params leaves to observed runs through the full PDE solve.
+
+    **Arguments:**
+
+    - `data`: run files (paths) or `Condition`s, fitted together (batched per shared grid/config).
+    - `params`: names of the fitted leaves (`fittable`), e.g. `("beta", "rho_c")`.
+    - `init`: starting values, name -> number (default: the values stored in the first file).
+    - `observables`: what the loss compares (`OBSERVABLES`); `weights`: observable -> w_k.
+    - `per_condition`: names fitted with one value per condition.
+    - `transforms`: name -> "log" | "identity" (default log for positive physical numbers).
+    - `adam_steps`, `learning_rate` (in u, i.e. relative for log parameters), `adam_patience`,
+      `adam_rtol`: Adam stops when the best loss has not fallen by `adam_rtol` (relative) in
+      `adam_patience` steps.
+    - `lm_steps`, `lm_tol`: Levenberg-Marquardt refinement (optimistix), at most `lm_steps` trial
+      points; stops when the loss is at rounding level, or an accepted step moves every parameter
+      by less than `lm_tol` of its standard error, or lowers the loss by less than `lm_tol`^2
+      residual variances (both statistically negligible); see `jgran.fit.lm`.
+    - `jacobian`: for the refinement and the covariance, "fd" (central differences along the p
+      directions of u: 2 p forward solves, relative accuracy ~1e-6) or "reverse" (exact, one
+      reverse pass per residual: N / p times dearer, see docs/fit.md).
+    - `checkpoints`: reverse-mode checkpoints (diffrax `RecursiveCheckpointAdjoint`; None:
+      the default, about sqrt(2 n) for n steps; memory grows with it, see docs/fit.md).
+    - `noise`, `noise_seed`: add Gaussian noise (relative to each observable's RMS) to the
+      data, for synthetic tests.
+    - `callback(phase, iteration, loss, values)`: called after each iteration.
+
+    **Returns:** a `FitResult`.
+    """
+    start = time.perf_counter()
+    if isinstance(observables, str):
+        observables = (observables,)
+    _check_observables(observables)
+    conditions = _conditions(data, observables, probe_periods, checkpoints, noise, noise_seed)
+    problem = FitProblem(conditions, params, weights, per_condition, transforms, scales)
+    start_values = _start_values(problem, init)
+    for k, v in (("adam_steps", adam_steps), ("lm_steps", lm_steps)):
+        if not isinstance(v, (int, np.integer)) or v < 0:
+            raise ValueError(f"{k} = {v!r}: must be a non-negative integer")
+    if not learning_rate > 0:
+        raise ValueError(f"learning_rate = {learning_rate}: must be positive")
+    u = problem.to_u(start_values)
+    warn = problem.stability_warnings(u)
+    path = _Path(problem, callback)
+    _, _, model_initial = problem.residuals(u)
+    u, n_adam = _adam(problem, u, path, adam_steps, learning_rate, adam_patience, adam_rtol)
+    lm = levenberg_marquardt(problem, u, method=jacobian, max_trials=lm_steps, tol=lm_tol, record=path.record,
+                             record_start=not path.history)
+    u = lm.u
+    gn = _gauss_newton(problem, u, lm.r, lm.J, warn)
+    _, _, model = problem.residuals(u)
+    try:  # for synthetic data: the loss at the truth
+        file_loss = problem.loss(problem.to_u(problem.initial_values()))
+    except ValueError:  # a stored value outside the transform's domain (e.g. smoothing = 0 under log)
+        file_loss = math.nan
+    warn.extend(problem.stability_warnings(u))
+    for w in warn:
+        warnings.warn(w, FitWarning, stacklevel=2)
+    return FitResult(
+        names=problem.names, labels=problem.labels, values=problem.values(u), uncertainties=gn["uncertainties"],
+        correlation=gn["correlation"], covariance=gn["covariance"], initial={k: start_values[k] for k in problem.names},
+        loss=lm.loss, loss_history=path.history, phase_history=path.phases, value_history=path.values,
+        adam_steps=n_adam, lm_steps=lm.accepted, lm_trials=lm.trials, n_gradient=problem.n_gradient,
+        n_forward=problem.n_forward, residual_variance=gn["s2"], n_residuals=len(lm.r), converged=lm.converged,
+        message=lm.message, wall_time_s=time.perf_counter() - start, peak_rss_mb=peak_rss_mb(),
+        transforms=problem.transforms, observables=problem.observables, weights=problem.weights,
+        conditions=[c.name for c in conditions], jacobian_condition=gn["condition"],
+        model=_by_condition(problem, model), model_initial=_by_condition(problem, model_initial),
+        warnings=warn, loss_at_file_values=file_loss, u=u, problem=problem,
+    )
+
+
+def _conditions(data, observables, probe_periods, checkpoints, noise, noise_seed) -> list[Condition]:
+    """The fit's conditions: `Condition`s as given, run files loaded; checkpoints and noise applied."""
+    conditions = []
+    for d in ([data] if isinstance(data, (str, Condition)) or hasattr(data, "__fspath__") else data):
+        if isinstance(d, Condition):
+            conditions.append(d)
+        else:
+            conditions.extend(load_conditions([d], tuple(observables), probe_periods, checkpoints))
+    if checkpoints is not None:
+        conditions = [dataclasses.replace(c, config=dataclasses.replace(c.config, checkpoints=checkpoints)) for c in conditions]
+    if noise:
+        conditions = add_noise(conditions, noise, noise_seed)
+    return conditions
+
+
+def _start_values(problem, init) -> dict:
+    values = problem.initial_values()
+    for k, v in dict(init or {}).items():
+        if k not in problem.names:
+            raise ValueError(f"--init {k}: not a fitted parameter ({', '.join(problem.names)})")
+        values[k] = v
+    return values
+
+
+class _Path:
+    """The loss and values after each iteration (Adam steps, accepted LM steps), and the callback."""
+
+    def __init__(self, problem, callback):
+        self.problem, self.callback = problem, callback
+        self.history, self.phases, self.values = [], [], []
+
+    def record(self, phase, it, loss, u):
+        self.history.append(float(loss))
+        self.phases.append(phase)
+        self.values.append(self.problem.values(u))
+        if self.callback is not None:
+            self.callback(phase, it, float(loss), self.problem.values(u))
+
+
+def _adam(problem, u, path, steps, learning_rate, patience, rtol):
+    """Adam from u, robust far from the optimum (one reverse pass per step): stops when the best loss
+    has not fallen by `rtol` (relative) in `patience` steps; where a solve fails it goes back to the
+    best point with half the learning rate. Returns (best u, steps taken)."""
+    opt = optax.inject_hyperparams(optax.adam)(learning_rate=learning_rate)
+    state = opt.init(jnp.asarray(u))
+    best_u, best_loss, best_at, n = u.copy(), math.inf, 0, 0
+    lr = learning_rate
+    for it in range(steps):
+        loss, g, ok = problem.value_and_grad(u)
+        n += 1
+        if not ok:
+            if not np.isfinite(best_loss):
+                raise ValueError(f"the model fails at the initial values {problem.values(u)}: choose other --init values")
+            lr *= 0.5
+            u = best_u.copy()
+            state = opt.init(jnp.asarray(u))
+            state.hyperparams["learning_rate"] = jnp.asarray(lr)
+            continue
+        path.record("adam", it, loss, u)
+        if loss < best_loss * (1 - rtol):
+            best_at = it
+        if loss < best_loss:
+            best_u, best_loss = u.copy(), loss
+        if it - best_at >= patience:
+            break
+        upd, state = opt.update(jnp.asarray(g), state, jnp.asarray(u))
+        u = np.asarray(optax.apply_updates(jnp.asarray(u), upd))
+    return (best_u if n else u), n
+
+
+def _gauss_newton(problem, u, r, J, warn) -> dict:
+    """Cov_u = s^2 (J^T J)^-1 with s^2 = r.r / (N - p), mapped to theta by D = dtheta/du; appends a
+    warning to `warn` where J^T J is near singular."""
+    n, p = len(r), len(u)
+    s2 = float(r @ r) / max(n - p, 1)
+    A = J.T @ J
+    cond = float(np.linalg.cond(A)) if np.all(np.isfinite(A)) else math.inf
+    if cond > 1e14:
+        warn.append(f"J^T J is near singular (condition {cond:.2g}): some parameters are not determined by these data")
+    D = problem.dtheta_du(u)
+    cov = s2 * np.linalg.pinv(A) * np.outer(D, D)
+    sig = np.sqrt(np.clip(np.diag(cov), 0, None))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(sig, sig)
+    unc = {lab: float(s) for lab, s in zip(problem.labels, sig)}
+    return {"s2": s2, "condition": cond, "covariance": cov, "correlation": corr, "uncertainties": unc}
+
+
+def _by_condition(problem, obs_groups):
+    """Model observables per condition (in the order of `problem.conditions`)."""
+    out = [None] * len(problem.conditions)
+    for g, obs in zip(problem.groups, obs_groups):
+        for b, ci in enumerate(g.members):
+            out[ci] = {k: v[b] for k, v in obs.items()}
+    return out
