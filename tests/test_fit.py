@@ -187,17 +187,47 @@ def test_layout_round_trip(conditions):
     np.testing.assert_allclose(np.asarray(p.law.beta), [0.6, 0.6])
 
 
-def test_layout_avoids_core_lanes_bug(conditions):
-    """A batched leaf after a shared scalar one (tau per file, gamma shared) must take the vmap layout
-    (solve_batch's lanes path misreads that pattern: docs/reliability.md item 4)."""
-    from jgran.fit import _lanes
+@pytest.fixture(scope="module")
+def small_files(tmp_path_factory):
+    """8 x 8, 4 periods (the last 2 averaged), no probe: the cheapest files a fit can take."""
+    d = tmp_path_factory.mktemp("fit_small")
+    paths = []
+    for g in (1.5, 2.5):
+        p = str(d / f"fit_{g}.nc")
+        assert cli_main(["run", "--nx", "8", "--nz", "8", "--gamma", str(g), "--periods", "4", "--average-periods", "2",
+                         "--probe", "none", "--no-plot", "--out", p]) == 0
+        paths.append(p)
+    return paths
 
-    same = [conditions[0], dataclasses.replace(conditions[0], name="copy")]
+
+def test_noise_free_fit_stops_converged_at_the_truth(small_files):
+    """Started off the truth without Adam, optimistix's LM reaches it and says so; the iteration
+    counts are the logged ones; a run out of trials says so; started at the truth, nothing to do."""
+    res = fit(small_files, ("beta", "rho_c"), {"beta": 0.6, "rho_c": 0.52}, adam_steps=0)
+    assert res.converged and "rounding" in res.message, res.message
+    for k, true in TRUTH.items():
+        assert abs(res.values[k] - true) < 1e-12, (k, res.values[k])
+    assert res.phase_history == ["start"] + ["lm"] * res.lm_steps and 0 < res.lm_steps <= res.lm_trials <= 20
+    assert res.loss < 1e-25 and res.to_dict()["iterations"]["levenberg_marquardt"] == res.lm_steps
+    short = fit(small_files, ("beta", "rho_c"), {"beta": 0.6, "rho_c": 0.52}, adam_steps=0, lm_steps=2)
+    assert not short.converged and short.message == "iteration limit reached" and short.lm_trials == 2
+    at = fit(small_files, ("beta", "rho_c"), TRUTH, adam_steps=0)
+    assert at.converged and at.lm_steps == 0 and at.values == pytest.approx(TRUTH, rel=1e-14)
+
+
+def test_batched_leaf_after_a_shared_one(small_files):
+    """tau per file, gamma shared (a batched Params leaf after a scalar one: the layout the core's
+    batched solve once misread): each member's residuals are those of its condition solved alone."""
+    c = load_conditions(small_files[:1], ("rho_mean",))[0]
+    same = [c, dataclasses.replace(c, name="copy")]
     pr = FitProblem(same, ("tau",), per_condition=("tau",))
     assert np.ndim(pr.groups[0].params_b.gamma) == 0 and np.ndim(pr.groups[0].params_b.tau) == 1
-    assert _lanes(pr.groups[0].params_b) is False
-    shared = FitProblem(conditions, ("beta",))  # gamma (the first leaf) batched, the rest scalar
-    assert _lanes(shared.groups[0].params_b) is None
+    tau = float(np.asarray(c.params.tau))
+    r, ok, _ = pr.residuals(pr.to_u({"tau": [0.9 * tau, 1.1 * tau]}))
+    one = FitProblem([c], ("tau",))
+    alone = [one.residuals(one.to_u({"tau": t}))[0] for t in (0.9 * tau, 1.1 * tau)]
+    assert ok
+    np.testing.assert_allclose(r, np.concatenate(alone), rtol=0, atol=1e-14)
 
 
 def test_noise_is_relative_to_rms(conditions):

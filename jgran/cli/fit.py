@@ -87,9 +87,8 @@ def main(args) -> int:
 
 
 def _main(args) -> int:
-    from ..apps.fit import FitWarning, fit, load_conditions, peak_rss_mb, plot_fit, summary_lines
-    from ..files.io import write_json
-    from .common import apply_precision, check_writable, warn
+    from ..apps.fit import FitWarning, fit, load_conditions
+    from .common import apply_precision, check_writable
 
     observables = tuple(_names(args.observables, "--observables"))
     names = _names(args.params, "--params")
@@ -146,6 +145,15 @@ def _main(args) -> int:
             noise_seed=args.noise_seed,
             callback=progress,
         )
+    return _write(args, result, start, plot_path)
+
+
+def _write(args, result, start, plot_path) -> int:
+    """The fit's JSON, its printed summary and its picture."""
+    from ..apps.fit import peak_rss_mb, plot_fit, summary_lines
+    from ..files.io import write_json
+    from .common import warn
+
     out = result.to_dict()
     out["add_noise"] = args.add_noise
     out["noise_seed"] = args.noise_seed
