@@ -30,8 +30,8 @@ def summary_lines(result: FitResult, wall_time_s: float, peak_rss: float) -> lis
         )
         lines.append(f"correlation: {rows}")
     lines.append(
-        f"{result.message}; {result.adam_steps} Adam steps + {result.lm_steps} accepted Levenberg-Marquardt steps "
-        f"({result.lm_trials} tried), {result.n_gradient} gradients, {result.n_forward} forward runs, loss {result.loss:.6e} "
+        f"{result.message}; {result.adam_steps} Adam + {result.lm_steps} LM iterations (accepted steps, as logged; "
+        f"{result.lm_trials} LM trials), {result.n_gradient} gradients, {result.n_forward} forward runs, loss {result.loss:.6e} "
         f"(at the files' values {result.loss_at_file_values:.6e}); {wall_time_s:.1f} s, peak RSS {peak_rss:.0f} MB"
     )
     return lines
