@@ -14,7 +14,8 @@ from hypothesis import strategies as st
 import jgran.cli.stability as cli_stability
 import jgran.stability as stability_mod
 import jgran.sweep as sweep_mod
-import jgran.apps.sweep.run as sweep_run  # where sweep() calls its compiled segment
+import jgran.apps.sweep.run as sweep_run
+import jgran.plots.stability as stability_figures  # where sweep() calls its compiled segment
 from cli_helpers import run_cli
 
 FAST = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -35,7 +36,7 @@ def tripwires(monkeypatch):
         raise AssertionError("computed before the input was checked")
 
     monkeypatch.setattr(sweep_run, "_run_segment", tripwire)  # the compiled solve of every sweep and continuation
-    monkeypatch.setattr(stability_mod, "plot_fig10", tripwire)
+    monkeypatch.setattr(stability_figures, "plot_fig10", tripwire)
     monkeypatch.setattr(stability_mod, "critical_gamma", tripwire)
 
 

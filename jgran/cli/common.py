@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from ..files.io import check_writable  # noqa: F401  (an output path is the file layer's; used by every subcommand)
+
 import argparse
 import math
 import os
@@ -240,35 +242,6 @@ def parse_with_config(parser: argparse.ArgumentParser, argv):
 
 
 # --- outputs and errors, shared by the subcommands ---------------------------------------------
-
-
-def check_writable(path, what):
-    """Refuse, before any compile, an output that cannot be written."""
-    path = os.fspath(path)
-    if not path:
-        raise ValueError(f"{what}: give a file name")
-    if os.path.isdir(path):
-        raise ValueError(f"{what} {path}: is a folder; give a file name")
-    folder = os.path.dirname(os.path.abspath(path))
-    probe = folder
-    while not os.path.exists(probe):
-        parent = os.path.dirname(probe)
-        if parent == probe:
-            break
-        probe = parent
-    if not os.path.isdir(probe):
-        raise ValueError(f"{what} {path}: {probe} is not a folder")
-    import tempfile
-
-    try:  # try it: permissions alone do not tell (root, read-only or virtual file systems)
-        if probe == folder:
-            fd, tmp = tempfile.mkstemp(prefix=".jgran-write-test.", dir=folder)
-            os.close(fd)
-            os.remove(tmp)
-        else:
-            os.rmdir(tempfile.mkdtemp(prefix=".jgran-write-test.", dir=probe))
-    except OSError as e:
-        raise ValueError(f"{what} {path}: cannot write in {probe} ({e.strerror or e})") from None
 
 
 def one_line(e) -> str:

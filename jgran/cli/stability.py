@@ -227,6 +227,7 @@ def main(args) -> int:
 def _main(args) -> int:
     import numpy as np
 
+    from ..plots import stability as figures
     from ..theory import stability as st
 
     check_args(args)
@@ -240,10 +241,10 @@ def _main(args) -> int:
     os.makedirs(args.out, exist_ok=True)
     a, b, n = args.q
     q = np.linspace(a, b, n)
-    st.plot_fig10(os.path.join(args.out, "fig10.png"), args.fig10_gamma, omega=p.omega, tau=p.tau, v0=p.v0,
+    figures.plot_fig10(os.path.join(args.out, "fig10.png"), args.fig10_gamma, omega=p.omega, tau=p.tau, v0=p.v0,
                   epsilon=p.epsilon)
     rows = [c for c in ("eq28", "exact") if c in args.criteria] or [args.criteria[0]]
-    st.plot_fig11(os.path.join(args.out, "fig11.png"), tuple(args.gamma), q, p, tuple(args.methods), tuple(rows))
+    figures.plot_fig11(os.path.join(args.out, "fig11.png"), tuple(args.gamma), q, p, tuple(args.methods), tuple(rows))
     report = build_report(p, gammas=tuple(args.gamma), methods=tuple(args.methods), criteria=tuple(args.criteria),
                           gamma_max=args.gamma_max, dgamma=args.dgamma, q_max=args.q_max)
     for hook in REPORT_HOOKS:

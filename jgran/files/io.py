@@ -468,3 +468,35 @@ def run_probe(ds, name="file"):
     if n_t % periods:
         raise ValueError(f"{name}: {n_t} probe samples is not a whole number per period over {periods} periods")
     return tuple(int(v) for v in cell.split(",")), n_t // periods
+
+
+# ---------------------------------------------------------------------------------------------- output paths
+
+
+def check_writable(path, what):
+    """Refuse, before any compile, an output that cannot be written."""
+    path = os.fspath(path)
+    if not path:
+        raise ValueError(f"{what}: give a file name")
+    if os.path.isdir(path):
+        raise ValueError(f"{what} {path}: is a folder; give a file name")
+    folder = os.path.dirname(os.path.abspath(path))
+    probe = folder
+    while not os.path.exists(probe):
+        parent = os.path.dirname(probe)
+        if parent == probe:
+            break
+        probe = parent
+    if not os.path.isdir(probe):
+        raise ValueError(f"{what} {path}: {probe} is not a folder")
+    import tempfile
+
+    try:  # try it: permissions alone do not tell (root, read-only or virtual file systems)
+        if probe == folder:
+            fd, tmp = tempfile.mkstemp(prefix=".jgran-write-test.", dir=folder)
+            os.close(fd)
+            os.remove(tmp)
+        else:
+            os.rmdir(tempfile.mkdtemp(prefix=".jgran-write-test.", dir=probe))
+    except OSError as e:
+        raise ValueError(f"{what} {path}: cannot write in {probe} ({e.strerror or e})") from None

@@ -103,7 +103,7 @@ def check_movie(path, periods: int = 2, frames_per_period: int = 24, what: str =
     time); `periods` >= 1; the folder must be writable. Raises ValueError (one line,
     naming the file as `what`, e.g. a command's flag).
     """
-    from ..cli.common import check_writable
+    from ..files.io import check_writable
 
     periods = _count("periods", periods, 1)
     fpp = _count("frames_per_period", frames_per_period, 2)
