@@ -78,6 +78,13 @@ def add_parser(subparsers):
     g.add_argument("--continuation-periods", type=positive_int, default=None, help="periods per continuation step (default: --periods / 2)")
     g.add_argument("--no-floor", action="store_true", help="do not add the Γ = 0 member that measures the numerical floor of the amplitude")
     g.add_argument("--distributed", action="store_true", help="call jax.distributed.initialize() first (multi-host clusters; see docs/sweep.md)")
+    g.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                   help="with --distributed: process 0's address and a free port (default: detected, e.g. SLURM, "
+                        "or $JAX_COORDINATOR_ADDRESS)")
+    g.add_argument("--num-processes", type=positive_int, default=None, metavar="N",
+                   help="with --distributed: how many processes take part (default: detected); give --process-id too")
+    g.add_argument("--process-id", type=int, default=None, metavar="I",
+                   help="with --distributed: this process's number, 0 to N-1 (default: detected); process 0 writes the files")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     g = p.add_argument_group("output")
     g.add_argument("--out", default="sweep.nc", help="netCDF file to write (default %(default)s)")
@@ -138,6 +145,38 @@ def _check_before_computing(args, values):
         raise ValueError(f"{', '.join(f'{k} {v}' for k, v in paths.items())}: two outputs are the same file; give distinct names")
 
 
+def _distributed_options(args):
+    return {k: v for k, v in (("coordinator_address", getattr(args, "coordinator", None)),
+                              ("num_processes", getattr(args, "num_processes", None)),
+                              ("process_id", getattr(args, "process_id", None))) if v is not None}
+
+
+def _initialize_distributed(args):
+    """`jax.distributed.initialize` with --coordinator/--num-processes/--process-id (each left to JAX's
+    detection where not given), after checking them: a bad value is one line, before any compute."""
+    import jax
+
+    given = _distributed_options(args)
+    if given and not args.distributed:
+        raise ValueError("--coordinator, --num-processes and --process-id go with --distributed")
+    address = given.get("coordinator_address")
+    if address is not None:
+        host, sep, port = str(address).rpartition(":")
+        if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+            raise ValueError(f"--coordinator {address!r}: give HOST:PORT, e.g. localhost:12357 or node001:1234")
+    n, i = given.get("num_processes"), given.get("process_id")
+    if (n is None) != (i is None):
+        raise ValueError("--num-processes and --process-id come together: give both, or neither (detected)")
+    if n is not None:
+        if not 0 <= i < n:
+            raise ValueError(f"--process-id {i}: give 0 to {n - 1} (--num-processes {n})")
+        if address is None and not os.environ.get("JAX_COORDINATOR_ADDRESS"):
+            raise ValueError("--num-processes/--process-id without a coordinator: give --coordinator HOST:PORT")
+    if jax.config.jax_cpu_collectives_implementation is None:  # the CPU client only: cross-process CPU collectives
+        jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    jax.distributed.initialize(**given)
+
+
 def _json_path(args):
     return args.json or os.path.splitext(args.out)[0] + ".json"
 
@@ -150,8 +189,8 @@ def _main(args) -> int:
     import jax
     import numpy as np
 
-    if args.distributed:
-        jax.distributed.initialize()
+    if args.distributed or _distributed_options(args):
+        _initialize_distributed(args)
     from ..apps.sweep import FAILED, continuation, onset_analysis, subset, sweep
     from .common import make_model, warn
 
