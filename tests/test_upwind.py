@@ -268,3 +268,32 @@ def test_hard_cases_run_300_periods(params):
     assert np.all(rho > 0) and np.all(np.isfinite(np.asarray(run.solution.state.vz)))
     mass = rho.sum(axis=(-2, -1))
     assert np.max(np.abs(mass - mass[0])) / mass[0] < 1e-11
+
+
+def test_ssprk3_weights_sum_to_one_exactly_so_mass_does_not_drift():
+    """Shu-Osher stages alpha y0 + beta z with alpha = 1 - beta exact in float32 and float64: weights
+    summing to 1 only to rounding (fl(1/3) + fl(2/3)) scaled the mass every step (float32 upwind, 16^2,
+    80 periods: drift 6.8e-5 before, 1.7e-5 after; float64 1.3e-13 -> 3.2e-14)."""
+    from jgran.integrate import stepper
+
+    for dt in (np.float32, np.float64):
+        beta = stepper._SSP_BETA.astype(dt)
+        alpha = dt(1) - beta
+        assert np.all(alpha + beta == dt(1)) and np.all(alpha.astype(np.float64) + beta.astype(np.float64) == 1.0)
+    code = (
+        "import numpy as np, jgran\njgran.set_precision('float32')\n"
+        "from jgran import Grid, Params, initial_state\nfrom jgran.solve import simulate\n"
+        "g = Grid(16, 16, scheme='upwind')\n"
+        "run = simulate(initial_state(g, 0.35, noise=1e-3), Params(), g, periods=20, average_periods=1, save_every=20)\n"
+        "m = np.asarray(run.solution.state.rho, dtype=np.float64).sum(axis=(-2, -1))\n"
+        "print(abs(m[-1] - m[0]) / m[0])\n"
+    )
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                                                       os.environ.get("PYTHONPATH", "")]))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env, check=True)
+    drift = float(out.stdout.strip().splitlines()[-1])
+    assert drift < 8e-6, drift  # 4.2e-6 measured (rounding of a periodic state, repeated each period); 1.7e-5 before

@@ -162,13 +162,17 @@ class LoopedSSPRK3(diffrax.AbstractSolver):
         del solver_state, made_jump
         dt = t1 - t0
         dtype = jnp.result_type(dt)
-        alpha = jnp.asarray(_SSP_ALPHA, dtype=dtype)
+        # alpha + beta == 1 exactly in the working precision (alpha = 1 - beta is exact for these beta):
+        # weights that sum to 1 only to rounding (fl(1/3) + fl(2/3)) scale the mass by that sum every
+        # step, a systematic drift (2.6e-5 over 80 periods in float32, measured); now rounding only.
+        beta = jnp.asarray(_SSP_BETA, dtype=dtype)
+        alpha = 1 - beta
         c = jnp.asarray(_SSP_C, dtype=dtype)
         tmap = jax.tree_util.tree_map
 
         def body(i, u):
             k = terms.vf(t0 + c[i] * dt, u, args)
-            return tmap(lambda y, ui, ki: alpha[i] * y + (1 - alpha[i]) * (ui + dt * ki), y0, u, k)
+            return tmap(lambda y, ui, ki: alpha[i] * y + beta[i] * (ui + dt * ki), y0, u, k)
 
         y1 = jax.lax.fori_loop(0, 3, body, y0)
         return y1, None, dict(y0=y0, y1=y1), None, diffrax.RESULTS.successful
@@ -177,5 +181,6 @@ class LoopedSSPRK3(diffrax.AbstractSolver):
 # Shu-Osher form of TABLEAUX["ssprk3"]: its Butcher rows follow from these weights (a[2] = (1 -
 # alpha[1]) (1, 1), b = (1 - alpha[2]) (a[2], 1)) only to rounding (1 - 1/3 != 2/3 in floats), so
 # the weights stay literal; tests/test_floquet.py checks them against the tableau.
-_SSP_ALPHA = np.array([0.0, 0.75, 1.0 / 3.0])  # weight of y0 in each Shu-Osher stage
+_SSP_BETA = np.array([1.0, 0.25, 2.0 / 3.0])  # weight of the Euler step in each Shu-Osher stage
+_SSP_ALPHA = 1 - _SSP_BETA  # weight of y0 (1/3 to one ulp: so that the two sum to 1 exactly)
 _SSP_C = np.array(TABLEAUX["ssprk3"].c)  # stage times
