@@ -187,12 +187,28 @@ def _plot_path(args):
 
 def _main(args) -> int:
     import jax
-    import numpy as np
 
     if args.distributed or _distributed_options(args):
         _initialize_distributed(args)
-    from ..apps.sweep import FAILED, continuation, onset_analysis, subset, sweep
-    from .common import make_model, warn
+    grid, params, state0, values, product, md = _model(args)
+    _check_before_computing(args, values)
+    result, onset, floor_amp = _run_sweep(args, grid, params, state0, values, product, md)
+    leader = jax.process_index() == 0
+    if leader:  # the data first
+        _write_files(args, grid, result, onset, None, floor_amp, md)
+        _report(args, result, onset)
+    cont = _run_continuation(args, grid, params, state0, result, leader, onset, floor_amp, md) if args.continuation else None
+    if leader and not args.no_plot:
+        _draw(args, result, onset, cont)
+    return 0
+
+
+def _model(args):
+    """The model of the flags, and the swept values (each name checked by the one resolver)."""
+    import numpy as np
+
+    from ..apps.sweep import STATE_NAMES, parameter_path
+    from .common import make_model
 
     values, product = _values(args)
     gammas = values.get("gamma")
@@ -204,26 +220,27 @@ def _main(args) -> int:
     if md is not None:
         args.mean_density = float(np.min(md))  # make_model validates a scalar; the sweep builds one state per value
     grid, params, state0 = make_model(args)
-    if args.law != "cutoff" and "rho_c" in values:
-        raise ValueError(f"--vary rho_c needs --law cutoff (the {args.law} law has no locking density)")
-    if args.law != "longtail" and "alpha" in values:
-        raise ValueError(f"--vary alpha needs --law longtail (the {args.law} law has no alpha)")
-    if args.law == "enskog" and "beta" in values:
-        raise ValueError("--vary beta needs --law cutoff or longtail")
-    _check_before_computing(args, values)
+    for name in values:  # e.g. rho_c needs a law that has one: the law's own leaves, whatever the law
+        if name not in STATE_NAMES:
+            parameter_path(name, params)
+    return grid, params, state0, values, product, md
+
+
+def _run_sweep(args, grid, params, state0, values, product, md):
+    """The sweep (with a Gamma = 0 member for the numerical floor, dropped afterwards), then its onset
+    analysis, which may fail alone. **Returns:** (result, onset or None, the floor's amplitude or None)."""
+    import numpy as np
+
+    from ..apps.sweep import FAILED, onset_analysis, subset, sweep
+    from .common import warn
+
     floor = not args.no_floor and list(values) == ["gamma"] and not np.any(values["gamma"] == 0)
     run_values = {"gamma": np.concatenate([values["gamma"], [0.0]])} if floor else values
-    common = dict(
-        periods=args.periods,
-        average_periods=args.average_periods,
-        method=args.method,
-        dt=args.dt,
-    )
-    show = not args.no_progress
     result = sweep(
         grid, params, run_values, product=product,
         state0=None if md is not None else state0, mean_density=args.mean_density, noise=args.noise, seed=args.seed,
-        segments=args.segments, chunk_size=args.chunk_size, progress=show, **common,
+        segments=args.segments, chunk_size=args.chunk_size, progress=not args.no_progress,
+        periods=args.periods, average_periods=args.average_periods, method=args.method, dt=args.dt,
     )
     floor_amp = None
     if floor:
@@ -235,67 +252,86 @@ def _main(args) -> int:
             onset = onset_analysis(result.values["gamma"], result.amplitude, result.ok, floor=floor_amp)
         except Exception as e:  # noqa: BLE001
             warn(f"onset analysis failed ({type(e).__name__}: {e}); the sweep's data are written without it")
-    leader = jax.process_index() == 0
-    if leader:  # the data first
-        _write_files(args, grid, result, onset, None, floor_amp, md)
-        n_fail = int(np.sum(result.status == FAILED))
-        print(
-            f"wrote {args.out}: {result.size} members x {args.periods} periods ({result.config.method}, "
-            f"{_steps_text(result)}) on {result.devices} device(s) in {result.wall_time:.1f} s "
-            f"(compile included); {n_fail} failed; max amplitude {np.nanmax(result.amplitude) if result.ok.any() else float('nan'):.4g}"
-        )
-        print(f"wrote {_json_path(args)}")
-        for line in result.failures():
-            print("  " + line)
-        if onset is not None:
-            print("onset: " + onset["summary"])
+    return result, onset, floor_amp
+
+
+def _report(args, result, onset) -> None:
+    import numpy as np
+
+    from ..apps.sweep import FAILED
+
+    n_fail = int(np.sum(result.status == FAILED))
+    print(
+        f"wrote {args.out}: {result.size} members x {args.periods} periods ({result.config.method}, "
+        f"{_steps_text(result)}) on {result.devices} device(s) in {result.wall_time:.1f} s "
+        f"(compile included); {n_fail} failed; max amplitude {np.nanmax(result.amplitude) if result.ok.any() else float('nan'):.4g}"
+    )
+    print(f"wrote {_json_path(args)}")
+    for line in result.failures():
+        print("  " + line)
+    if onset is not None:
+        print("onset: " + onset["summary"])
+
+
+def _run_continuation(args, grid, params, state0, result, leader, onset, floor_amp, md):
+    """Gamma up and down from the sweep's states; it may fail alone (the sweep's files stay).
+    The leader rewrites the files with it."""
+    from ..apps.sweep import continuation
+    from .common import warn
+
     cont = None
-    if args.continuation:
-        try:
-            cont = continuation(
-                grid, params, result.axes["gamma"], state0=state0,
-                periods=args.continuation_periods or max(args.periods // 2, args.average_periods),
-                average_periods=args.average_periods, method=args.method, dt=args.dt,
-                steps_per_period=result.config.steps_per_period or None, chunk_size=args.chunk_size, progress=show,
-            )
-        except Exception as e:  # noqa: BLE001
-            warn(f"continuation failed ({type(e).__name__}: {e}); {args.out} holds the sweep without it")
-        if cont is not None and leader:
-            _write_files(args, grid, result, onset, cont, floor_amp, md)
-            h = cont.hysteresis()
-            settled = cont.periods >= 4 * args.average_periods
-            print(f"continuation ({cont.periods} periods a step, {cont.wall_time:.1f} s): max |A_up - A_down| / max A = "
-                  f"{h['max_rel_difference']:.3g}; hysteresis: "
-                  f"{'yes, at Γ = ' + ', '.join(f'{x:.3g}' for x in h['gamma_split']) if h['hysteresis'] else 'none'}"
-                  + ("" if settled else f" (caveat: {cont.periods} periods a step may not let a state settle; "
-                                        "give --continuation-periods of several times the averaging window)"))
-            print(f"wrote {args.out} and {_json_path(args)} again, with the continuation")
-    if leader and not args.no_plot:
+    try:
+        cont = continuation(
+            grid, params, result.axes["gamma"], state0=state0,
+            periods=args.continuation_periods or max(args.periods // 2, args.average_periods),
+            average_periods=args.average_periods, method=args.method, dt=args.dt,
+            steps_per_period=result.config.steps_per_period or None, chunk_size=args.chunk_size,
+            progress=not args.no_progress,
+        )
+    except Exception as e:  # noqa: BLE001
+        warn(f"continuation failed ({type(e).__name__}: {e}); {args.out} holds the sweep without it")
+    if cont is not None and leader:
+        _write_files(args, grid, result, onset, cont, floor_amp, md)
+        h = cont.hysteresis()
+        settled = cont.periods >= 4 * args.average_periods
+        print(f"continuation ({cont.periods} periods a step, {cont.wall_time:.1f} s): max |A_up - A_down| / max A = "
+              f"{h['max_rel_difference']:.3g}; hysteresis: "
+              f"{'yes, at Γ = ' + ', '.join(f'{x:.3g}' for x in h['gamma_split']) if h['hysteresis'] else 'none'}"
+              + ("" if settled else f" (caveat: {cont.periods} periods a step may not let a state settle; "
+                                    "give --continuation-periods of several times the averaging window)"))
+        print(f"wrote {args.out} and {_json_path(args)} again, with the continuation")
+    return cont
+
+
+def _draw(args, result, onset, cont) -> None:
+    """The sweep's picture (a regime map for two product names, else the bifurcation diagram);
+    it may fail alone, with a one-line warning (the files stay)."""
+    from ..apps.sweep import sweep_dataset
+    from .common import warn
+
+    if result.product and len(result.names) > 2:
+        print(f"no picture: the regime map needs two swept names, this sweep has {len(result.names)} "
+              f"({', '.join(result.names)})")
+        return
+    if not _is_map(result) and "gamma" not in result.names:
+        warn("no diagram: the plot needs Γ among the swept parameters")
+        return
+    path = _plot_path(args)
+    try:  # a picture of the data: if it fails, the files stay
+        ds = sweep_dataset(result, onset=onset, cont=cont)
         if _is_map(result):  # two product names: a regime map instead of the bifurcation diagram
             from ..plots.regime_map import plot_regime_map
-            from ..apps.sweep import sweep_dataset
 
-            path = _plot_path(args)
-            try:  # a picture of the data: if it fails, the files stay
-                plot_regime_map(sweep_dataset(result, onset=onset, cont=cont), path)
-                print(f"wrote {path} (regime map: {result.names[0]} x {result.names[1]})")
-            except Exception as e:  # noqa: BLE001
-                warn(f"the regime map {path} could not be drawn ({type(e).__name__}: {e}); the data are in {args.out}")
-        elif result.product and len(result.names) > 2:
-            print(f"no picture: the regime map needs two swept names, this sweep has {len(result.names)} "
-                  f"({', '.join(result.names)})")
-        elif "gamma" not in result.names:
-            warn("no diagram: the plot needs Γ among the swept parameters")
+            plot_regime_map(ds, path)
+            print(f"wrote {path} (regime map: {result.names[0]} x {result.names[1]})")
         else:
-            from ..apps.sweep import plot_bifurcation, sweep_dataset
+            from ..plots.bifurcation import plot_bifurcation
 
-            path = _plot_path(args)
-            try:  # a picture of the data: if it fails, the files stay
-                plot_bifurcation(sweep_dataset(result, onset=onset, cont=cont), path, insets=args.insets, onset=onset)
-                print(f"wrote {path}")
-            except Exception as e:  # noqa: BLE001
-                warn(f"the diagram {path} could not be drawn ({type(e).__name__}: {e}); the data are in {args.out}")
-    return 0
+            plot_bifurcation(ds, path, insets=args.insets, onset=onset)
+            print(f"wrote {path}")
+    except Exception as e:  # noqa: BLE001
+        what = "the regime map" if _is_map(result) else "the diagram"
+        warn(f"{what} {path} could not be drawn ({type(e).__name__}: {e}); the data are in {args.out}")
 
 
 def _steps_text(result) -> str:
