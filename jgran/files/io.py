@@ -207,6 +207,9 @@ def sweep_dataset(result, onset: dict | None = None, cont=None, attrs: dict | No
     (x_face, z) and `vz_final` on (x, z_face), as in a run file's `vx_face`, `vz_face`;
     `amplitude_up`/`amplitude_down` of a continuation. Attributes:
     every shared parameter, the run's settings, the onset analysis.
+
+    Long because it is the file format itself: one line per variable and attribute, kept in one
+    place so the writer reads like the format's description (the reader is `member_model` below).
     """
     from ..integrate.health import FAILED, FINISHED, STATUS_MEANINGS
 

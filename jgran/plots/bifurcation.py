@@ -15,6 +15,9 @@ def plot_bifurcation(ds, path, insets: int = 4, onset: dict | None = None, paper
     members as red crosses; continuation branches if present; the paper's
     Gamma_c). Bottom right: the same in log-log with the power-law fit of
     `onset_analysis`.
+
+    Long because it lays out one figure, panel by panel (insets, linear, log-log), each a few
+    lines that share the same axes and colour scale.
     """
     import matplotlib
     import matplotlib.ticker

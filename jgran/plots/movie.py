@@ -257,7 +257,11 @@ def write_movie(
 
 def draw_movie(path, frames: MovieFrames, params: Params, grid: Grid, *, fps=None, dpi: int = 80, label=None,
                suffix=None) -> None:
-    """Draw `frames` to the movie file `path` (.gif or .mp4), atomically. See `write_movie`."""
+    """Draw `frames` to the movie file `path` (.gif or .mp4), atomically. See `write_movie`.
+
+    Long because it builds one animation: the figure, its two panels, the per-frame update and
+    the atomic write, which share the artists they update.
+    """
     from matplotlib import animation
     from matplotlib.figure import Figure  # not pyplot: no backend is switched, no global figure kept
     from matplotlib.patches import Rectangle

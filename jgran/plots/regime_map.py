@@ -239,6 +239,9 @@ def draw_regime_map(ds, x: str | None = None, y: str | None = None, floor: float
 
     See `plot_regime_map` for what it shows. The axes carry the map (the first
     axes of the figure); a colour bar is added only when some member has flow.
+
+    Long because it lays out one figure: the amplitude image, the roll and failure overlays, the
+    colour bar and the axes, each a few lines in order; split, they would pass the same handles around.
     """
     import matplotlib
 
