@@ -79,7 +79,7 @@ def test_corner_rolls_counts_small_counter_rotating_rolls_in_the_top_corners():
     main = [{"sense": "cw", "x": 0.2, "z": 0.5, "strength": 1.0}, {"sense": "ccw", "x": 0.8, "z": 0.5, "strength": 1.0}]
     small = [{"sense": "ccw", "x": 0.05, "z": 0.85, "strength": 0.1}, {"sense": "cw", "x": 0.95, "z": 0.85, "strength": 0.1},
              {"sense": "cw", "x": 0.5, "z": 0.9, "strength": 0.1}]  # the last is not in a corner
-    c = R._corner_rolls(main + small)
+    c = R.corner_rolls(main + small)
     assert (c["n"], c["counter_rotating"]) == (2, 2)
 
 

@@ -93,7 +93,7 @@ def band(u, grid: Grid):
     return flatten_state(spectral.project(unflatten_state(u, grid)))
 
 
-def _project(u, grid, ab):
+def project_class(u, grid, ab):
     n_rho = grid.nx * grid.nz
     u = band(u, grid)
     u = u.at[:n_rho].add(-jnp.mean(u[:n_rho]))
@@ -111,7 +111,7 @@ def _pmap_integrals(y, params, grid, spp, method):
     return flatten_state(s), integ
 
 
-def _jvp(y, params, grid, v, spp, method):
+def period_map_jvp(y, params, grid, v, spp, method):
     return jax.jvp(lambda u: _pmap(u, params, grid, spp, method), (y,), (v,))[1]
 
 
@@ -139,8 +139,8 @@ def _iterate(y, params, grid, periods, spp, method):
 
 
 def _monodromy(y, params, grid, u, ab, spp, method):
-    pu = _project(u, grid, ab)
-    return _project(_jvp(y, params, grid, pu, spp, method), grid, ab)
+    pu = project_class(u, grid, ab)
+    return project_class(period_map_jvp(y, params, grid, pu, spp, method), grid, ab)
 
 
 def _trajectory(y, params, grid, spp, method):
@@ -160,18 +160,18 @@ def _trajectory(y, params, grid, spp, method):
     return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), state, states)
 
 
-_S = ("spp", "method")
-_pmap_jit = jax.jit(_pmap, static_argnames=_S)
-_pmap_integrals_jit = jax.jit(_pmap_integrals, static_argnames=_S)
-_jvp_jit = jax.jit(_jvp, static_argnames=_S)
-_jvp_integrals_jit = jax.jit(_jvp_integrals, static_argnames=_S)
-_iterate_jit = jax.jit(_iterate, static_argnames=_S)
-_monodromy_jit = jax.jit(_monodromy, static_argnames=_S)
+STATIC_ARGS = ("spp", "method")
+_pmap_jit = jax.jit(_pmap, static_argnames=STATIC_ARGS)
+_pmap_integrals_jit = jax.jit(_pmap_integrals, static_argnames=STATIC_ARGS)
+_jvp_jit = jax.jit(period_map_jvp, static_argnames=STATIC_ARGS)
+_jvp_integrals_jit = jax.jit(_jvp_integrals, static_argnames=STATIC_ARGS)
+_iterate_jit = jax.jit(_iterate, static_argnames=STATIC_ARGS)
+_monodromy_jit = jax.jit(_monodromy, static_argnames=STATIC_ARGS)
 _monodromy_many_jit = jax.jit(
     jax.vmap(_monodromy, in_axes=(None, None, None, 0, None, None, None)), static_argnums=(5, 6)
 )
-_project_jit = jax.jit(_project)
-_trajectory_jit = jax.jit(_trajectory, static_argnames=_S)
+_project_jit = jax.jit(project_class)
+_trajectory_jit = jax.jit(_trajectory, static_argnames=STATIC_ARGS)
 
 
 class PeriodMap:

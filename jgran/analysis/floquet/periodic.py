@@ -12,7 +12,7 @@ import numpy as np
 
 from ...core.params import Params
 from ...core.state import State
-from .period_map import PeriodMap, _S, _jvp, _project, band
+from .period_map import PeriodMap, STATIC_ARGS, period_map_jvp, project_class, band
 
 
 def _newton_operator(y, params, grid, spp, method):
@@ -21,9 +21,9 @@ def _newton_operator(y, params, grid, spp, method):
     ab = (1.0, 0.0)
 
     def op(d):
-        pd = _project(d, grid, ab)
+        pd = project_class(d, grid, ab)
         mass = jnp.zeros_like(d).at[:n_rho].set(jnp.mean(d[:n_rho]))
-        return _project(_jvp(y, params, grid, pd, spp, method) - pd, grid, ab) + mass
+        return project_class(period_map_jvp(y, params, grid, pd, spp, method) - pd, grid, ab) + mass
 
     return op
 
@@ -42,7 +42,7 @@ def _newton_step(y, params, grid, r, tol, spp, method, restart, maxiter):
     return d, lin_res
 
 
-_newton_step_jit = jax.jit(_newton_step, static_argnames=_S + ("restart", "maxiter"))
+_newton_step_jit = jax.jit(_newton_step, static_argnames=STATIC_ARGS + ("restart", "maxiter"))
 
 
 @dataclasses.dataclass

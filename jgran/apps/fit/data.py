@@ -66,7 +66,7 @@ def condition_from_dataset(
     file's; a `scheme` that differs from it is refused.
     """
     a = ds.attrs
-    _check_observables(observables)
+    check_observables(observables)
     file_scheme = run_scheme(a)
     if scheme is not None and scheme_name(scheme) != file_scheme:
         raise ValueError(f"{name}: written with the {file_scheme} scheme; fitting it with the {scheme_name(scheme)} scheme "
@@ -138,16 +138,16 @@ def add_noise(conditions: Sequence[Condition], rel: float, seed: int = 0) -> lis
     rng = np.random.default_rng(seed)
     out = []
     for c in conditions:
-        data = {k: v + rel * _rms(v) * rng.standard_normal(v.shape) for k, v in c.data.items()}
+        data = {k: v + rel * rms(v) * rng.standard_normal(v.shape) for k, v in c.data.items()}
         out.append(dataclasses.replace(c, data=data))
     return out
 
 
-def _rms(v):
+def rms(v):
     return float(np.sqrt(np.mean(np.square(v)))) or 1.0
 
 
-def _check_observables(observables):
+def check_observables(observables):
     if not observables:
         raise ValueError("no observables: choose from " + ", ".join(OBSERVABLES))
     for k in observables:

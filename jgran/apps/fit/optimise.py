@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from .data import Condition, _check_observables, add_noise, load_conditions
+from .data import Condition, check_observables, add_noise, load_conditions
 from .lm import levenberg_marquardt
 from .problem import FitProblem
 
@@ -154,7 +154,7 @@ def fit(
     start = time.perf_counter()
     if isinstance(observables, str):
         observables = (observables,)
-    _check_observables(observables)
+    check_observables(observables)
     conditions = _conditions(data, observables, probe_periods, checkpoints, noise, noise_seed)
     problem = FitProblem(conditions, params, weights, per_condition, transforms, scales)
     start_values = _start_values(problem, init)

@@ -27,7 +27,7 @@ from ...core.laws import with_optional_leaves
 from ...core.params import NUMBERS, Params
 from ...core.state import State
 from ...integrate.solve import SolverConfig, choose_steps_per_period, solve_batch
-from .data import _rms, fittable
+from .data import rms, fittable
 
 TOP_LEVEL = NUMBERS  # the model's own numbers (jgran.params); law leaves come from the law
 POSITIVE = {"gamma", "omega", "tau", "mu", "te", "rho_c", "beta", "alpha", "smoothing", "g_over_gamma"}
@@ -230,7 +230,7 @@ class FitProblem:
             for k in self.observables:
                 data[k] = jnp.asarray(np.stack([c.data[k] for c in cs]))
                 n_k = int(np.prod(c0.data[k].shape))
-                s = [float(self.scales[k]) if k in self.scales else _rms(c.data[k]) for c in cs]
+                s = [float(self.scales[k]) if k in self.scales else rms(c.data[k]) for c in cs]
                 fac[k] = jnp.asarray([math.sqrt(self.weights[k] / n_k) / si for si in s])
                 n_res += n_k * len(cs)
             groups.append(

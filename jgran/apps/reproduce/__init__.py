@@ -44,24 +44,20 @@ import jax.numpy as jnp
 import numpy as np
 
 from ...core.grid import scheme_name
-from .claims import _count_verdict, _count_why, _dt_summary, _fig5a_verdict, _lt_claim, claims
-from .figures import STREAM_DENSITY, _dataset, _flow_panel, _save, draw_figures, draw_flow
-from .numbers import (_corner_rolls, _fixed_bed, _flow_numbers, _one_period_spread, _public, analyse, harmonic_numbers,
-                      history_numbers, interval_amplitudes, mach_number, roll_table, spectrum, wall_flow)
-from .report import INCONSISTENCIES, _lt_label, render_report
-from .runner import _case, _first, _paper_cell, run_all, run_members
+from .claims import claims
+from .figures import STREAM_DENSITY, draw_figures, draw_flow
+from .numbers import (public_numbers, analyse, corner_rolls, harmonic_numbers, history_numbers, interval_amplitudes,
+                      mach_number, roll_table, spectrum, wall_flow)
+from .report import INCONSISTENCIES, render_report
+from .runner import run_all, run_members
 from .settings import DIED, FAST, FULL, QUIET, SIGNIFICANT, WALL_BAND, Case, Settings, save_periods
-from .text import _fmt, _walls, describe_rolls
+from .text import describe_rolls
 
 __all__ = [
     "reproduce", "Settings", "FAST", "FULL", "Case", "save_periods", "SIGNIFICANT", "WALL_BAND", "QUIET", "DIED",
     "run_members", "run_all", "analyse", "claims", "render_report", "draw_figures", "draw_flow", "STREAM_DENSITY",
     "INCONSISTENCIES", "wall_flow", "roll_table", "describe_rolls", "interval_amplitudes", "history_numbers",
-    "mach_number", "spectrum", "harmonic_numbers",
-    # private helpers that tests and notebooks reach for
-    "_corner_rolls", "_fixed_bed", "_flow_numbers", "_one_period_spread", "_public", "_dataset", "_flow_panel", "_save",
-    "_count_verdict", "_count_why", "_dt_summary", "_fig5a_verdict", "_lt_claim", "_lt_label", "_case", "_first",
-    "_paper_cell", "_fmt", "_walls",
+    "mach_number", "spectrum", "harmonic_numbers", "corner_rolls",
 ]
 
 
@@ -86,7 +82,7 @@ def reproduce(out: str, fast: bool = False, log: Callable = print, scheme: str =
     report = render_report(num, rows, settings, files, wall)
     with open(os.path.join(out, "report.md"), "w") as f:
         f.write(report)
-    public = _public(num)
+    public = public_numbers(num)
     public["claims"] = rows
     public["scheme"] = settings.scheme
     public["precision"] = str(np.asarray(jnp.zeros(())).dtype)

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from ...integrate.health import describe_blowup
 from .settings import DIED, QUIET, SIGNIFICANT, Settings
-from .text import _fmt, _walls, describe_rolls
+from .text import fmt, wall_words, describe_rolls
 
 
 def _lt_claim(f, want_rolls, paper, fig, extra=None, wall_more=None):
@@ -17,20 +17,20 @@ def _lt_claim(f, want_rolls, paper, fig, extra=None, wall_more=None):
     """
     if not f.get("ok"):
         return ("not reproduced", f"blew up {describe_blowup(f.get('blowup'))}; Mach number of the forced motion (eq. 11) "
-                f"{_fmt(f.get('mach'), 2)}",
+                f"{fmt(f.get('mach'), 2)}",
                 "the forced motion is supersonic: the bed is thrown against the lid faster than sound, the centred mass fluxes "
                 "do not keep the density positive, and the run breaks down (see the Figs. 6–9 section)")
     h = f["history"]
-    ours = (f"{f['n_main']} main rolls ({f['n_rolls']} ≥5%): {describe_rolls(f['rolls'], True)}; max|ψ| = {_fmt(f['amplitude'])}, "
-            f"{h['trend']} (end/mid {_fmt(h['end_over_mid'])}, end/peak {_fmt(h['end_over_peak'])}); {_walls(f)}")
+    ours = (f"{f['n_main']} main rolls ({f['n_rolls']} ≥5%): {describe_rolls(f['rolls'], True)}; max|ψ| = {fmt(f['amplitude'])}, "
+            f"{h['trend']} (end/mid {fmt(h['end_over_mid'])}, end/peak {fmt(h['end_over_peak'])}); {wall_words(f)}")
     if f["lid_residual"] > 0.05:
-        ours += f"; lid residual of ψ {_fmt(f['lid_residual'], 2)} (window not periodic)"
+        ours += f"; lid residual of ψ {fmt(f['lid_residual'], 2)} (window not periodic)"
     if extra:
         ours += "; " + extra
     if h["end_over_peak"] < DIED:
-        return "differ", ours, f"the mean flow has died down to {_fmt(h['end_over_peak'])} of its start-up peak: no lasting {want_rolls}-roll pattern"
+        return "differ", ours, f"the mean flow has died down to {fmt(h['end_over_peak'])} of its start-up peak: no lasting {want_rolls}-roll pattern"
     if h["end_over_mid"] < 0.5:
-        return "differ", ours, f"the mean flow is still dying out (×{_fmt(h['end_over_mid'], 2)} over the second half): no lasting pattern"
+        return "differ", ours, f"the mean flow is still dying out (×{fmt(h['end_over_mid'], 2)} over the second half): no lasting pattern"
     count = _count_verdict(f, want_rolls)
     why = "" if count == "agree" else _count_why(f, want_rolls)
     if wall_more is None:
@@ -50,7 +50,7 @@ def _fig5a_verdict(f, cr):
         return "agree", ""
     if counts:
         return "partly", ("roll count and corner rolls agree, but the main rolls sit at mid-height next to the side walls "
-                          f"(x/Lx = {', '.join(_fmt(x, 2) for x in main_x)}), not in the middle of the box; \"at the center\" "
+                          f"(x/Lx = {', '.join(fmt(x, 2) for x in main_x)}), not in the middle of the box; \"at the center\" "
                           "agrees only if it means mid-height")
     return ("partly" if f["n_main"] == 2 else "differ"), ""
 
@@ -64,7 +64,7 @@ def _dt_summary(dtc) -> str:
     if not finest:
         return ""
     k = max(d["factor"] for d in finest.values())
-    return f"; with the step divided by {k}: " + ", ".join(f"{m} {_fmt(d['amplitude'], 4)}" for m, d in sorted(finest.items()))
+    return f"; with the step divided by {k}: " + ", ".join(f"{m} {fmt(d['amplitude'], 4)}" for m, d in sorted(finest.items()))
 
 
 def _count_verdict(f, want) -> str:
@@ -87,9 +87,9 @@ def _claims_fig1(add, num: dict, settings: Settings) -> None:
         f"drawn from `CutoffLaw()`: V₀(0) = {f1['v0_at_0']:.4f}, V₀ = 0 for ρ ≥ ρ_c", "agree", "a formula", "fig01")
     g = num["fig1b"]
     add("Fig. 1b, eq. 7", "static profile from eq. 7 (mass constraint); the PDE agrees \"to a very high accuracy\"",
-        f"PDE relaxed at Γ = 0 ({g['periods']} periods) vs eq. 7: max |Δρ| = {_fmt(g['max_diff'])} ({_fmt(100 * g['max_diff_rel'])}% of ρ_c); "
-        f"locked layer up to z = {_fmt(g['locked_pde'])} (ODE {_fmt(g['locked_ode'])}); lateral spread {_fmt(g['lateral_spread'])}; "
-        f"residual |v| {_fmt(g['max_speed'])}",
+        f"PDE relaxed at Γ = 0 ({g['periods']} periods) vs eq. 7: max |Δρ| = {fmt(g['max_diff'])} ({fmt(100 * g['max_diff_rel'])}% of ρ_c); "
+        f"locked layer up to z = {fmt(g['locked_pde'])} (ODE {fmt(g['locked_ode'])}); lateral spread {fmt(g['lateral_spread'])}; "
+        f"residual |v| {fmt(g['max_speed'])}",
         "agree" if g["max_diff_rel"] < 0.02 else "differ",
         "eq. 7 read as d_z ln ρ = −V₀/(τT) (inconsistency 1); the difference is the 2nd-order discretisation error, "
         "largest at the kink where the locked layer ends; no checkerboard (staggered grid)", "fig01")
@@ -109,8 +109,8 @@ def _claims_methods(add, num: dict, settings: Settings) -> None:
         rel = abs(a["amplitude"] - b["amplitude"]) / a["amplitude"]
         same = a["n_main"] == b["n_main"] and a["walls"]["left"] == b["walls"]["left"] and a["walls"]["right"] == b["walls"]["right"]
         add("§II.B methods", "centre differences (1st order in time) and Runge–Kutta (3rd order) give consistent conclusions",
-            f"{settings.n}² cells, Γ = {settings.gamma_convection:g}: Euler {b['n_main']} main rolls, max|ψ| = {_fmt(b['amplitude'], 4)}; "
-            f"rk3 {a['n_main']} main rolls, max|ψ| = {_fmt(a['amplitude'], 4)}; relative difference {_fmt(rel)}"
+            f"{settings.n}² cells, Γ = {settings.gamma_convection:g}: Euler {b['n_main']} main rolls, max|ψ| = {fmt(b['amplitude'], 4)}; "
+            f"rk3 {a['n_main']} main rolls, max|ψ| = {fmt(a['amplitude'], 4)}; relative difference {fmt(rel)}"
             + _dt_summary(num.get("fig3_dt", [])),
             ("agree" if rel < 0.05 else "partly") if same else "differ",
             "same rolls and wall directions; the amplitude of the (second-order, streaming-like) mean flow carries the time "
@@ -122,7 +122,7 @@ def _claims_methods(add, num: dict, settings: Settings) -> None:
         same = c["n_main"] == d["n_main"] and c["walls"]["left"] == d["walls"]["left"]
         add("§II.B resolution", "lower or higher grid numbers: \"no significant changes\"",
             f"same box, {settings.n}² vs {2 * settings.n}² cells (rk3): main rolls {c['n_main']} vs {d['n_main']}, "
-            f"max|ψ| {_fmt(c['amplitude'], 4)} vs {_fmt(d['amplitude'], 4)} (relative difference {_fmt(rel)}); "
+            f"max|ψ| {fmt(c['amplitude'], 4)} vs {fmt(d['amplitude'], 4)} (relative difference {fmt(rel)}); "
             f"roll centres {describe_rolls(c['rolls'], True)} vs {describe_rolls(d['rolls'], True)}",
             ("agree" if rel < 0.1 else "partly") if same else "differ",
             "the pattern is resolved on the paper's grid; the amplitude carries the 2nd-order spatial error", "fig03")
@@ -132,26 +132,26 @@ def _claims_fig2(add, num: dict, settings: Settings) -> None:
     """Fig. 2 (the bouncing state), the mean flow below Gamma_c, and the onset."""
     f2 = num["fig2"]
     add("Fig. 2", "bouncing state (Γ < Γ_c): v_z and ρ at (15, 15) oscillate at ω \"and some harmonics\"",
-        f"Γ = {f2['gamma']:g}, cell {tuple(f2['cell'])}: v_z amplitude {_fmt(f2['vz_amplitude'])}, harmonics 1–5 relative to ω: "
-        + ", ".join(_fmt(v, 2) for v in f2["vz"]["relative"])
-        + f"; share of the power at multiples of ω: v_z {_fmt(f2['vz']['all_harmonics_power'], 6)}, ρ {_fmt(f2['rho']['all_harmonics_power'], 6)}",
+        f"Γ = {f2['gamma']:g}, cell {tuple(f2['cell'])}: v_z amplitude {fmt(f2['vz_amplitude'])}, harmonics 1–5 relative to ω: "
+        + ", ".join(fmt(v, 2) for v in f2["vz"]["relative"])
+        + f"; share of the power at multiples of ω: v_z {fmt(f2['vz']['all_harmonics_power'], 6)}, ρ {fmt(f2['rho']['all_harmonics_power'], 6)}",
         "agree" if f2["vz"]["all_harmonics_power"] > 0.99 else "differ", "time-periodic state locked to the forcing", "fig02")
     fl = f2["flow"]
     h = fl["history"]
     persists = h["end_over_mid"] > 0.5 and fl["amplitude"] > 0
     add("Fig. 2, §II.B(a)", "below Γ_c \"the convection pattern disappears\" after a long time: no lasting mean flow",
-        f"Γ = {f2['gamma']:g}: max|ψ| = {_fmt(fl['amplitude'])} ({_fmt(fl['amplitude'] / num['fig3']['rk3_n']['amplitude'])} of Γ = {settings.gamma_convection:g}), "
-        f"{h['trend']} (end/mid {_fmt(h['end_over_mid'], 4)}); {fl['n_main']} main rolls, {_walls(fl)}; mean speed at the probe "
-        f"{_fmt(f2['mean_speed_cell'])} = {_fmt(f2['mean_over_oscillation'])} of the v_z oscillation; at Γ = 0 the flow does decay "
-        f"(max|ψ| = {_fmt(num['onset']['gamma0_amplitude'])})",
+        f"Γ = {f2['gamma']:g}: max|ψ| = {fmt(fl['amplitude'])} ({fmt(fl['amplitude'] / num['fig3']['rk3_n']['amplitude'])} of Γ = {settings.gamma_convection:g}), "
+        f"{h['trend']} (end/mid {fmt(h['end_over_mid'], 4)}); {fl['n_main']} main rolls, {wall_words(fl)}; mean speed at the probe "
+        f"{fmt(f2['mean_speed_cell'])} = {fmt(f2['mean_over_oscillation'])} of the v_z oscillation; at Γ = 0 the flow does decay "
+        f"(max|ψ| = {fmt(num['onset']['gamma0_amplitude'])})",
         "differ" if persists else "agree",
         "a steady streaming flow, driven by the oscillation against the no-slip walls, persists at every Γ > 0; it is weak, "
         "not zero" if persists else "", "fig02")
     o = num["onset"]
     add("§II.B(a) onset", "convection sets in at a numerically determined Γ_c ≈ 1.5 (bouncing solutions below)",
         f"max|ψ| grows smoothly from Γ = 0: fit ∝ Γ^{o['exponent']:.2f}; local exponents "
-        + ", ".join(_fmt(v, 2) for v in o["local_exponents"])
-        + "; relative to Γ = 2.25: " + ", ".join(f"{_fmt(r, 2)} at {gg:g}" for gg, r in o["ratio_below"]),
+        + ", ".join(fmt(v, 2) for v in o["local_exponents"])
+        + "; relative to Γ = 2.25: " + ", ".join(f"{fmt(r, 2)} at {gg:g}" for gg, r in o["ratio_below"]),
         "differ", "no threshold in the mean flow of this model and scheme; the exact (Floquet) onset of the bouncing state is "
         "computed elsewhere (docs/stability.md, inconsistency 7)", "fig02_onset")
 
@@ -162,16 +162,16 @@ def _claims_fig3(add, num: dict, settings: Settings) -> None:
     a = f3["rk3_n"]
     if a.get("ok"):
         add("Fig. 3a rolls", f"Γ = {settings.gamma_convection:g}: two convection rolls",
-            f"{a['n_main']} main rolls: {describe_rolls(a['rolls'], True)}; all ≥5%: {describe_rolls(a['rolls'])}; max|ψ| = {_fmt(a['amplitude'], 4)}",
+            f"{a['n_main']} main rolls: {describe_rolls(a['rolls'], True)}; all ≥5%: {describe_rolls(a['rolls'])}; max|ψ| = {fmt(a['amplitude'], 4)}",
             _count_verdict(a, 2), "positions as (x/Lx, z/Lz) of the ψ extrema; small rolls listed with their share",
             "fig03")
         up = a["walls"]["left"] == "up" and a["walls"]["right"] == "up"
         add("Fig. 3a direction", "flow close to the walls is upward (the text also says the centre moves up, which mass "
-            "conservation forbids)", f"{_walls(a)} (band flux / max|ψ|: {_fmt(a['walls']['left_flux'], 2)}, "
-            f"{_fmt(a['walls']['right_flux'], 2)}, centre {_fmt(a['walls']['centre_flux'], 2)})",
+            "conservation forbids)", f"{wall_words(a)} (band flux / max|ψ|: {fmt(a['walls']['left_flux'], 2)}, "
+            f"{fmt(a['walls']['right_flux'], 2)}, centre {fmt(a['walls']['centre_flux'], 2)})",
             "agree" if up else "differ", "up at the walls, down in the middle", "fig03")
         add("Fig. 3b", "period-averaged density stays close to the static solution; the instantaneous one swings around it",
-            f"centre column: max |ρ̄ − ρ_eq.7| = {_fmt(a['profile_dev'])}; snapshot − mean up to {_fmt(a['snapshot_swing'])}",
+            f"centre column: max |ρ̄ − ρ_eq.7| = {fmt(a['profile_dev'])}; snapshot − mean up to {fmt(a['snapshot_swing'])}",
             "agree" if a["profile_dev"] < 0.05 else "differ", "", "fig03_density")
 
 
@@ -186,26 +186,26 @@ def _claims_aspect(add, num: dict, settings: Settings) -> None:
         higher = f4["main_z"] > f1_["main_z"] + 0.05
         box = f"{f4['nx']}×{f4['nz']} cells"
         add(label, "Nx/Nz = 0.5: the two rolls move to the top of the container",
-            f"{box}: main rolls {describe_rolls(f4['rolls'], True)} (mean height z/Lz = {_fmt(f4['main_z'], 2)}; Nx/Nz = 1: "
-            f"{_fmt(f1_['main_z'], 2)}); max|ψ| = {_fmt(f4['amplitude'])}",
+            f"{box}: main rolls {describe_rolls(f4['rolls'], True)} (mean height z/Lz = {fmt(f4['main_z'], 2)}; Nx/Nz = 1: "
+            f"{fmt(f1_['main_z'], 2)}); max|ψ| = {fmt(f4['amplitude'])}",
             "agree" if higher and f4["n_main"] == 2 else ("partly" if higher else "differ"),
             "" if key == "0.5" else "the paper's profile \"at x = 16\" is the centre of this 32-wide box", "fig04")
         add(label.replace("4a", "4b"), "particles near the bottom almost locked; density varies less at the bottom than at the top",
-            f"{box}: locked layer (ρ̄ ≥ ρ_c − 0.01) up to z/Lz = {_fmt(f4['locked_top'], 2)}, with |J̄| < {QUIET:.0%} of max in "
-            f"{_fmt(100 * f4['quiet_bottom'], 3)}% of it; max |ρ̄ − ρ_eq.7| = {_fmt(f4['profile_dev'])}",
+            f"{box}: locked layer (ρ̄ ≥ ρ_c − 0.01) up to z/Lz = {fmt(f4['locked_top'], 2)}, with |J̄| < {QUIET:.0%} of max in "
+            f"{fmt(100 * f4['quiet_bottom'], 3)}% of it; max |ρ̄ − ρ_eq.7| = {fmt(f4['profile_dev'])}",
             "agree" if f4["quiet_bottom"] > 0.5 else "differ", "", "fig04")
     f5 = asp.get("2", {})
     if f5.get("ok"):
         cr = f5["corner_rolls"]
         add("Fig. 5a", "Nx/Nz = 2: two main rolls at the centre plus two small counter-rotating rolls at the top corners",
             f"{f5['n_main']} main rolls {describe_rolls(f5['rolls'], True)}; top-corner small rolls: {cr['n']} "
-            f"({cr['counter_rotating']} counter-rotating): {describe_rolls(cr['list'])}; max|ψ| = {_fmt(f5['amplitude'])}",
+            f"({cr['counter_rotating']} counter-rotating): {describe_rolls(cr['list'])}; max|ψ| = {fmt(f5['amplitude'])}",
             *_fig5a_verdict(f5, cr), "fig05")
     f6 = asp.get("4", {})
     if f6.get("ok"):
         add("Fig. 5b", "Nx/Nz = 4: two rolls only near the side walls, a wide middle with zero convection",
-            f"{f6['n_main']} main rolls at x/Lx = {', '.join(_fmt(v, 2) for v in f6['main_x'])}; width with column max |J̄| < "
-            f"{QUIET:.0%} of max: {_fmt(100 * f6['quiet_width'], 3)}% of Lx; max|ψ| = {_fmt(f6['amplitude'])}",
+            f"{f6['n_main']} main rolls at x/Lx = {', '.join(fmt(v, 2) for v in f6['main_x'])}; width with column max |J̄| < "
+            f"{QUIET:.0%} of max: {fmt(100 * f6['quiet_width'], 3)}% of Lx; max|ψ| = {fmt(f6['amplitude'])}",
             "agree" if f6["n_main"] == 2 and f6["quiet_width"] > 0.3 else "differ", "", "fig05")
 
 
@@ -219,8 +219,8 @@ def _claims_longtail(add, num: dict, settings: Settings) -> None:
     if lt05.get("ok") and ref.get("ok"):
         diff_dir = lt05["walls"]["left"] != ref["walls"]["left"] or lt05["walls"]["right"] != ref["walls"]["right"]
         add("§II.C direction", "with the long-tail law \"the direction of the convection rolls is quite different\" from the cutoff law",
-            f"long tail α = 0.5, ω = 1: {_walls(lt05)}, main rolls {describe_rolls(lt05['rolls'], True)}; cutoff Γ = "
-            f"{settings.gamma_convection:g}: {_walls(ref)}, main rolls {describe_rolls(ref['rolls'], True)}",
+            f"long tail α = 0.5, ω = 1: {wall_words(lt05)}, main rolls {describe_rolls(lt05['rolls'], True)}; cutoff Γ = "
+            f"{settings.gamma_convection:g}: {wall_words(ref)}, main rolls {describe_rolls(ref['rolls'], True)}",
             "agree" if diff_dir else "differ",
             "" if diff_dir else "the same sense at the walls (up); what changes is where the rolls sit", "fig07")
     specs = [("Fig. 6a", 0.1, 1.0, 2, "α = 0.1, ω = 1: two rolls"),
@@ -236,7 +236,7 @@ def _claims_longtail(add, num: dict, settings: Settings) -> None:
         extra, wall_more = None, None
         if w > 1 and f.get("ok"):
             lo = lt.get(f"{al:g}_1", {})
-            extra = f"share of ∫|J̄| within Lx/8 of the side walls {_fmt(f['wall_share'], 2)} (ω = 1: {_fmt(lo.get('wall_share'), 2)})"
+            extra = f"share of ∫|J̄| within Lx/8 of the side walls {fmt(f['wall_share'], 2)} (ω = 1: {fmt(lo.get('wall_share'), 2)})"
             wall_more = bool(lo.get("ok")) and f["wall_share"] > lo["wall_share"]
         verdict, ours, why = _lt_claim(f, want, paper, item, extra, wall_more)
         thr = num.get("launch_threshold", {}).get(f"{w:g}")
@@ -262,9 +262,9 @@ def _claim_fig9b(add, num: dict, settings: Settings) -> None:
             if g_.get("ok"):
                 h = g_["history"]
                 op = g_.get("one_period", {})
-                parts.append(f"{lab} (dt = {_fmt(g_['dt'])}): max|ψ| falls from {_fmt(h['peak'])} to {_fmt(h['end'])} "
-                             f"(×{_fmt(h['end_over_peak'])}), then {h['trend']}; last {op.get('n')} one-period means vary by "
-                             f"{_fmt(100 * op.get('cv', float('nan')), 2)}% (coefficient of variation)")
+                parts.append(f"{lab} (dt = {fmt(g_['dt'])}): max|ψ| falls from {fmt(h['peak'])} to {fmt(h['end'])} "
+                             f"(×{fmt(h['end_over_peak'])}), then {h['trend']}; last {op.get('n')} one-period means vary by "
+                             f"{fmt(100 * op.get('cv', float('nan')), 2)}% (coefficient of variation)")
             else:
                 parts.append(f"{lab}: blew up")
         decays = all(g_.get("ok") and g_["history"]["end_over_peak"] < DIED for _, g_ in pair)

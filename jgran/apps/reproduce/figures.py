@@ -9,10 +9,10 @@ import numpy as np
 
 from ...core.laws import CutoffLaw
 from ...integrate.health import describe_blowup
-from .numbers import _fixed_bed, _sweep
-from .runner import _case, _first
+from .numbers import fixed_bed_numbers, sweep_numbers
+from .runner import case_of, first_result
 from .settings import QUIET, Case, Settings
-from .text import _fmt
+from .text import fmt
 
 STREAM_DENSITY = {"full": 1.0, "fast": 0.5}
 
@@ -56,7 +56,7 @@ def _flow_panel(ax, case, f, title, density=1.0):
     if not f.get("ok"):
         text = "not run in this mode" if f.get("skipped") else (
             "blew up\n" + describe_blowup(f.get("blowup")).replace(": ", ":\n")
-            + f"\n\nMach number of the forced motion (eq. 11): {_fmt(f.get('mach'), 2)}")
+            + f"\n\nMach number of the forced motion (eq. 11): {fmt(f.get('mach'), 2)}")
         ax.text(0.5, 0.5, text, ha="center", va="center", fontsize=7, transform=ax.transAxes)
         ax.set_title(title, fontsize=8)
         ax.set_xticks([])
@@ -171,13 +171,13 @@ def _fig02_onset(plt, results, num, settings, out, panel) -> list[str]:
 def _fig03(plt, results, num, settings, out, panel) -> list[str]:
     """Fig. 3: the mean flow of both methods on both grids, and the density profiles."""
     files = []
-    sweep = _sweep(results)
+    sweep = sweep_numbers(results)
     from ...plots.plot import draw_profile
 
     f3 = num["fig3"]
     n = settings.n
-    cases3 = {"rk3_n": sweep[settings.gamma_convection], "euler_n": _first(results, "fig3_euler"),
-              "rk3_2n": _first(results, "fig3_fine_rk3"), "euler_2n": _first(results, "fig3_fine_euler")}
+    cases3 = {"rk3_n": sweep[settings.gamma_convection], "euler_n": first_result(results, "fig3_euler"),
+              "rk3_2n": first_result(results, "fig3_fine_rk3"), "euler_2n": first_result(results, "fig3_fine_euler")}
     fig, ax = plt.subplots(2, 2, figsize=(8, 8))
     for (k, c), axx in zip(cases3.items(), ax.ravel()):
         m, res = k.split("_")
@@ -200,7 +200,7 @@ def _fig04(plt, results, num, settings, out, panel) -> list[str]:
     files = []
     c4 = results["aspect_0.5"][0]
     f4 = num["aspect"]["0.5"]
-    c4t = _first(results, "aspect_0.5_tall")
+    c4t = first_result(results, "aspect_0.5_tall")
     f4t = num["aspect"].get("0.5 tall", {"ok": False, "skipped": True})
     fig, ax = plt.subplots(1, 3, figsize=(9.5, 5.2), gridspec_kw={"width_ratios": [0.55, 1, 1.1]})
     panel(ax[0], c4, f4, f"(a) {c4.grid.nx}×{c4.grid.nz}")
@@ -214,7 +214,7 @@ def _fig04(plt, results, num, settings, out, panel) -> list[str]:
             z = c.grid.z_centres()
             ax[2].plot(f["_mean"].rho[i], z, mark, ms=4, label=f"{c.grid.nx}×{c.grid.nz}: period mean")
             ax[2].plot(np.asarray(c.run.final_state.rho)[i], z, "o", mfc="none", ms=3, label=f"{c.grid.nx}×{c.grid.nz}: t = {float(np.asarray(c.run.solution.t)[-1]):.0f}")
-            zf, rf = _fixed_bed(CutoffLaw(), 1.0, 2.0, float(c.grid.lz), settings.mean_density)
+            zf, rf = fixed_bed_numbers(CutoffLaw(), 1.0, 2.0, float(c.grid.lz), settings.mean_density)
             ax[2].plot(rf, zf, "k-", lw=0.7)
     ax[2].set_xlabel("ρ")
     ax[2].set_ylabel("z")
@@ -258,7 +258,7 @@ def _fig06_08(plt, results, num, settings, out, panel) -> list[str]:
             continue
         fig, ax = plt.subplots(1, 2, figsize=(8, 4.4))
         for axx, w, tag in zip(ax, settings.omegas, "ab"):
-            c = _case(results, f"longtail_w{w:g}", f"alpha={alpha:g} ")
+            c = case_of(results, f"longtail_w{w:g}", f"alpha={alpha:g} ")
             panel(axx, c, num["longtail"][f"{alpha:g}_{w:g}"], f"({tag}) α = {alpha:g}, ω = {w:g}, Γ = {settings.gamma_longtail:g}")
         fig.tight_layout()
         files.append(_save(fig, os.path.join(out, f"fig{fig_no:02d}_longtail_alpha_{alpha:g}.png")))
@@ -271,10 +271,10 @@ def _fig09(plt, results, num, settings, out, panel) -> list[str]:
     w = max(settings.omegas)
     fig, (a, b) = plt.subplots(1, 2, figsize=(8.5, 4.2))
     if num["longtail"]["0.5_resolved"].get("ok"):
-        panel(a, _first(results, "fig9_resolved"), num["longtail"]["0.5_resolved"],
+        panel(a, first_result(results, "fig9_resolved"), num["longtail"]["0.5_resolved"],
                     f"(a) α = 0.5, ω = {w:g}, {settings.hf_resolved_steps} steps/period")
     else:
-        panel(a, _case(results, f"longtail_w{w:g}", "alpha=0.5 "), num["longtail"][f"0.5_{w:g}"],
+        panel(a, case_of(results, f"longtail_w{w:g}", "alpha=0.5 "), num["longtail"][f"0.5_{w:g}"],
                     f"(a) α = 0.5, ω = {w:g}, automatic dt")
     period = 2 * np.pi / w
     for key, lab in [(f"{al:g}_{w:g}", f"α = {al:g}, auto dt") for al in settings.alphas] + [("0.5_resolved", f"α = 0.5, {settings.hf_resolved_steps} steps/period")]:

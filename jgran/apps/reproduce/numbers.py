@@ -26,7 +26,7 @@ from ...core.model import rhs
 from ...core.params import Params
 from ...core.state import uniform_fixed_bed
 from ...theory.fixed_bed import fixed_bed_profile, locked_height
-from .runner import _first
+from .runner import first_result
 from .settings import QUIET, SIGNIFICANT, WALL_BAND, Case, Settings
 
 RHO_C = 0.501  # the cutoff law's rho_c (Fig. 1)
@@ -121,7 +121,7 @@ def _fixed_bed_heights(lz):
     return np.concatenate(parts)
 
 
-def _fixed_bed(law, tau, te, lz, mean_density, nz=None):
+def fixed_bed_numbers(law, tau, te, lz, mean_density, nz=None):
     """eq. 7 profile at the cell centres of an nz-cell column, or at 257 heights for nz = None.
 
     One `fixed_bed_profile` solve per law gives every column size at once (its
@@ -152,7 +152,7 @@ def _profile_numbers(case: Case, rho_mean, speed) -> dict:
     try:
         if not isinstance(law, CutoffLaw):
             raise ValueError("the profile deviation is reported for the cutoff law only")
-        fb = _fixed_bed(law, float(case.params.tau), float(case.params.te), float(grid.lz),
+        fb = fixed_bed_numbers(law, float(case.params.tau), float(case.params.te), float(grid.lz),
                         float(np.mean(np.asarray(run.solution.state.rho[0]))), grid.nz)
         profile_dev = float(np.max(np.abs(rho_mean[ic] - fb)))
     except ValueError:
@@ -255,7 +255,7 @@ def harmonic_numbers(signal, per_period: int, periods: int, n_harmonics: int = 5
             "all_harmonics_power": float(np.sum(amp[periods::periods] ** 2) / np.sum(power)) if np.sum(power) > 0 else float("nan")}
 
 
-def _corner_rolls(rolls) -> dict:
+def corner_rolls(rolls) -> dict:
     """Small rolls in the top corners and whether they turn against the main roll on their side."""
     main = [r for r in rolls if r["strength"] >= MAIN_FRACTION]
     out = {"n": 0, "counter_rotating": 0, "list": []}
@@ -283,12 +283,12 @@ def _one_period_spread(run, tail: int) -> dict:
             "cv": float(amps.std() / amps.mean()) if len(amps) and amps.mean() > 0 else float("nan")}
 
 
-def _public(d):
+def public_numbers(d):
     """A copy without the private (drawing) entries, for JSON."""
     if isinstance(d, dict):
-        return {k: _public(v) for k, v in d.items() if not str(k).startswith("_")}
+        return {k: public_numbers(v) for k, v in d.items() if not str(k).startswith("_")}
     if isinstance(d, (list, tuple)):
-        return [_public(v) for v in d]
+        return [public_numbers(v) for v in d]
     if isinstance(d, np.ndarray):
         return d.tolist() if d.size <= 64 else None
     if isinstance(d, (np.floating, np.integer)):
@@ -313,7 +313,7 @@ class _Measure:
         return self.cache[id(case)]
 
 
-def _sweep(results) -> dict:
+def sweep_numbers(results) -> dict:
     return {float(np.asarray(c.params.gamma)): c for c in results["sweep"]}
 
 
@@ -322,12 +322,12 @@ def _fig1(num, results, settings):
     rho = np.linspace(0.0, 0.6, 601)
     law = CutoffLaw()
     num["fig1a"] = {"rho_c": RHO_C, "beta": 2 / 3, "v0_at_0": float(law(0.0)), "rho": rho, "v0": np.asarray(law(jnp.asarray(rho)))}
-    c0 = _sweep(results)[0.0]
+    c0 = sweep_numbers(results)[0.0]
     grid = c0.grid
     rho_pde = np.asarray(c0.run.final_state.rho)
     z = grid.z_centres()
-    fb = _fixed_bed(law, 1.0, 2.0, float(grid.lz), settings.mean_density, grid.nz)
-    zd, fbd = _fixed_bed(law, 1.0, 2.0, float(grid.lz), settings.mean_density)
+    fb = fixed_bed_numbers(law, 1.0, 2.0, float(grid.lz), settings.mean_density, grid.nz)
+    zd, fbd = fixed_bed_numbers(law, 1.0, 2.0, float(grid.lz), settings.mean_density)
     st = c0.run.final_state
     ic = grid.nx // 2
     num["fig1b"] = {
@@ -358,7 +358,7 @@ def _uniform_bed(num, results, settings):
 
 def _fig2(num, results, settings, measure):
     """Fig. 2: the bouncing state at the probe cell (harmonics, amplitudes, the weak mean flow)."""
-    cb = _sweep(results)[settings.gamma_bouncing]
+    cb = sweep_numbers(results)[settings.gamma_bouncing]
     grid, sol = cb.grid, cb.run.solution
     pt = np.asarray(sol.probe_t)
     ppp = settings.probe_per_period
@@ -379,7 +379,7 @@ def _fig2(num, results, settings, measure):
         "rho_amplitude": float(0.5 * (rr[last].max() - rr[last].min())),
         "rho_mean_cell": rho_bar,
         "mean_speed_cell": float(math.hypot(jxc[i, j], jzc[i, j]) / rho_bar),
-        "flow": _public(fb2),
+        "flow": public_numbers(fb2),
         "_t": pt, "_vz": vz, "_rho": rr, "_spec_vz": spectrum(vz, ppp, K), "_spec_rho": spectrum(rr, ppp, K),
     }
     f2["mean_over_oscillation"] = f2["mean_speed_cell"] / f2["vz_amplitude"]
@@ -389,7 +389,7 @@ def _fig2(num, results, settings, measure):
 def _onset(num, results, settings, measure):
     """The mean-flow amplitude against Gamma: fitted exponent, local exponents, ratios below Gamma = 1.5."""
     onset = []
-    for g, c in sorted(_sweep(results).items()):
+    for g, c in sorted(sweep_numbers(results).items()):
         f = measure(c)
         onset.append({"gamma": g, "amplitude": f.get("amplitude", float("nan")), "n_main": f.get("n_main"),
                       "trend": f.get("history", {}).get("trend"), "end_over_mid": f.get("history", {}).get("end_over_mid"),
@@ -408,17 +408,17 @@ def _onset(num, results, settings, measure):
 
 def _fig3(num, results, settings, measure):
     """Fig. 3: rk3 and Euler on n^2 and (2n)^2 cells, and the time-step check."""
-    f3 = {"rk3_n": measure(_sweep(results)[settings.gamma_convection]),
-          "euler_n": measure(_first(results, "fig3_euler")),
-          "rk3_2n": measure(_first(results, "fig3_fine_rk3")),
-          "euler_2n": measure(_first(results, "fig3_fine_euler"))}
+    f3 = {"rk3_n": measure(sweep_numbers(results)[settings.gamma_convection]),
+          "euler_n": measure(first_result(results, "fig3_euler")),
+          "rk3_2n": measure(first_result(results, "fig3_fine_rk3")),
+          "euler_2n": measure(first_result(results, "fig3_fine_euler"))}
     num["fig3"] = f3
     keys = ("amplitude", "dt", "steps_per_period", "n_main")
-    dtc = [{"method": m, "factor": 1, **_public({k: v for k, v in f3[f"{m}_n"].items() if k in keys})}
+    dtc = [{"method": m, "factor": 1, **public_numbers({k: v for k, v in f3[f"{m}_n"].items() if k in keys})}
            for m in ("rk3", "euler") if f3[f"{m}_n"].get("ok")]
     for k in settings.dt_check:
         for m in ("rk3", "euler"):
-            f = measure(_first(results, f"fig3_dt_{m}_{k}"))
+            f = measure(first_result(results, f"fig3_dt_{m}_{k}"))
             if f.get("ok"):
                 dtc.append({"method": m, "factor": k, **{key: f[key] for key in keys}})
     num["fig3_dt"] = dtc
@@ -430,9 +430,9 @@ def _aspect(num, results, settings, measure):
     for ar in settings.aspects:
         f = num["fig3"]["rk3_n"] if ar == 1.0 else measure(results[f"aspect_{ar:g}"][0])
         if f.get("ok"):
-            f["corner_rolls"] = _corner_rolls(f["rolls"])
+            f["corner_rolls"] = corner_rolls(f["rolls"])
         num["aspect"][f"{ar:g}"] = f
-    ct = _first(results, "aspect_0.5_tall")
+    ct = first_result(results, "aspect_0.5_tall")
     if ct is not None:
         num["aspect"]["0.5 tall"] = measure(ct)
 
@@ -447,7 +447,7 @@ def _longtail(num, results, settings, measure):
             if f.get("ok") and w > 1.0:
                 f["one_period"] = _one_period_spread(c.run, settings.tail_hf)
             lt[f"{a:g}_{w:g}"] = f
-    c9 = _first(results, "fig9_resolved")
+    c9 = first_result(results, "fig9_resolved")
     f9 = measure(c9)
     if f9.get("ok"):
         f9["one_period"] = _one_period_spread(c9.run, settings.tail_hf)
@@ -455,7 +455,7 @@ def _longtail(num, results, settings, measure):
     num["longtail"] = lt
     # eq. 13 with epsilon = 0: a block on the plate is launched only if Gamma > sqrt(1 + w^2 tau^2)
     num["launch_threshold"] = {f"{w:g}": math.sqrt(1 + w**2) for w in settings.omegas}
-    c8 = _first(results, "fig8_fine")
+    c8 = first_result(results, "fig8_fine")
     if c8 is not None:
         num["fig8_fine"] = {"nx": c8.grid.nx, "periods": c8.periods, "steps_per_period": c8.steps_per_period,
                             "ok": c8.error is None, "blowup": c8.blowup}

@@ -10,7 +10,7 @@ import jax
 from ...analysis.diagnostics import MAIN_FRACTION
 from ...integrate.health import describe_blowup
 from .settings import DIED, QUIET, SIGNIFICANT, WALL_BAND, Settings
-from .text import _fmt, _walls, describe_rolls
+from .text import fmt, wall_words, describe_rolls
 
 INCONSISTENCIES = [
     ("1", "Eq. 7 prints V₀(ρ) = (c₀/ρ)∇ρ; the static balance of the z equation gives ∂zρ = −ρV₀(ρ)/(τT) (Appendix B's Q(z) agrees).",
@@ -50,7 +50,7 @@ def _runinfo(f):
         return ""
     if f.get("skipped"):
         return "not run in this mode"
-    return (f"{f['nx']}×{f['nz']} cells, {f['method']}, {f['steps_per_period']} steps/period (dt = {_fmt(f['dt'])}), "
+    return (f"{f['nx']}×{f['nz']} cells, {f['method']}, {f['steps_per_period']} steps/period (dt = {fmt(f['dt'])}), "
             f"{f['periods']} periods, batch of {f['batch_size']} in {f['batch_wall_s']:.1f} s")
 
 
@@ -96,11 +96,11 @@ def _section_fig1(L, img, num: dict, rows: list[dict], settings: Settings, wall_
     img("fig01")
     g = num["fig1b"]
     L.append(f"- PDE at Γ = 0 from the uniform state, {g['periods']} periods (t = {g['t_end']:.0f}), against eq. 7 at the cell "
-             f"centres: max |Δρ| = {_fmt(g['max_diff'])}, lateral spread across columns {_fmt(g['lateral_spread'])}, largest "
-             f"second difference down the centre column {_fmt(g['checkerboard'])} (no cell-by-cell alternation), residual "
-             f"speed {_fmt(g['max_speed'])}.")
-    L.append(f"- Locked layer (ρ = ρ_c) up to z = {_fmt(g['locked_pde'])} in the PDE, {_fmt(g['locked_ode'])} in the ODE; lid "
-             f"density {_fmt(g['rho_lid_pde'])} (PDE) vs {_fmt(g['rho_lid_ode'])} (ODE). The paper's \"density decreases "
+             f"centres: max |Δρ| = {fmt(g['max_diff'])}, lateral spread across columns {fmt(g['lateral_spread'])}, largest "
+             f"second difference down the centre column {fmt(g['checkerboard'])} (no cell-by-cell alternation), residual "
+             f"speed {fmt(g['max_speed'])}.")
+    L.append(f"- Locked layer (ρ = ρ_c) up to z = {fmt(g['locked_pde'])} in the PDE, {fmt(g['locked_ode'])} in the ODE; lid "
+             f"density {fmt(g['rho_lid_pde'])} (PDE) vs {fmt(g['rho_lid_ode'])} (ODE). The paper's \"density decreases "
              "linearly\" holds only near the edge of the locked layer ((ρ_c − ρ)^(1−β) is linear there); above it the profile is "
              "nearly exponential.")
     L.append("- §II.A: the discrete right-hand side at the uniform bed ρ = ρ_c vanishes: "
@@ -115,24 +115,24 @@ def _section_fig2(L, img, num: dict, rows: list[dict], settings: Settings, wall_
     fl = f2["flow"]
     L.append(f"- Γ = {f2['gamma']:g}, probe cell {tuple(f2['cell'])} (centre x = {f2['cell_xz'][0]:g}, z = {f2['cell_xz'][1]:g}); "
              f"{_runinfo(fl)} (the whole Γ sweep is one batch).")
-    L.append(f"- v_z oscillates with amplitude {_fmt(f2['vz_amplitude'])}, ρ with {_fmt(f2['rho_amplitude'])} about "
-             f"{_fmt(f2['rho_mean_cell'])}. Harmonics 1–5 of v_z relative to ω: " + ", ".join(_fmt(v, 2) for v in f2["vz"]["relative"])
-             + "; of ρ: " + ", ".join(_fmt(v, 2) for v in f2["rho"]["relative"])
-             + f". Power at multiples of ω: {_fmt(f2['vz']['all_harmonics_power'], 6)} (v_z), {_fmt(f2['rho']['all_harmonics_power'], 6)} (ρ).")
+    L.append(f"- v_z oscillates with amplitude {fmt(f2['vz_amplitude'])}, ρ with {fmt(f2['rho_amplitude'])} about "
+             f"{fmt(f2['rho_mean_cell'])}. Harmonics 1–5 of v_z relative to ω: " + ", ".join(fmt(v, 2) for v in f2["vz"]["relative"])
+             + "; of ρ: " + ", ".join(fmt(v, 2) for v in f2["rho"]["relative"])
+             + f". Power at multiples of ω: {fmt(f2['vz']['all_harmonics_power'], 6)} (v_z), {fmt(f2['rho']['all_harmonics_power'], 6)} (ρ).")
     h = fl["history"]
-    L.append(f"- Mean flow: max|ψ| = {_fmt(fl['amplitude'])}, {h['trend']} over the second half of the run "
-             f"(end/mid = {_fmt(h['end_over_mid'], 5)}), {fl['n_main']} main rolls {describe_rolls(fl['rolls'], True)}, "
-             f"{_walls(fl)}. The mean speed at the probe cell is {_fmt(f2['mean_speed_cell'])}, "
-             f"{_fmt(f2['mean_over_oscillation'])} of the v_z oscillation amplitude: the \"bouncing\" state carries a weak but "
+    L.append(f"- Mean flow: max|ψ| = {fmt(fl['amplitude'])}, {h['trend']} over the second half of the run "
+             f"(end/mid = {fmt(h['end_over_mid'], 5)}), {fl['n_main']} main rolls {describe_rolls(fl['rolls'], True)}, "
+             f"{wall_words(fl)}. The mean speed at the probe cell is {fmt(f2['mean_speed_cell'])}, "
+             f"{fmt(f2['mean_over_oscillation'])} of the v_z oscillation amplitude: the \"bouncing\" state carries a weak but "
              "lasting streaming flow.\n")
     img("fig02_onset")
     o = num["onset"]
     L.append("| Γ | max\\|ψ\\| | main rolls | trend (end/mid) |")
     L.append("|---|---|---|---|")
     for r in o["rows"]:
-        L.append(f"| {r['gamma']:g} | {_fmt(r['amplitude'], 4)} | {r['n_main']} | {r['trend']} ({_fmt(r['end_over_mid'], 4)}) |")
+        L.append(f"| {r['gamma']:g} | {fmt(r['amplitude'], 4)} | {r['n_main']} | {r['trend']} ({fmt(r['end_over_mid'], 4)}) |")
     L.append(f"\nFit over Γ > 0: max|ψ| ∝ Γ^{o['exponent']:.2f}. At Γ = 0 the start-up flow decays (max|ψ| = "
-             f"{_fmt(o['gamma0_amplitude'])} at the end), so the flow at Γ > 0 is driven by the vibration.\n")
+             f"{fmt(o['gamma0_amplitude'])} at the end), so the flow at Γ > 0 is driven by the vibration.\n")
 
 
 def _section_fig3(L, img, num: dict, rows: list[dict], settings: Settings, wall_s: float) -> None:
@@ -144,8 +144,8 @@ def _section_fig3(L, img, num: dict, rows: list[dict], settings: Settings, wall_
     L.append("|---|---|---|---|---|---|---|")
     for k, f in num["fig3"].items():
         if f.get("ok"):
-            L.append(f"| {k} | {_runinfo(f)} | {f['n_main']}: {describe_rolls(f['rolls'], True)} | {_fmt(f['amplitude'], 4)} | "
-                     f"{f['walls']['left']}/{f['walls']['right']} | {_fmt(f['profile_dev'])} | {_fmt(f['lid_residual'])} |")
+            L.append(f"| {k} | {_runinfo(f)} | {f['n_main']}: {describe_rolls(f['rolls'], True)} | {fmt(f['amplitude'], 4)} | "
+                     f"{f['walls']['left']}/{f['walls']['right']} | {fmt(f['profile_dev'])} | {fmt(f['lid_residual'])} |")
         else:
             L.append(f"| {k} | {_runinfo(f)} | blew up | | | | |")
     L.append("")
@@ -156,7 +156,7 @@ def _section_fig3(L, img, num: dict, rows: list[dict], settings: Settings, wall_
         L.append("| method | steps/period | dt | max\\|ψ\\| | main rolls |")
         L.append("|---|---|---|---|---|")
         for d in sorted(dtc, key=lambda d: (d["method"], d["factor"])):
-            L.append(f"| {d['method']} | {d['steps_per_period']} | {_fmt(d['dt'], 4)} | {_fmt(d['amplitude'], 5)} | {d['n_main']} |")
+            L.append(f"| {d['method']} | {d['steps_per_period']} | {fmt(d['dt'], 4)} | {fmt(d['amplitude'], 5)} | {d['n_main']} |")
         L.append("")
 
 
@@ -169,8 +169,8 @@ def _section_fig4_5(L, img, num: dict, rows: list[dict], settings: Settings, wal
         f = num["aspect"].get(key, {})
         if f.get("ok") and f1_.get("ok"):
             L.append(f"- {f['nx']}×{f['nz']} cells: main rolls {describe_rolls(f['rolls'], True)}, mean height z/Lz = "
-                     f"{_fmt(f['main_z'], 2)} (Nx/Nz = 1: {_fmt(f1_['main_z'], 2)}); locked layer up to z/Lz = {_fmt(f['locked_top'], 2)}, "
-                     f"quiet (|J̄| < {QUIET:.0%} of max) in {_fmt(100 * f['quiet_bottom'], 3)}% of it; max|ψ| = {_fmt(f['amplitude'])}.")
+                     f"{fmt(f['main_z'], 2)} (Nx/Nz = 1: {fmt(f1_['main_z'], 2)}); locked layer up to z/Lz = {fmt(f['locked_top'], 2)}, "
+                     f"quiet (|J̄| < {QUIET:.0%} of max) in {fmt(100 * f['quiet_bottom'], 3)}% of it; max|ψ| = {fmt(f['amplitude'])}.")
     L.append("")
     L.append("## Fig. 5 — Nx/Nz = 2 and 4\n")
     img("fig05")
@@ -179,8 +179,8 @@ def _section_fig4_5(L, img, num: dict, rows: list[dict], settings: Settings, wal
     for ar, f in num["aspect"].items():
         if f.get("ok"):
             L.append(f"| {ar} | {_runinfo(f)} | {f['n_main']}: {describe_rolls(f['rolls'], True)} | {describe_rolls(f['rolls'])} | "
-                     f"{_fmt(f['amplitude'], 4)} | {f['walls']['left']}/{f['walls']['right']} | {_fmt(100 * f['quiet_width'], 3)}% | "
-                     f"{_fmt(f['locked_top'], 2)} |")
+                     f"{fmt(f['amplitude'], 4)} | {f['walls']['left']}/{f['walls']['right']} | {fmt(100 * f['quiet_width'], 3)}% | "
+                     f"{fmt(f['locked_top'], 2)} |")
         else:
             L.append(f"| {ar} | {_runinfo(f)} | blew up | | | | | |")
     L.append("")
@@ -197,11 +197,11 @@ def _section_longtail(L, img, num: dict, rows: list[dict], settings: Settings, w
         if f.get("ok"):
             h = f["history"]
             L.append(f"| {_lt_label(k, settings)} | {_runinfo(f)} | {f['n_main']}: {describe_rolls(f['rolls'], True)} | "
-                     f"{describe_rolls(f['rolls'])} | {_fmt(f['amplitude'])} | {_fmt(h['end_over_peak'])}, {h['trend']} | "
-                     f"{f['walls']['left']}/{f['walls']['right']} | {_fmt(f['wall_share'], 2)} | {_fmt(f['rho_min'])}–{_fmt(f['rho_max'])} |")
+                     f"{describe_rolls(f['rolls'])} | {fmt(f['amplitude'])} | {fmt(h['end_over_peak'])}, {h['trend']} | "
+                     f"{f['walls']['left']}/{f['walls']['right']} | {fmt(f['wall_share'], 2)} | {fmt(f['rho_min'])}–{fmt(f['rho_max'])} |")
         else:
             L.append(f"| {_lt_label(k, settings)} | {_runinfo(f)} | blew up {describe_blowup(f.get('blowup'))}; Mach number "
-                     f"{_fmt(f.get('mach'), 2)} | | | | | | |")
+                     f"{fmt(f.get('mach'), 2)} | | | | | | |")
     L.append("\n*Wall share*: the part of ∫|J̄| carried within Lx/8 of the side walls.\n")
 
 

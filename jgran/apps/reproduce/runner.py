@@ -109,7 +109,7 @@ def _run_fig3(results, settings, grid, s0, fine, s0f, sched, log):
         results[f"fig3_fine_{method}"] = run_members(f"fig3-{method}-fine", [f"{method} {2 * n}x{2 * n}"], fine, s0f, [p3],
                                                      method=method, periods=settings.periods, schedule=sched,
                                                      min_steps=settings.min_steps_per_period, log=log)
-    base = {m: _first(results, "fig3_euler").steps_per_period if m == "euler" else results["sweep"][0].steps_per_period
+    base = {m: first_result(results, "fig3_euler").steps_per_period if m == "euler" else results["sweep"][0].steps_per_period
             for m in ("rk3", "euler")}
     for k in settings.dt_check:
         for method in ("rk3", "euler"):
@@ -176,13 +176,13 @@ def run_all(settings: Settings, log: Callable = print) -> dict:
     return results
 
 
-def _first(results, key):
+def first_result(results, key):
     """The first case of a result entry, or None if that case was not run in this mode."""
     cases = results.get(key)
     return cases[0] if cases else None
 
 
-def _case(results, key, label_part=None):
+def case_of(results, key, label_part=None):
     for c in results[key]:
         if label_part is None or label_part in c.label:
             return c

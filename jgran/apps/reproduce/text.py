@@ -18,7 +18,7 @@ def describe_rolls(rolls, main_only=False) -> str:
     return ", ".join(parts)
 
 
-def _fmt(x, digits=3):
+def fmt(x, digits=3):
     if x is None:
         return "—"
     if isinstance(x, str):
@@ -28,7 +28,7 @@ def _fmt(x, digits=3):
     return f"{x:.{digits}g}"
 
 
-def _walls(f):
+def wall_words(f):
     w = f["walls"]
     return f"left wall {w['left']}, right wall {w['right']}, centre {w['centre']}"
 

@@ -46,7 +46,6 @@ from .result import SweepResult, subset  # noqa: F401
 from .run import (  # noqa: F401
     MAX_STEPS,
     STEP_GROUP_RATIO,
-    _run_segment,
     device_mesh,
     segment_config,
     segment_length,
