@@ -281,6 +281,8 @@ def test_low_viscosity_smoothed_law_crosses_as_complex_pair():
     Gamma_c = 4.306 on 32 x 32 with 27 steps per period (docs/floquet.md)."""
     rep = onset(Grid(32, 32), Params(mu=0.5, law=CutoffLaw(smoothing=0.01)), [4.0, 4.5], steps_per_period=27,
                 k=4, spinup_periods=100)
+    # Regression pin (the code's own number, no independent value exists): produced by this call,
+    # `pytest -m slow tests/test_floquet.py -k low_viscosity` (docs/floquet.md).
     assert rep["gamma_c"] == pytest.approx(4.306, abs=0.01)
     mode = rep["critical_mode"]
     assert mode["crossing"] == "complex pair" and mode["symmetry"] == "antisymmetric"
