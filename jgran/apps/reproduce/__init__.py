@@ -19,8 +19,8 @@ compile per grid and scheme):
   `jgran run` (`jgran.integrate.solve.planned_steps`: stable, and at least
   `MIN_STEPS_PER_PERIOD` = 16 so that the forcing is resolved); at omega = 15 that
   floor decides (the stability limit alone allowed about 3 steps a period on 32^2).
-  The alpha = 0.5 case is also run with `hf_resolved_steps` (16 in `FULL`: since
-  the planner's floor, the same step as the automatic one).
+  The alpha = 0.5 case is also run with `hf_resolved_steps` (64 in `FULL`, 4x the
+  planner's floor): does the small floor the mean flow decays to depend on the step?
 
 `FAST` shrinks the grid (16^2 cells of the same box) and the run lengths; its
 numbers are for checking that everything runs, not for comparison with the paper.

@@ -272,10 +272,23 @@ def _claim_fig9b(add, num: dict, settings: Settings) -> None:
         add("Fig. 9b", f"α = 0.5, ω = {w_hi:g}: the four-roll pattern disappears; one-period means look random and the convection "
             "decays with the periods", "; ".join(parts),
             "agree" if decays and random_ else ("partly" if decays else "differ"),
-            ("the mean flow decays by orders of magnitude to a small floor whose level depends on the time step (time-discretisation "
-             "streaming), and the one-period means repeat: periodic, not random" if decays and not random_ else "")
+            (f"the mean flow decays by orders of magnitude to a small floor ({_floor_words(pair)}), and the one-period means "
+             "repeat: periodic, not random" if decays and not random_ else "")
             + f"; at ω = {w_hi:g} the launch threshold of eq. 13 is Γ = √(1 + ω²τ²) = {num['launch_threshold'][f'{w_hi:g}']:.2f} "
             f"(at ω = 1: {num['launch_threshold']['1']:.2f}), so Γ = {settings.gamma_longtail:g} never lifts the bed", "fig09")
+
+def _floor_words(pair) -> str:
+    """Whether the floor a decayed mean flow stops at depends on the time step: measured, from the two
+    runs of `pair` (automatic step and `hf_resolved_steps`), not assumed."""
+    ends = [g_["history"]["end"] for _, g_ in pair if g_.get("ok")]
+    if len(ends) < 2:
+        return "one time step only: whether it depends on the step is not measured"
+    change = abs(ends[1] - ends[0]) / max(abs(ends[0]), 1e-300)
+    if change < 0.1:
+        return (f"the same to {100 * change:.0f}% at {pair[1][0]}: converged in the time step, a residual mean flow of the "
+                "forced oscillation, not a pattern")
+    return f"{100 * change:.0f}% different at {pair[1][0]}: it depends on the time step (time-discretisation streaming)"
+
 
 CLAIMS = (_claims_fig1, _claims_methods, _claims_fig2, _claims_fig3, _claims_aspect, _claims_longtail, _claim_fig9b)
 

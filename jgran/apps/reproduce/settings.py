@@ -34,7 +34,7 @@ class Settings:
     noise: float = 1e-3
     seed: int = 0
     average_periods: int = 4
-    hf_resolved_steps: int = 16  # steps per period of the time-resolved omega = 15 check
+    hf_resolved_steps: int = 64  # steps per period of the omega = 15 time-step check (4x the planner's 16)
     min_steps_per_period: int = 1  # floor on the automatic steps per period
     spectrum_periods: int = 32
     probe_per_period: int = 32
@@ -57,7 +57,7 @@ FAST = Settings(
     save_every_hf=10,
     tail_hf=10,
     gammas=(0.0, 0.5, 1.0, 1.5, 2.25),
-    hf_resolved_steps=8,
+    hf_resolved_steps=32,
     min_steps_per_period=4,
     spectrum_periods=16,
     fine_euler=False,
