@@ -408,6 +408,10 @@ def plan(args, spp):
         jobs["dtype"] = [
             dict(impl="jgran", label="jgran float64", dtype="float64", periods=P, **m),
             dict(impl="jgran", label="jgran float32", dtype="float32", periods=P, **m),
+            dict(impl="jgran", label="jgran float64, one CPU device per core", dtype="float64", cpu_devices="cores",
+                 periods=P, **m),
+            dict(impl="jgran", label="jgran float32, one CPU device per core", dtype="float32", cpu_devices="cores",
+                 periods=P, **m),
             dict(impl="numpy", label="numpy float64", dtype="float64", periods=max(1, P // 2), steps_per_period=spp, **m),
             dict(impl="numpy", label="numpy float32", dtype="float32", periods=max(1, P // 2), steps_per_period=spp, **m),
         ]
