@@ -112,7 +112,4 @@ def plot_bifurcation(ds, path, insets: int = 4, onset: dict | None = None, paper
         ax.set_title(f"local exponent ({local.get('window', '?')}-point fits)", fontsize=9)
     from .plot import save_png
 
-    try:
-        save_png(fig, path, dpi, palette=True)
-    finally:
-        plt.close(fig)
+    save_png(fig, path, dpi, palette=True)

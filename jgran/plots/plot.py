@@ -9,10 +9,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
-def save_png(fig, path, dpi=100, palette=False) -> None:
+def save_png(fig, path, dpi=100, palette=False, close=True) -> None:
     """Write `fig` as a PNG, atomically (`jgran.io.atomic_write`: a reader never sees half a
     picture, and a failure leaves none). `palette`: quantise to 256 colours, a few times
-    smaller with the same look for line art and maps. The one PNG writer of jgran."""
+    smaller with the same look for line art and maps. `close`: close the figure afterwards,
+    also when writing fails. The one PNG writer of jgran."""
     import io as _io
 
     from ..files.io import atomic_write
@@ -29,7 +30,13 @@ def save_png(fig, path, dpi=100, palette=False) -> None:
         with Image.open(buf) as im:
             im.convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT).save(tmp, format="PNG", optimize=True)
 
-    atomic_write(path, write, suffix=".png.part")
+    try:
+        atomic_write(path, write, suffix=".png.part")
+    finally:
+        if close:
+            import matplotlib.pyplot as plt
+
+            plt.close(fig)
 
 
 def draw_mean_flow(ax, ds, title=None, contours=True, colorbars=False):
@@ -85,10 +92,7 @@ def plot_run(ds, path, fixed_bed=None):
     draw_mean_flow(a, ds, colorbars=True)
     draw_profile(b, ds, fixed_bed=fixed_bed)
     fig.tight_layout()
-    try:
-        save_png(fig, path, dpi=110)
-    finally:
-        plt.close(fig)
+    save_png(fig, path, dpi=110)
 
 
 def _rolls_text(attrs) -> str:

@@ -374,14 +374,10 @@ def plot_regime_map(ds, path, x: str | None = None, y: str | None = None, dpi: i
     dict
         `regime_summary(ds, x, y, floor)`: what the map shows.
     """
-    import matplotlib.pyplot as plt
 
     from ..plots.plot import save_png
 
     x, y = _dims(ds, x, y)
     fig = draw_regime_map(ds, x, y, floor)
-    try:
-        save_png(fig, path, dpi, palette=True)
-    finally:
-        plt.close(fig)
+    save_png(fig, path, dpi, palette=True)
     return regime_summary(ds, x, y, floor)

@@ -36,10 +36,7 @@ def plot_fig10(path, gamma=2.0, *, omega=1.0, tau=1.0, v0=0.5, epsilon=0.0):
     fig.tight_layout()
     from .plot import save_png
 
-    try:
-        save_png(fig, path, dpi=120)
-    finally:
-        plt.close(fig)
+    save_png(fig, path, dpi=120)
     return d
 
 
@@ -84,8 +81,5 @@ def plot_fig11(path, gammas=(2.2, 2.27, 2.32), q=None, p: Fig11Params = FIG11,
     fig.tight_layout()
     from .plot import save_png
 
-    try:
-        save_png(fig, path, dpi=110)
-    finally:
-        plt.close(fig)
+    save_png(fig, path, dpi=110)
     return out

@@ -79,10 +79,7 @@ def plot_fit(result: FitResult, conditions: Sequence[Condition], path) -> None:
     fig.tight_layout()
     from ...plots.plot import save_png
 
-    try:
-        save_png(fig, path, dpi=110)
-    finally:
-        plt.close(fig)
+    save_png(fig, path, dpi=110)
 
 
 def _fmt(result, label):

@@ -69,14 +69,10 @@ def _flow_panel(ax, case, f, title, density=1.0):
 
 def _save(fig, path, dpi=90):
     """Write a PNG quantised to a 256-colour palette (`jgran.plot.save_png`); returns its file name."""
-    import matplotlib.pyplot as plt
 
     from ...plots.plot import save_png
 
-    try:
-        save_png(fig, path, dpi, palette=True)
-    finally:
-        plt.close(fig)
+    save_png(fig, path, dpi, palette=True)
     return os.path.basename(path)
 
 

@@ -128,11 +128,6 @@ def device_mesh(devices=None) -> Mesh | None:
     return members_mesh(devices)
 
 
-_place = place  # the sweep's old name
-
-
-
-
 # --------------------------------------------------------------------------------------------------
 # the sweep
 # --------------------------------------------------------------------------------------------------
@@ -390,16 +385,16 @@ def _run_chunk(plan: _Plan, acc: _Accumulator, idx, cfg, chunk, mesh, one, bar) 
     """One chunk of members (padded to `chunk`) through all segments; a member that goes bad is
     recorded with the state at the start of its segment, and restarted from its initial state."""
     batch_spec, shared_spec = PartitionSpec(AXIS), PartitionSpec()
-    grid_dev = _place(plan.grid, mesh, shared_spec, one)
+    grid_dev = place(plan.grid, mesh, shared_spec, one)
     n = idx.size
     acc.steps[idx] = cfg.steps_per_period
     s_host = pad_members(take_members(plan.bstate, idx), chunk)
     per_host = pad_members(plan.period[idx], chunk)
-    p_dev = _place(pad_members(take_members(plan.bparams, idx), chunk), mesh, batch_spec, one)
-    s_dev = _place(s_host, mesh, batch_spec, one)
+    p_dev = place(pad_members(take_members(plan.bparams, idx), chunk), mesh, batch_spec, one)
+    s_dev = place(s_host, mesh, batch_spec, one)
     dead = np.zeros(chunk, dtype=bool)
     for k in range(plan.n_seg):
-        t0 = _place(k * plan.length * per_host, mesh, batch_spec, one)
+        t0 = place(k * plan.length * per_host, mesh, batch_spec, one)
         res = _run_segment(s_dev, p_dev, t0, grid_dev, cfg, plan.k0, plan.k1, mesh)
         bad = to_host(res["bad"]) | (to_host(res["result"]) != 0)
         acc.history[idx, k] = to_host(res["amplitude"])[:n]
@@ -416,7 +411,7 @@ def _run_chunk(plan: _Plan, acc: _Accumulator, idx, cfg, chunk, mesh, one, bar) 
             # state would keep an adaptive solver rejecting steps up to max_steps
             s_next = jax.tree_util.tree_map(to_host, res["state"])
             s_next = jax.tree_util.tree_map(lambda a, b: np.where(dead.reshape((-1,) + (1,) * (a.ndim - 1)), b, a), s_next, s_host)
-            s_dev = _place(s_next, mesh, batch_spec, one)
+            s_dev = place(s_next, mesh, batch_spec, one)
         else:
             s_dev = res["state"]
         if bar is not None:
