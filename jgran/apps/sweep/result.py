@@ -86,6 +86,14 @@ class SweepResult:
     steps_per_period: np.ndarray | None = None
     n_main_rolls: np.ndarray | None = None
 
+    #: The fields with the flat member axis first, named (never guessed from an array's length: a
+    #: sweep of 5 members over 5 segments has `history_periods` of length 5 too, which is not per member).
+    MEMBER_FIELDS = ("amplitude", "n_rolls", "n_main_rolls", "status", "failed_time", "failed_after", "failed_cell",
+                     "reason", "lid_residual", "history", "rho_mean", "jx_mean", "jz_mean", "psi", "dt",
+                     "steps_per_period")
+    #: The fields along the segment axis (the second axis of `history`).
+    SEGMENT_FIELDS = ("history_periods",)
+
     @property
     def size(self) -> int:
         return int(self.amplitude.shape[0])
@@ -99,6 +107,23 @@ class SweepResult:
         """Fold the leading member axis of `a` into the sweep's shape."""
         a = np.asarray(a)
         return a.reshape(tuple(self.shape) + a.shape[1:])
+
+    def shape_errors(self) -> list[str]:
+        """What disagrees with the named dimensions (member, segment); empty when the result is consistent."""
+        errors = []
+        for name in self.MEMBER_FIELDS:
+            a = getattr(self, name)
+            if a is not None and np.shape(a)[:1] != (self.size,):
+                errors.append(f"{name} has shape {np.shape(a)}, not {self.size} members first")
+        for leaf in jax.tree_util.tree_leaves(self.final_state):
+            if np.shape(leaf)[:1] != (self.size,):
+                errors.append(f"final_state has a leaf of shape {np.shape(leaf)}, not {self.size} members first")
+        n_seg = np.shape(self.history_periods)
+        if np.ndim(self.history) != 2 or np.shape(self.history)[1:] != n_seg:
+            errors.append(f"history has shape {np.shape(self.history)}, not (members, {n_seg[0] if n_seg else '?'} segments)")
+        if int(np.prod(self.shape)) != self.size:
+            errors.append(f"shape {self.shape} does not hold {self.size} members")
+        return errors
 
     def member(self, k: int) -> dict:
         """The scalar results of member k, as a dict (values, amplitude, rolls, status...)."""
@@ -138,11 +163,7 @@ def subset(result: SweepResult, index) -> SweepResult:
     idx = np.arange(result.size)[np.asarray(index)]
     take = lambda a: np.asarray(a)[idx]  # noqa: E731
     values = {n: take(v) for n, v in result.values.items()}
-    fields = {
-        f.name: take(getattr(result, f.name))
-        for f in dataclasses.fields(result)
-        if isinstance(getattr(result, f.name), np.ndarray) and getattr(result, f.name).shape[:1] == (result.size,)
-    }
+    fields = {name: take(getattr(result, name)) for name in result.MEMBER_FIELDS if getattr(result, name) is not None}
     return dataclasses.replace(
         result,
         values=values,
