@@ -105,6 +105,7 @@ def check_case(tmp, caught, case):
                                         average, case["walls"], continuation, case["own_steps"]))
     assert code == 0, err
     assert caught, "the CLI wrote nothing"
+    check_file_matches(tmp, caught[-1])
     if continuation:
         with xr.open_dataset(tmp / "s.nc") as ds:
             assert "amplitude_up" in ds and ds["amplitude_up"].shape == ds["amplitude_down"].shape
