@@ -7,13 +7,14 @@ import math
 import os
 
 MAX_VALUES = 100_000  # values of one swept parameter
-from ..core.params import NUMBERS
+from ..core.params import NUMBERS, SLIP_LENGTHS
 
 SWEEPABLE = NUMBERS + ("rho_c", "beta", "alpha", "mean_density")
 
 
-def value_spec(text):
-    """START:STOP:COUNT (evenly spaced, both ends included), a comma list, or one number."""
+def value_spec(text, allow_inf=False):
+    """START:STOP:COUNT (evenly spaced, both ends included), a comma list, or one number
+    (`allow_inf`: +inf may stand in a list, as a slip length's free-slip)."""
     import numpy as np
 
     text = str(text).strip()
@@ -37,7 +38,9 @@ def value_spec(text):
             values = np.asarray([float(v) for v in items])
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r}: give START:STOP:COUNT (e.g. 0.25:3.5:64), a list a,b,c, or one number") from None
-    if values.size == 0 or not np.all(np.isfinite(values)):
+    if values.size == 0 or np.any(np.isnan(values)) or np.any(values == -np.inf):
+        raise argparse.ArgumentTypeError(f"{text!r}: the values must be numbers" + (" (inf: free-slip)" if allow_inf else ""))
+    if not allow_inf and not np.all(np.isfinite(values)):
         raise argparse.ArgumentTypeError(f"{text!r}: the values must be finite numbers")
     return values
 
@@ -49,7 +52,7 @@ def vary_spec(text):
         raise argparse.ArgumentTypeError(
             f"{text!r}: give NAME=START:STOP:COUNT with NAME one of {', '.join(n for n in SWEEPABLE if n != 'gamma')}"
         )
-    return name, value_spec(spec)
+    return name, value_spec(spec, allow_inf=name in SLIP_LENGTHS)
 
 
 def add_parser(subparsers):
@@ -72,7 +75,9 @@ def add_parser(subparsers):
     g.add_argument("--vary", type=vary_spec, default=None, action="append", metavar="NAME=SPEC",
                    help=f"a second swept parameter ({', '.join(n for n in SWEEPABLE if n != 'gamma')}); product with --gamma unless --zip")
     g.add_argument("--zip", action="store_true", help="pair --gamma and --vary member by member instead of their product")
-    g.add_argument("--segments", type=positive_int, default=10, help="check/progress points along the run (default %(default)s)")
+    g.add_argument("--segments", type=positive_int, default=None,
+                   help="check/progress points along the run (default 10; a segment's periods divide --periods and hold "
+                        "the averaging window, so the count used may differ, and is then said)")
     g.add_argument("--chunk-size", type=positive_int, default=None, help="members per compiled call (default: all that fit in memory)")
     g.add_argument("--continuation", action="store_true", help="also step Γ up then down from each previous final state (hysteresis)")
     g.add_argument("--continuation-periods", type=positive_int, default=None, help="periods per continuation step (default: --periods / 2)")
@@ -85,6 +90,8 @@ def add_parser(subparsers):
                    help="with --distributed: how many processes take part (default: detected); give --process-id too")
     g.add_argument("--process-id", type=int, default=None, metavar="I",
                    help="with --distributed: this process's number, 0 to N-1 (default: detected); process 0 writes the files")
+    g.add_argument("--connect-timeout", type=positive_int, default=120, metavar="S",
+                   help="with --distributed: seconds to wait for the coordinator and every process (default %(default)s)")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     g = p.add_argument_group("output")
     g.add_argument("--out", default="sweep.nc", help="netCDF file to write (default %(default)s)")
@@ -109,13 +116,23 @@ def _values(args):
     if args.vary is not None:
         name, v = args.vary[0]
         if v.size == 1 and product:
-            raise ValueError(f"--vary {name}: give several values (a single one is just --{name.replace('_', '-')})")
+            raise ValueError(f"--vary {name}: give several values (a single one is just {_flag_of(name, v[0])})")
         values[name] = v
         if values["gamma"].size == 1:
             values = {name: v}  # Γ fixed: a sweep over the other parameter alone
     elif args.zip:
         raise ValueError("--zip pairs --gamma with --vary: give --vary NAME=SPEC too")
     return values, product
+
+
+#: The model flag that sets a name that is not a flag of its own.
+_SET_BY = {"side_slip": "--x-boundary slip={v}", "plate_slip": "--z-boundary slip={v}", "lid_slip": "--lid-boundary slip={v}"}
+
+
+def _flag_of(name, value) -> str:
+    """The `jgran run` flag that sets `name` to `value`, e.g. '--rho-c 0.4' or '--x-boundary slip=1'."""
+    v = f"{float(value):g}"
+    return _SET_BY[name].format(v=v) if name in _SET_BY else f"--{name.replace('_', '-')} {v}"
 
 
 def main(args) -> int:
@@ -131,10 +148,17 @@ def _check_before_computing(args, values):
     if args.continuation:
         if list(values) != ["gamma"]:
             raise ValueError("--continuation needs a sweep over --gamma alone (no --vary)")
+        if values["gamma"].size < 2:
+            raise ValueError("--continuation steps Γ up and down through the swept values: give at least two Γ values "
+                             "(e.g. --gamma 1:3:9)")
         cp = args.continuation_periods
         if cp is not None and cp < args.average_periods:
             raise ValueError(f"--continuation-periods {cp} is shorter than the averaging window --average-periods "
                              f"{args.average_periods}: give at least {args.average_periods}")
+    if "mean_density" in values and args.mass is not None:
+        raise ValueError("--mass sets one fill, --vary mean_density sweeps the fill: give one of them")
+    if args.insets < 0:
+        raise ValueError(f"--insets {args.insets}: give 0 (none) or more mean-flow insets")
     paths = {"--out": args.out, "--json": _json_path(args)}
     if not args.no_plot:
         paths["--plot"] = _plot_path(args)
@@ -174,7 +198,19 @@ def _initialize_distributed(args):
             raise ValueError("--num-processes/--process-id without a coordinator: give --coordinator HOST:PORT")
     if jax.config.jax_cpu_collectives_implementation is None:  # the CPU client only: cross-process CPU collectives
         jax.config.update("jax_cpu_collectives_implementation", "gloo")
-    jax.distributed.initialize(**given)
+    timeout = int(getattr(args, "connect_timeout", 120))
+    where = address or os.environ.get("JAX_COORDINATOR_ADDRESS") or "the coordinator JAX detects (SLURM, Open MPI, ...)"
+    who = f"{n} processes (this is process {i})" if n is not None else "the processes the cluster has"
+    print(f"--distributed: waiting up to {timeout} s for {where} and {who}", flush=True)
+    try:
+        jax.distributed.initialize(**given, initialization_timeout=timeout)
+    except ValueError as e:  # JAX's own words for a missing address or count
+        raise ValueError(f"--distributed could not find its cluster ({e}): give --coordinator HOST:PORT, "
+                         "--num-processes N and --process-id I, or run under a scheduler JAX detects (SLURM, Open MPI)") from None
+    except Exception as e:  # noqa: BLE001  (XLA's runtime errors for a coordinator that never answered)
+        raise RuntimeError(f"--distributed: no cluster formed within {timeout} s at {where} with {who} "
+                           f"({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}); start every process "
+                           "with the same --coordinator and --num-processes, or raise --connect-timeout") from None
 
 
 def _json_path(args):
@@ -188,18 +224,19 @@ def _plot_path(args):
 def _main(args) -> int:
     import jax
 
+    values, product = _values(args)  # numpy only: every flag is checked before JAX starts or connects
+    _check_before_computing(args, values)
     if args.distributed or _distributed_options(args):
         _initialize_distributed(args)
     grid, params, state0, values, product, md = _model(args)
-    _check_before_computing(args, values)
-    result, onset, floor_amp = _run_sweep(args, grid, params, state0, values, product, md)
+    result, onset, floor = _run_sweep(args, grid, params, state0, values, product, md)
     leader = jax.process_index() == 0
     if leader:  # the data first
-        _write_files(args, grid, result, onset, None, floor_amp, md)
+        _write_files(args, grid, result, onset, None, floor, md)
         _report(args, result, onset)
-    cont = _run_continuation(args, grid, params, state0, result, leader, onset, floor_amp, md) if args.continuation else None
+    cont = _run_continuation(args, grid, params, state0, result, leader, onset, floor, md) if args.continuation else None
     if leader and not args.no_plot:
-        _draw(args, result, onset, cont)
+        _draw(args, result, onset, cont, floor, md)
     return 0
 
 
@@ -226,33 +263,65 @@ def _model(args):
     return grid, params, state0, values, product, md
 
 
+DEFAULT_SEGMENTS = 10
+
+
 def _run_sweep(args, grid, params, state0, values, product, md):
-    """The sweep (with a Gamma = 0 member for the numerical floor, dropped afterwards), then its onset
-    analysis, which may fail alone. **Returns:** (result, onset or None, the floor's amplitude or None)."""
+    """The sweep (with Γ = 0 members for the numerical floor, dropped afterwards: one, or a row of a
+    product's other name), then its onset analysis, which may fail alone.
+    **Returns:** (result, onset or None, `Floor` (its amplitudes) or None)."""
     import numpy as np
 
-    from ..apps.sweep import FAILED, onset_analysis, subset, sweep
+    from ..apps.sweep import onset_analysis, segment_length, split_value, sweep
     from .common import warn
 
-    floor = not args.no_floor and list(values) == ["gamma"] and not np.any(values["gamma"] == 0)
-    run_values = {"gamma": np.concatenate([values["gamma"], [0.0]])} if floor else values
+    with_floor = (not args.no_floor and "gamma" in values and (product or len(values) == 1)
+                  and not np.any(values["gamma"] == 0))
+    run_values = dict(values)
+    if with_floor:
+        run_values["gamma"] = np.concatenate([values["gamma"], [0.0]])
+    segments = args.segments or DEFAULT_SEGMENTS
+    used = args.periods // segment_length(args.periods, args.average_periods, segments)
+    if args.segments is not None and used != args.segments:
+        print(f"--segments {args.segments}: {used} segments of {args.periods // used} periods are used (a segment's "
+              f"periods divide --periods {args.periods} and hold --average-periods {args.average_periods})")
     result = sweep(
         grid, params, run_values, product=product,
         state0=None if md is not None else state0, mean_density=args.mean_density, noise=args.noise, seed=args.seed,
-        segments=args.segments, chunk_size=args.chunk_size, progress=not args.no_progress,
+        segments=segments, chunk_size=args.chunk_size, progress=not args.no_progress,
         periods=args.periods, average_periods=args.average_periods, method=args.method, dt=args.dt,
     )
-    floor_amp = None
-    if floor:
-        floor_amp = float(result.amplitude[-1]) if result.status[-1] != FAILED else None
-        result = subset(result, np.arange(result.size - 1))
+    floor = None
+    if with_floor:
+        result, row = split_value(result, "gamma", 0.0)
+        floor = Floor.of(row, [n for n in result.names if n != "gamma"])
     onset = None
     if "gamma" in result.names and len(result.names) == 1:
         try:  # an analysis of the data: if it fails, the data are still written
-            onset = onset_analysis(result.values["gamma"], result.amplitude, result.ok, floor=floor_amp)
+            onset = onset_analysis(result.values["gamma"], result.amplitude, result.ok,
+                                   floor=None if floor is None else floor.amplitude)
         except Exception as e:  # noqa: BLE001
             warn(f"onset analysis failed ({type(e).__name__}: {e}); the sweep's data are written without it")
-    return result, onset, floor_amp
+    return result, onset, floor
+
+
+class Floor:
+    """The Γ = 0 members' amplitudes: the numerical floor below which there is no flow. `amplitude`
+    the largest finished one (None if none finished); `name`, `values`, `row` the floor of each value
+    of a product's other name (None for a Γ-only sweep)."""
+
+    def __init__(self, amplitude, name=None, values=None, row=None):
+        self.amplitude, self.name, self.values, self.row = amplitude, name, values, row
+
+    @classmethod
+    def of(cls, members, others):
+        import numpy as np
+
+        amp = np.where(members.ok, members.amplitude, np.nan)
+        top = float(np.nanmax(amp)) if np.isfinite(amp).any() else None
+        if not others:
+            return cls(top)
+        return cls(top, others[0], np.asarray(members.values[others[0]]), amp)
 
 
 def _report(args, result, onset) -> None:
@@ -273,7 +342,7 @@ def _report(args, result, onset) -> None:
         print("onset: " + onset["summary"])
 
 
-def _run_continuation(args, grid, params, state0, result, leader, onset, floor_amp, md):
+def _run_continuation(args, grid, params, state0, result, leader, onset, floor, md):
     """Gamma up and down from the sweep's states; it may fail alone (the sweep's files stay).
     The leader rewrites the files with it."""
     from ..apps.sweep import continuation
@@ -291,7 +360,7 @@ def _run_continuation(args, grid, params, state0, result, leader, onset, floor_a
     except Exception as e:  # noqa: BLE001
         warn(f"continuation failed ({type(e).__name__}: {e}); {args.out} holds the sweep without it")
     if cont is not None and leader:
-        _write_files(args, grid, result, onset, cont, floor_amp, md)
+        _write_files(args, grid, result, onset, cont, floor, md)
         h = cont.hysteresis()
         settled = cont.periods >= 4 * args.average_periods
         print(f"continuation ({cont.periods} periods a step, {cont.wall_time:.1f} s): max |A_up - A_down| / max A = "
@@ -303,10 +372,9 @@ def _run_continuation(args, grid, params, state0, result, leader, onset, floor_a
     return cont
 
 
-def _draw(args, result, onset, cont) -> None:
+def _draw(args, result, onset, cont, floor, md) -> None:
     """The sweep's picture (a regime map for two product names, else the bifurcation diagram);
     it may fail alone, with a one-line warning (the files stay)."""
-    from ..apps.sweep import sweep_dataset
     from .common import warn
 
     if result.product and len(result.names) > 2:
@@ -316,9 +384,12 @@ def _draw(args, result, onset, cont) -> None:
     if not _is_map(result) and "gamma" not in result.names:
         warn("no diagram: the plot needs Γ among the swept parameters")
         return
+    if not result.ok.any():
+        print(f"no picture: every member failed (their times, cells and reasons are in {args.out} and {_json_path(args)})")
+        return
     path = _plot_path(args)
     try:  # a picture of the data: if it fails, the files stay
-        ds = sweep_dataset(result, onset=onset, cont=cont)
+        ds = _dataset(args, result, onset, cont, floor, md)
         if _is_map(result):  # two product names: a regime map instead of the bifurcation diagram
             from ..plots.regime_map import plot_regime_map
 
@@ -346,18 +417,30 @@ def _steps_text(result) -> str:
     return f"{steps.min()}-{steps.max()} steps/period in {len(steps)} groups"
 
 
-def _write_files(args, grid, result, onset, cont, floor_amp, md):
-    """The sweep's netCDF file and its JSON numbers (atomic writes)."""
-    import numpy as np
-
-    from ..files.io import write_dataset, write_json
+def _dataset(args, result, onset, cont, floor, md):
+    """The sweep file's Dataset: the result, the run's settings and the Γ = 0 floor (one Dataset for
+    the file and the picture, so that both show the same "no flow")."""
     from ..apps.sweep import sweep_dataset
 
     extra = {"mean_density": args.mean_density if md is None else "swept", "noise": args.noise, "seed": args.seed}
-    if floor_amp is not None:
-        extra["amplitude_at_gamma_0"] = floor_amp
+    if floor is not None and floor.amplitude is not None:
+        extra["amplitude_at_gamma_0"] = floor.amplitude
     ds = sweep_dataset(result, onset=onset, cont=cont, attrs=extra)
-    write_dataset(ds, args.out)
+    if floor is not None and floor.row is not None:  # the floor of each row of a map (regime_map's "no flow")
+        ds["amplitude_at_gamma_0"] = ((floor.name,), floor.row)
+        ds["amplitude_at_gamma_0"].attrs = {"long_name": "amplitude of the Γ = 0 member: the numerical floor"}
+    return ds
+
+
+def _write_files(args, grid, result, onset, cont, floor, md):
+    """The sweep's netCDF file and its JSON numbers (atomic writes). The JSON does not depend on the
+    netCDF file: if that cannot be written, the JSON and a NumPy copy of every member's results are,
+    and the error says where."""
+    import numpy as np
+
+    from ..files.io import write_dataset, write_json
+
+    floor_amp = None if floor is None else floor.amplitude
     numbers = {
         "swept": list(result.names),
         "members": [result.member(k) for k in range(result.size)],
@@ -373,10 +456,21 @@ def _write_files(args, grid, result, onset, cont, floor_amp, md):
         "amplitude_at_gamma_0": floor_amp,
         "onset": onset,
     }
+    if floor is not None and floor.row is not None:
+        numbers["floor_row"] = {floor.name: floor.values.tolist(), "amplitude_at_gamma_0": floor.row.tolist()}
     if cont is not None:
         gc, up, down = cont.branches()
         numbers["continuation"] = {"gamma": gc.tolist(), "amplitude_up": up.tolist(), "amplitude_down": down.tolist(),
                                    "periods_per_step": cont.periods, "wall_time_s": cont.wall_time, **cont.hysteresis()}
+    try:
+        ds = _dataset(args, result, onset, cont, floor, md)
+        write_dataset(ds, args.out)
+    except Exception as e:  # noqa: BLE001  (nothing computed is lost: the numbers go out another way)
+        rescue = os.path.splitext(args.out)[0] + ".members.npz"
+        result.save_npz(rescue)
+        write_json(_json_path(args), _clean(numbers))
+        raise RuntimeError(f"{args.out} could not be written ({type(e).__name__}: {e}); every member's results are "
+                           f"in {rescue} and {_json_path(args)}") from e
     if _is_map(result):
         from ..plots.regime_map import regime_summary
 
@@ -395,13 +489,15 @@ def _is_map(result):
 
 
 def _clean(obj):
-    """JSON-safe: NaN/inf -> None, numpy scalars -> Python."""
+    """JSON-safe: NaN -> None, ±inf -> "inf"/"-inf", numpy scalars -> Python."""
     if isinstance(obj, dict):
         return {k: _clean(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
         return [_clean(v) for v in obj]
     if hasattr(obj, "item") and not isinstance(obj, (str, bytes)):
         obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
+    if isinstance(obj, float) and math.isnan(obj):
         return None
+    if isinstance(obj, float) and math.isinf(obj):  # a free-slip slip length: kept, as JSON has no inf
+        return "inf" if obj > 0 else "-inf"
     return obj

@@ -28,7 +28,7 @@ def plot_bifurcation(ds, path, insets: int = 4, onset: dict | None = None, paper
     from .plot import draw_mean_flow
 
     if "gamma" not in ds.dims:
-        raise ValueError("plot_bifurcation needs a sweep with a 'gamma' dimension")
+        raise ValueError("a bifurcation diagram needs Γ among the swept names (this sweep varies " + ", ".join(map(str, ds['amplitude'].dims)) + ")")
     other = [d for d in ds["amplitude"].dims if d != "gamma"]
     line = ds.isel({d: 0 for d in other}) if other else ds
     g = line["gamma"].values
@@ -72,10 +72,13 @@ def plot_bifurcation(ds, path, insets: int = 4, onset: dict | None = None, paper
                 label=f"A² ∝ Γ − Γc, Γc = {onset['gamma_c']:.3f} ± {onset['gamma_c_err']:.3f}")
     if paper_gamma_c is not None:
         ax.axvline(paper_gamma_c, color="0.5", ls=":", lw=1)
-        ax.text(paper_gamma_c, 0.03, f" paper's Γc ≈ {paper_gamma_c:g}", fontsize=7, color="0.4", va="bottom",
-                transform=ax.get_xaxis_transform())
+        lo, hi = ax.get_xlim()
+        right_half = paper_gamma_c > 0.5 * (lo + hi)  # the label goes inwards, so the axes never clip it
+        ax.text(paper_gamma_c, 0.03, f" paper's Γc ≈ {paper_gamma_c:g} " , fontsize=7, color="0.4", va="bottom",
+                ha="right" if right_half else "left", transform=ax.get_xaxis_transform())
     ax.set_xlabel("Γ")
     ax.set_ylabel("max |ψ| of the mean mass flux")
+    ax.ticklabel_format(axis="y", style="sci", scilimits=(-2, 3), useMathText=True)  # short tick labels: never clipped
     title = f"bifurcation diagram: {ds.attrs.get('nx')}×{ds.attrs.get('nz')}, {ds.attrs.get('periods')} periods, mean over last {ds.attrs.get('average_periods')}"
     ax.set_title(title, fontsize=9)
     cb = fig.colorbar(sc, ax=ax, pad=0.01, ticks=range(r_lo, r_hi + 1))

@@ -19,6 +19,7 @@ import textwrap
 
 import numpy as np
 
+FLOOR_ROW = "amplitude_at_gamma_0"  # a variable of a product's sweep file: the floor along its other name
 FLOOR_MIN = 1e-12  # amplitudes at or below this are rounding noise of a rest state, whatever the attrs say
 
 SYMBOLS = {
@@ -110,10 +111,16 @@ def _table(ds, x, y, floor):
     reason = np.where(bad_amp, "finished without a finite amplitude", reason)
     reason = np.asarray([r.strip() or "no reason recorded" for r in reason.ravel()], dtype=object).reshape(amp.shape)
     threshold = amplitude_floor(ds, floor)
-    no_flow = ~failed & (amp <= threshold)
+    local, per_row = threshold, False
+    if floor is None and FLOOR_ROW in ds.data_vars:  # the Γ = 0 floor of each value of the other name
+        row = ds[FLOOR_ROW].broadcast_like(ds["amplitude"]).transpose(y, x).values
+        local = np.maximum(np.where(np.isfinite(row), row, 0.0), FLOOR_MIN)
+        threshold, per_row = float(np.max(local)), True
+    no_flow = ~failed & (amp <= local)
     flow = ~failed & ~no_flow
     return dict(ds=ds, xv=np.asarray(ds[x].values, dtype=float), yv=np.asarray(ds[y].values, dtype=float),
-                amp=amp, rolls=rolls, failed=failed, reason=reason, no_flow=no_flow, flow=flow, threshold=threshold)
+                amp=amp, rolls=rolls, failed=failed, reason=reason, no_flow=no_flow, flow=flow, threshold=threshold,
+                per_row=per_row)
 
 
 def _range(values):
@@ -209,15 +216,38 @@ def _log_spaced(v) -> bool:
     return bool(not even(d) and dl.min() > 0 and dl.max() <= 1.5 * dl.min())
 
 
+def _evenly_spaced(v) -> bool:
+    """Steps within a factor 1.5 of each other (as `_log_spaced` judges log steps)."""
+    d = np.diff(np.asarray(v, dtype=float))
+    return bool(d.size < 2 or (d.min() > 0 and d.max() <= 1.5 * d.min()))
+
+
+def index_reason(values) -> str | None:
+    """Why a map axis is drawn as equally spaced rows labelled by value (None: drawn to scale):
+    a repeated value, an infinite one (a free-slip slip length), or values neither evenly nor
+    log spaced (e.g. 0, 0.1, 1, 10, 1e6, which to scale would squeeze three rows into a sliver)."""
+    v = np.asarray(values, dtype=float)
+    if v.size < 2:
+        return None
+    if not np.all(np.isfinite(v)):
+        return "rows equally spaced: a value is infinite"
+    if not np.all(np.diff(v) > 0):
+        return "member order: a value repeats"
+    if not (_evenly_spaced(v) or _log_spaced(v)):
+        return "rows equally spaced, labelled by value"
+    return None
+
+
 def cell_edges(values):
     """Cell edges halfway between the swept values (geometric halfway if log-spaced).
 
-    **Returns:** (edges, log, index): `index` is True when the values are not
-    strictly increasing (a repeated value), in which case the edges are on
-    the member index 0, 1, ... and the ticks carry the values.
+    **Returns:** (edges, log, index): `index` is True when the values are drawn as
+    equally spaced rows (`index_reason`: a repeated or infinite value, or uneven
+    spacing), in which case the edges are on the member index 0, 1, ... and the
+    ticks carry the values.
     """
     v = np.asarray(values, dtype=float)
-    if v.size > 1 and not np.all(np.diff(v) > 0):
+    if index_reason(v) is not None:
         return np.arange(v.size + 1) - 0.5, False, True
     if v.size == 1:
         h = 0.5 * abs(v[0]) if v[0] != 0 else 0.5
@@ -227,6 +257,10 @@ def cell_edges(values):
     mid = 0.5 * (w[1:] + w[:-1])
     e = np.concatenate([[2 * w[0] - mid[0]], mid, [2 * w[-1] - mid[-1]]])
     return (np.exp(e) if log else e), log, False
+
+
+def _tick(v) -> str:
+    return "∞" if v == np.inf else f"{v:.3g}"
 
 
 def _text_colour(rgba):
@@ -262,7 +296,8 @@ def draw_regime_map(ds, x: str | None = None, y: str | None = None, floor: float
     notes = [f"{r['abbreviation']} = failed: {textwrap.shorten(r['reason'], 110, placeholder=' …')} "
              f"({r['members']} member{'s' if r['members'] != 1 else ''})" for r in reasons]
     fig = plt.figure(figsize=(7.6, 6.0 + 0.2 * len(notes)))
-    bottom = (0.95 + 0.2 * len(notes)) / fig.get_figheight()  # room for the legend and the footnotes
+    legend = bool(tb["no_flow"].any() or tb["failed"].any())
+    bottom = ((0.8 if legend else 0.62) + 0.2 * len(notes)) / fig.get_figheight()  # room for the legend and footnotes
     ax = fig.add_axes([0.12, bottom + 0.06, 0.70, 0.86 - bottom - 0.06])
     if xlog:
         ax.set_xscale("log")
@@ -309,15 +344,16 @@ def draw_regime_map(ds, x: str | None = None, y: str | None = None, floor: float
         pos = np.arange(vals.size) if idx else vals
         if vals.size <= 12:  # few values: tick each one, so the reader can find a member
             axis.set_ticks(pos)
-            axis.set_ticklabels([f"{v:.3g}" for v in vals])
+            axis.set_ticklabels([_tick(v) for v in vals])
             if log:
                 axis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         elif idx:
             step = int(math.ceil(vals.size / 12))
             axis.set_ticks(pos[::step])
-            axis.set_ticklabels([f"{v:.3g}" for v in vals[::step]])
-    ax.set_xlabel(axis_label(x) + (" (member order: a value repeats)" if xidx else ""))
-    ax.set_ylabel(axis_label(y) + (" (member order: a value repeats)" if yidx else ""))
+            axis.set_ticklabels([_tick(v) for v in vals[::step]])
+    for name, vals, set_label in ((x, tb["xv"], ax.set_xlabel), (y, tb["yv"], ax.set_ylabel)):
+        why = index_reason(vals)
+        set_label(axis_label(name) + (f" ({why})" if why else ""))
 
     a = ds.attrs
     law = str(a.get("law", "?"))
@@ -335,7 +371,8 @@ def draw_regime_map(ds, x: str | None = None, y: str | None = None, floor: float
 
     handles = []
     if tb["no_flow"].any():
-        handles.append(Patch(facecolor=NO_FLOW_COLOUR, edgecolor="0.5", label=f"no flow (max |ψ| ≤ {summary['floor']:.2g})"))
+        handles.append(Patch(facecolor=NO_FLOW_COLOUR, edgecolor="0.5", label=f"no flow (max |ψ| ≤ " + ("the Γ = 0 floor of its row, " if tb["per_row"] else "")
+                               + f"≤ {summary['floor']:.2g})"))
     if tb["failed"].any():
         handles.append(Patch(facecolor=FAILED_COLOUR, edgecolor="0.25", hatch="xx", label="failed"))
     if handles:

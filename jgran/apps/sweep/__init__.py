@@ -42,7 +42,7 @@ from .members import (  # noqa: F401
     parameter_path,
 )
 from .onset import onset_analysis  # noqa: F401
-from .result import SweepResult, subset  # noqa: F401
+from .result import SweepResult, split_value, subset  # noqa: F401
 from .run import (  # noqa: F401
     MAX_STEPS,
     STEP_GROUP_RATIO,

@@ -125,6 +125,16 @@ class SweepResult:
             errors.append(f"shape {self.shape} does not hold {self.size} members")
         return errors
 
+    def save_npz(self, path) -> None:
+        """Every per-member array, the swept values and the segment ends in one NumPy .npz file (the
+        rescue copy when a sweep file cannot be written)."""
+        arrays = {f"value_{n}": np.asarray(v) for n, v in self.values.items()}
+        arrays.update({n: np.asarray(getattr(self, n)) for n in self.MEMBER_FIELDS + self.SEGMENT_FIELDS
+                       if getattr(self, n) is not None})
+        arrays["reason"] = np.asarray([str(r) for r in self.reason])
+        arrays.update({f"final_{f}": np.asarray(getattr(self.final_state, f)) for f in ("rho", "vx", "vz")})
+        np.savez(path, shape=np.asarray(self.shape), **arrays)
+
     def member(self, k: int) -> dict:
         """The scalar results of member k, as a dict (values, amplitude, rolls, status...)."""
         out = {name: float(v[k]) for name, v in self.values.items()}
@@ -174,3 +184,22 @@ def subset(result: SweepResult, index) -> SweepResult:
         params=jax.tree_util.tree_map(lambda a: take(a) if eqx.is_array(a) else a, result.params),
         **fields,
     )
+
+
+def split_value(result: SweepResult, name: str, value: float) -> tuple[SweepResult, SweepResult]:
+    """(the sweep without its members at `name` == `value`, those members as a one-axis sweep).
+
+    The rest keeps the sweep's own shape less that value along `name`'s axis (a product stays a
+    product), e.g. the Γ = 0 floor members that the CLI adds and takes out again."""
+    axis = result.names.index(name)
+    along = np.asarray(result.axes[name])
+    if not (result.product or len(result.names) == 1):
+        raise ValueError("split_value needs a product sweep (a zipped sweep has no axis per name)")
+    index = np.arange(result.size).reshape(result.shape)
+    keep = np.take(index, np.nonzero(along != value)[0], axis=axis)
+    drop = np.take(index, np.nonzero(along == value)[0], axis=axis)
+    rest = subset(result, keep.ravel())
+    axes = dict(result.axes)
+    axes[name] = along[along != value]
+    rest = dataclasses.replace(rest, shape=keep.shape, axes=axes, product=result.product)
+    return rest, subset(result, drop.ravel())

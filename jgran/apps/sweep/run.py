@@ -159,15 +159,43 @@ def _check_size(size: int, grid: Grid) -> None:
         )
 
 
-def _check_fill(params: Params, per_member: dict, mean_density, state0) -> None:
-    """The members' fills, checked as `jgran run` checks one (`jgran.solve.check_fill`)."""
-    if "rho_c" in per_member:
-        return
+def _check_members(bparams: Params, grid: Grid, per_member: dict, size: int) -> None:
+    """`check_params` over the batch; a refusal names the first member it refuses and its values
+    (not the whole broadcast batch)."""
+    try:
+        check_params(bparams, grid)
+    except ValueError as e:
+        if size == 1:
+            raise
+        for m in range(size):
+            try:
+                check_params(take_members(bparams, m), grid)
+            except ValueError as one:
+                vals = ", ".join(f"{n} = {float(v[m]):g}" for n, v in per_member.items())
+                raise ValueError(f"sweep member {m} ({vals}): {one}") from None
+        raise e
+
+
+def _check_fill(params: Params, per_member: dict, mean_density, state0, size: int) -> None:
+    """The members' fills, checked as `jgran run` checks one (`jgran.solve.check_fill`): each member's
+    fill against its own rho_c where rho_c is swept, naming the first locked member."""
     if state0 is not None:
         fill = np.mean(np.asarray(state0.rho), axis=(-2, -1))
     else:
         fill = per_member.get("mean_density", mean_density)
-    check_fill(params.law, fill)
+    if "rho_c" not in per_member:
+        check_fill(params.law, fill)
+        return
+    fill = np.broadcast_to(np.asarray(fill, dtype=float), (size,))
+    locked = np.nonzero(fill >= per_member["rho_c"])[0]
+    if locked.size:
+        m = int(locked[0])
+        vals = ", ".join(f"{n} = {float(v[m]):g}" for n, v in per_member.items())
+        raise ValueError(
+            f"sweep member {m} ({vals}): mean density {fill[m]:g} >= rho_c = {float(per_member['rho_c'][m]):g}: "
+            f"the whole bed is locked (V0 = 0), nothing can move ({locked.size} member{'s' if locked.size > 1 else ''} "
+            "like this); sweep rho_c above the mean density, or lower --mean-density"
+        )
 
 
 def _default_chunk(size, n_dev, grid, config, memory_limit):
@@ -325,9 +353,9 @@ def _plan_sweep(grid, params, values, product, state0, mean_density, noise, seed
             parameter_path(name, params)  # raises for an unknown name
     size = int(np.prod(shape))
     _check_size(size, grid)
-    _check_fill(params, per_member, mean_density, state0)
+    _check_fill(params, per_member, mean_density, state0, size)
     bparams = batched_params(params, per_member, size)
-    check_params(bparams, grid)
+    _check_members(bparams, grid, per_member, size)
     bstate = batched_state(grid, state0, per_member, size, mean_density, noise, seed)
     check_state(State(*(np.asarray(getattr(bstate, f)) for f in ("rho", "vx", "vz"))), grid)
 
