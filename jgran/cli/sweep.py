@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import sys
+import threading
 
 MAX_VALUES = 100_000  # values of one swept parameter
 from ..core.params import NUMBERS, SLIP_LENGTHS
@@ -202,8 +204,13 @@ def _initialize_distributed(args):
     where = address or os.environ.get("JAX_COORDINATOR_ADDRESS") or "the coordinator JAX detects (SLURM, Open MPI, ...)"
     who = f"{n} processes (this is process {i})" if n is not None else "the processes the cluster has"
     print(f"--distributed: waiting up to {timeout} s for {where} and {who}", flush=True)
+    # XLA ends the whole process, with a C++ stack trace, when its own deadline passes: a watchdog
+    # that fires first says in one line what did not come, and exits (nothing has been computed yet)
+    watchdog = threading.Timer(timeout, _no_cluster, args=(timeout, where, who))
+    watchdog.daemon = True
+    watchdog.start()
     try:
-        jax.distributed.initialize(**given, initialization_timeout=timeout)
+        jax.distributed.initialize(**given, initialization_timeout=timeout + 30)
     except ValueError as e:  # JAX's own words for a missing address or count
         raise ValueError(f"--distributed could not find its cluster ({e}): give --coordinator HOST:PORT, "
                          "--num-processes N and --process-id I, or run under a scheduler JAX detects (SLURM, Open MPI)") from None
@@ -211,6 +218,15 @@ def _initialize_distributed(args):
         raise RuntimeError(f"--distributed: no cluster formed within {timeout} s at {where} with {who} "
                            f"({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}); start every process "
                            "with the same --coordinator and --num-processes, or raise --connect-timeout") from None
+    finally:
+        watchdog.cancel()
+
+
+def _no_cluster(timeout, where, who):
+    print(f"jgran sweep: error: --distributed: no cluster formed within {timeout} s at {where} with {who}; start every "
+          "process with the same --coordinator and --num-processes (each its own --process-id), or raise "
+          "--connect-timeout", file=sys.stderr, flush=True)
+    os._exit(1)
 
 
 def _json_path(args):

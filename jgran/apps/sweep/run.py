@@ -193,8 +193,9 @@ def _check_fill(params: Params, per_member: dict, mean_density, state0, size: in
         vals = ", ".join(f"{n} = {float(v[m]):g}" for n, v in per_member.items())
         raise ValueError(
             f"sweep member {m} ({vals}): mean density {fill[m]:g} >= rho_c = {float(per_member['rho_c'][m]):g}: "
-            f"the whole bed is locked (V0 = 0), nothing can move ({locked.size} member{'s' if locked.size > 1 else ''} "
-            "like this); sweep rho_c above the mean density, or lower --mean-density"
+            f"the whole bed is locked (V0 = 0), nothing can move (locked at rho_c = "
+            f"{', '.join(f'{v:g}' for v in np.unique(np.asarray(per_member['rho_c'])[locked]))}); "
+            "sweep rho_c above the mean density, or lower --mean-density"
         )
 
 
