@@ -12,6 +12,8 @@ import sys as _sys
 
 import jax as _jax
 
+from ._version import __version__  # noqa: F401
+
 if _os.environ.get("JGRAN_FLOAT32", "0") != "1":
     _jax.config.update("jax_enable_x64", True)
 

@@ -11,7 +11,13 @@ SUBCOMMANDS = ("run", "sweep", "stability", "fit", "reproduce", "movie")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="jgran", description="Model B (traffic equations) of a vibrated granular bed, in JAX.")
+    from .._version import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="jgran", description="Model B (traffic equations) of a vibrated granular bed, in JAX.",
+        epilog="Compiled code is cached in ~/.cache/jgran/jax (or $XDG_CACHE_HOME/jgran/jax), so a second run of the "
+               "same case starts faster: JGRAN_CACHE_DIR=PATH moves the cache, JGRAN_CACHE_DIR=off switches it off.")
+    parser.add_argument("--version", action="version", version=f"jgran {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     for name in SUBCOMMANDS:
         try:
@@ -41,6 +47,42 @@ def _cpu_devices():
         pass
 
 
+CACHE_OFF = ("off", "0", "no", "none", "false")
+
+
+def compilation_cache() -> str | None:
+    """Switch on JAX's persistent compilation cache for this process; return its folder (None: off).
+
+    Where: $JGRAN_CACHE_DIR, else $XDG_CACHE_HOME/jgran/jax, else ~/.cache/jgran/jax;
+    JGRAN_CACHE_DIR=off leaves it off. It never stops a run: an unwritable folder is one line
+    on stderr and the run compiles as usual. JAX keys each entry by the program, the JAX/XLA
+    versions, the flags and the devices, so an entry from another version or machine is
+    never used (a stale cache costs only disk); one that cannot be read is compiled again.
+    A JAX that already runs (main called from Python) is left as it is.
+    """
+    want = os.environ.get("JGRAN_CACHE_DIR", "").strip()
+    if want.lower() in CACHE_OFF:
+        return None
+    import jax
+
+    if jax.config.jax_compilation_cache_dir:  # set by the caller: theirs
+        return jax.config.jax_compilation_cache_dir
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    path = os.path.abspath(want or os.path.join(base, "jgran", "jax"))
+    try:
+        os.makedirs(path, exist_ok=True)
+        if not os.access(path, os.W_OK | os.X_OK):
+            raise PermissionError(f"{path} is not writable")
+    except OSError as e:
+        print(f"jgran: note: no compilation cache ({e}); compiling as usual (JGRAN_CACHE_DIR=PATH moves it)",
+              file=sys.stderr)
+        return None
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)  # many small compiles add up (~0.2 s each)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    return path
+
+
 def main(argv=None) -> int:
     from .common import parse_with_config
 
@@ -48,6 +90,7 @@ def main(argv=None) -> int:
     args = parse_with_config(parser, argv)
     try:
         _cpu_devices()
+        compilation_cache()
         return int(args._main(args) or 0)
     except (ValueError, RuntimeError, OSError) as e:
         print(f"jgran {args.command}: error: {e}", file=sys.stderr)

@@ -369,13 +369,23 @@ def atomic_write(path, write, suffix=".part") -> None:
 
 
 def write_dataset(ds: xr.Dataset, path) -> None:
-    """Write atomically: to a temporary file beside `path`, then rename."""
+    """Write atomically: to a temporary file beside `path`, then rename; the file records the
+    version of jgran that wrote it (attribute `jgran_version`)."""
+    from .._version import __version__
+
+    ds = ds.assign_attrs(jgran_version=__version__)
     atomic_write(path, lambda tmp: ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4"), suffix=".nc.part")
 
 
 def write_json(path, obj) -> None:
-    """`obj` as indented JSON at `path`, atomically (a temporary file renamed), folders created."""
+    """`obj` as indented JSON at `path`, atomically (a temporary file renamed), folders created; a
+    dict gets the key `jgran_version` (the version that wrote it)."""
     import json
+
+    from .._version import __version__
+
+    if isinstance(obj, dict) and "jgran_version" not in obj:
+        obj = {**obj, "jgran_version": __version__}
 
     def write(tmp):
         with open(tmp, "w") as f:
