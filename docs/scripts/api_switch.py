@@ -1,0 +1,88 @@
+"""One-off rewrite (issue 25): the flat alias names (jgran.solve, jgran.sweep, ...) -> the public API
+(`from jgran import simulate`) where every imported name is public, else the layer's real module path
+(`from jgran.integrate.solve import plan`). Run from the repository root: `python docs/scripts/api_switch.py`.
+
+Kept in the repository as the record of how the names were changed (CHANGELOG.md lists them).
+"""
+
+import json
+import re
+import subprocess
+import sys
+
+LAYOUT = {
+    "core": ("grid", "state", "params", "laws", "boundaries", "model", "upwind", "spectral"),
+    "integrate": ("stepper", "timestep", "solve", "checkpoint"),
+    "analysis": ("diagnostics", "floquet"),
+    "theory": ("stability", "appendix_b", "fixed_bed"),
+    "files": ("io",),
+    "plots": ("plot", "movie", "regime_map"),
+    "apps": ("sweep", "fit", "reproduce", "studies"),
+}
+REAL = {m: f"{sub}.{m}" for sub, mods in LAYOUT.items() for m in mods}
+
+
+def public_names():
+    sys.path.insert(0, ".")
+    import jgran
+
+    return set(jgran.__all__)
+
+
+def rewrite(text: str, public: set, prose: bool) -> str:
+    alias = "|".join(REAL)
+
+    def from_import(m):
+        mod, names = m.group(1), m.group(2)
+        listed = [n.strip().split(" as ")[0].strip() for n in names.strip("()\n ").replace("\n", " ").split(",") if n.strip()]
+        listed = [n for n in listed if n and not n.startswith("#")]
+        if listed and all(n in public for n in listed) and "#" not in names:
+            return f"from jgran import {names}"
+        return f"from jgran.{REAL[mod]} import {names}"
+
+    # from jgran.M import a, b   |   from jgran.M import (\n a,\n b\n)
+    text = re.sub(rf"from jgran\.({alias}) import (\([^)]*\)|[^\n]*)", from_import, text)
+    # import jgran.M as X
+    text = re.sub(rf"import jgran\.({alias})\b", lambda m: f"import jgran.{REAL[m.group(1)]}", text)
+
+    # jgran.M.name: the public name in prose, the real module everywhere else (monkeypatch targets)
+    def dotted(m):
+        mod, name = m.group(1), m.group(2)
+        if prose and name in public:
+            return f"jgran.{name}"
+        return f"jgran.{REAL[mod]}.{name}"
+
+    text = re.sub(rf"(?<![\w.])jgran\.({alias})\.([A-Za-z_]\w*)", dotted, text)
+    # a bare module name: the real module
+    text = re.sub(rf"(?<![\w.])jgran\.({alias})\b(?![\w.(])", lambda m: f"jgran.{REAL[m.group(1)]}", text)
+    return text
+
+
+def main():
+    public = public_names()
+    files = subprocess.run(["git", "ls-files"], capture_output=True, text=True, check=True).stdout.split()
+    changed = []
+    for path in files:
+        if not path.endswith((".py", ".md", ".ipynb")) or path in ("docs/scripts/api_switch.py", "CHANGELOG.md"):
+            continue
+        if path == "jgran/__init__.py":
+            continue
+        old = open(path, encoding="utf-8").read()
+        if path.endswith(".ipynb"):  # cell by cell: the sources are JSON strings
+            nb = json.loads(old)
+            for cell in nb["cells"]:
+                src = "".join(cell["source"])
+                cell["source"] = rewrite(src, public, prose=True).splitlines(keepends=True)
+            new = json.dumps(nb, indent=1, ensure_ascii=False) + "\n"
+            if json.loads(new) == json.loads(old):
+                continue
+        else:
+            new = rewrite(old, public, prose=path.endswith(".md") and not path.startswith("jgran/"))
+        if new != old:
+            open(path, "w", encoding="utf-8").write(new)
+            changed.append(path)
+    print(f"{len(changed)} files rewritten")
+
+
+if __name__ == "__main__":
+    main()
