@@ -45,16 +45,17 @@ def rewrite(text: str, public: set, prose: bool) -> str:
     # import jgran.M as X
     text = re.sub(rf"import jgran\.({alias})\b", lambda m: f"import jgran.{REAL[m.group(1)]}", text)
 
-    # jgran.M.name: the public name in prose, the real module everywhere else (monkeypatch targets)
+    # jgran.M.name: the public name in prose, the real module everywhere else (monkeypatch targets);
+    # a bare jgran.M: the real module (one pass, so that a rewritten name is not rewritten again)
     def dotted(m):
         mod, name = m.group(1), m.group(2)
+        if name is None:
+            return f"jgran.{REAL[mod]}"
         if prose and name in public:
             return f"jgran.{name}"
         return f"jgran.{REAL[mod]}.{name}"
 
-    text = re.sub(rf"(?<![\w.])jgran\.({alias})\.([A-Za-z_]\w*)", dotted, text)
-    # a bare module name: the real module
-    text = re.sub(rf"(?<![\w.])jgran\.({alias})\b(?![\w.(])", lambda m: f"jgran.{REAL[m.group(1)]}", text)
+    text = re.sub(rf"(?<![\w.])jgran\.({alias})(?:\.([A-Za-z_]\w*))?\b(?![\w(])", dotted, text)
     return text
 
 
