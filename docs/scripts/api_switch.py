@@ -55,7 +55,7 @@ def rewrite(text: str, public: set, prose: bool) -> str:
             return f"jgran.{name}"
         return f"jgran.{REAL[mod]}.{name}"
 
-    text = re.sub(rf"(?<![\w.])jgran\.({alias})(?:\.([A-Za-z_]\w*))?\b(?![\w(])", dotted, text)
+    text = re.sub(rf"(?<![\w.])jgran\.({alias})(?:\.([A-Za-z_]\w*)|\b(?![\w.(]))", dotted, text)
     return text
 
 
