@@ -20,6 +20,7 @@ LAYOUT = {
     "apps": ("sweep", "fit", "reproduce", "studies"),
 }
 REAL = {m: f"{sub}.{m}" for sub, mods in LAYOUT.items() for m in mods}
+MODULES = {"diagnostics", "floquet", "io"}  # public names of jgran that are these modules themselves
 
 
 def public_names():
@@ -39,6 +40,19 @@ def rewrite(text: str, public: set, prose: bool) -> str:
         if listed and all(n in public for n in listed) and "#" not in names:
             return f"from jgran import {names}"
         return f"from jgran.{REAL[mod]} import {names}"
+
+    # from jgran import M (an alias module): from its layer, unless jgran's name is that module itself
+    def from_top(m):
+        indent, items = m.group(1), [x.strip() for x in m.group(2).split(",")]
+        keep = [it for it in items if it.split(" as ")[0].strip() not in REAL or it.split(" as ")[0].strip() in MODULES]
+        moved = [it for it in items if it not in keep]
+        if not moved:
+            return m.group(0)
+        lines = [f"{indent}from jgran import {', '.join(keep)}"] if keep else []
+        lines += [f"{indent}from jgran.{REAL[it.split(' as ')[0].strip()].split('.')[0]} import {it}" for it in moved]
+        return "\n".join(lines)
+
+    text = re.sub(r"(?m)^([ \t]*)from jgran import ([^\n(#\\]+?)[ \t]*$", from_top, text)
 
     # from jgran.M import a, b   |   from jgran.M import (\n a,\n b\n)
     text = re.sub(rf"from jgran\.({alias}) import (\([^)]*\)|[^\n]*)", from_import, text)
