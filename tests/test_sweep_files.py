@@ -20,8 +20,8 @@ import jgran.cli.sweep as cli_sweep
 from cli_helpers import run_cli
 from jgran.files.io import member_dims
 
-SPP = 48
-DT = 2 * math.pi / SPP  # below the step limit of every member drawn here (Γ <= 3, ω = 1, any side walls)
+SPP = 64
+DT = 2 * math.pi / SPP  # below the step limit of every member drawn here (Γ <= 3, ω = 1, μ <= 1.2, any side walls)
 
 
 def sweep_argv(tmp, n_gamma, vary, periods, segments, average, walls, continuation, own_steps):

@@ -96,7 +96,7 @@ def test_a_sweep_in_which_every_member_failed_draws_no_picture(tmp_path, capsys)
 
 
 MAP = BASE + ["--gamma", "1,3", "--x-boundary", "slip=0", "--vary", "side_slip=0,inf", "--periods", "3",
-              "--average-periods", "1", "--segments", "2", "--chunk-size", "4", "--dt", repr(2 * math.pi / 48)]
+              "--average-periods", "1", "--segments", "2", "--chunk-size", "4", "--dt", repr(2 * math.pi / 64)]
 
 
 @pytest.fixture(scope="module")
