@@ -4,7 +4,7 @@ from __future__ import annotations
 
 
 def add_parser(subparsers):
-    from .common import add_precision_flag, scheme_choice
+    from .common import add_precision_flag, one_line_errors, scheme_choice
 
     p = subparsers.add_parser(
         "reproduce",
@@ -22,10 +22,17 @@ def add_parser(subparsers):
     p.add_argument("--scheme", type=scheme_choice, default="centred", metavar="NAME",
                    help="spatial scheme of every run: centred (the paper's) or upwind (alias robust) (default %(default)s)")
     p.set_defaults(_parser=p, _main=main)
+    one_line_errors(p)  # argparse's usage + message would be two lines
     return p
 
 
 def main(args) -> int:
+    from .common import one_line_main
+
+    return one_line_main(_main, args)
+
+
+def _main(args) -> int:
     import os
 
     from ..apps.reproduce import reproduce
@@ -40,6 +47,11 @@ def main(args) -> int:
     tally = {}
     for r in res["rows"]:
         tally[r["verdict"]] = tally.get(r["verdict"], 0) + 1
-    print(f"jgran reproduce: {len(res['files'])} figures and report.md in {args.out} ({res['wall_s']:.0f} s); claims: "
-          + ", ".join(f"{v} {k}" for k, v in tally.items()))
+    print(f"jgran reproduce: {len(res['files'])} figures and report.md in {args.out} ({res['wall_s']:.0f} s, "
+          f"{res['settings'].scheme} scheme, {res['numbers']['precision']}); claims: " + ", ".join(f"{v} {k}" for k, v in tally.items()))
+    if res["figure_errors"]:
+        from .common import warn
+
+        warn(f"{len(res['figure_errors'])} figure(s) not drawn ({'; '.join(res['figure_errors'])}); their numbers are in "
+             f"{args.out}/numbers.json")
     return 0

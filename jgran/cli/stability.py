@@ -216,6 +216,33 @@ def check_args(args) -> None:
                          ("--gamma-max", [args.gamma_max]), ("--floquet-gamma", getattr(args, "floquet_gamma", []))):
         if max(values, default=0.0) > GAMMA_LIMIT:
             raise ValueError(f"{flag} {max(values):g}: more than {GAMMA_LIMIT:g}, far outside any bouncing bed")
+    if getattr(args, "floquet", False):
+        check_floquet_args(args)
+
+
+FLOQUET_NX_MAX = 128  # 3 x 128^2 unknowns: Newton-Krylov and Arnoldi on the period map take hours beyond this
+
+
+def check_floquet_args(args) -> None:
+    """Every --floquet flag, before the analytic part runs (one-line ValueError)."""
+    from ..core.params import Params, check_params
+
+    n = args.floquet_nx
+    if n < 3:
+        raise ValueError(f"--floquet-nx {n}: the PDE box needs at least 3 cells along x and z")
+    if n > FLOQUET_NX_MAX:
+        raise ValueError(f"--floquet-nx {n}: more than {FLOQUET_NX_MAX} cells a side; the Floquet computation "
+                         f"(3 x {n}^2 unknowns) would take days; give at most {FLOQUET_NX_MAX}")
+    if not math.isfinite(args.floquet_mu):
+        raise ValueError(f"--floquet-mu {args.floquet_mu}: the viscosity must be a finite number")
+    try:  # the same rule, and sentence, as --mu of `jgran run`
+        check_params(Params(mu=args.floquet_mu))
+    except ValueError as e:
+        raise ValueError(f"--floquet-mu {args.floquet_mu}: {e}") from None
+    g = list(args.floquet_gamma)
+    if any(b <= a for a, b in zip(g, g[1:])):
+        raise ValueError(f"--floquet-gamma {','.join(f'{v:g}' for v in g)}: give the Γ values in ascending order, each once "
+                         "(the scan continues each periodic state from the previous one)")
 
 
 def main(args) -> int:
@@ -247,13 +274,16 @@ def _main(args) -> int:
     figures.plot_fig11(os.path.join(args.out, "fig11.png"), tuple(args.gamma), q, p, tuple(args.methods), tuple(rows))
     report = build_report(p, gammas=tuple(args.gamma), methods=tuple(args.methods), criteria=tuple(args.criteria),
                           gamma_max=args.gamma_max, dgamma=args.dgamma, q_max=args.q_max)
-    for hook in REPORT_HOOKS:
-        hook(report, args)
     from ..files.io import write_json
 
-    write_json(os.path.join(args.out, "stability.json"), report)
+    path = os.path.join(args.out, "stability.json")
+    args._save_report = lambda: write_json(path, _clean(report))  # hooks save what they have computed so far
+    args._save_report()  # the analytic part, before any (slow) hook runs
     for meth, r in report["methods"].items():
-        print(f"{meth:10s} Γ_c = {r['gamma_c']}  q_c = {r['q_c']}  ({r['kind']}, criterion {r['criterion']})")
+        print(f"{meth:10s} Γ_c = {r['gamma_c']}  q_c = {r['q_c']}  ({r['kind']}, criterion {r['criterion']})", flush=True)
+    for hook in REPORT_HOOKS:
+        hook(report, args)
+    args._save_report()
     print(f"wrote {args.out}/fig10.png, fig11.png, stability.json")
     return 0
 
@@ -273,27 +303,50 @@ def _floquet_flags(p):
 
 
 def _floquet_report(report, args):
+    """report["floquet"]: the exact onset (`jgran.analysis.floquet.onset`); each Γ is saved to stability.json
+    as it finishes (report["floquet"]["scan"], with the reason where no periodic state was found)."""
     if not getattr(args, "floquet", False):
         return
     from ..analysis.floquet import onset
     from ..core.grid import Grid
     from ..core.params import Params
 
+    check_floquet_args(args)  # (main checked them already, before the analytic part)
     n = int(args.floquet_nx)
-    if n < 3:
-        raise ValueError(f"--floquet-nx {n}: need at least 3 cells")
     grid = Grid(n, n, dx=32.0 / n, scheme=args.scheme)
-    rep = onset(grid, Params(mu=args.floquet_mu), list(args.floquet_gamma))
-    report["floquet"] = {k: v for k, v in rep.items() if k != "scan"}
-    report["floquet"]["scan_gammas"] = list(args.floquet_gamma)
+    save = getattr(args, "_save_report", lambda: None)
+    gammas = list(args.floquet_gamma)
+    part = report["floquet"] = {"status": "running", "scan_gammas": gammas, "scan": []}
+    save()
+
+    def progress(entry):
+        part["scan"].append(entry)
+        part["status"] = f"running: {len(part['scan'])} of {len(gammas)} Γ done"
+        save()
+        if "error" in entry:
+            print(f"floquet Γ = {entry['gamma']:g}: {entry['error']}", flush=True)
+        else:
+            print(f"floquet Γ = {entry['gamma']:g}: largest |multiplier| {entry['max_modulus']:.6f} ({entry['max_class']})",
+                  flush=True)
+
+    try:
+        rep = onset(grid, Params(mu=args.floquet_mu), gammas, progress=progress)
+    except Exception as e:  # noqa: BLE001 - the Γ done so far are on disk: say so in the one line
+        part["status"] = f"failed: {type(e).__name__}: {' '.join(str(e).split())[:300]}"
+        save()
+        raise RuntimeError(f"the Floquet computation failed after {len(part['scan'])} of {len(gammas)} Γ "
+                           f"({type(e).__name__}: {e}); what was computed is in {args.out}/stability.json") from None
+    report["floquet"] = dict(rep, status="complete", scan_gammas=gammas)
+    print(f"floquet ({grid.scheme}, {n} x {n}, {rep['grid']['precision']}): {_floquet_summary(rep)}")
+
+
+def _floquet_summary(rep) -> str:
+    """The summary line: the report's own `result` (so the line and stability.json say the same)."""
     if rep.get("gamma_c") is not None:
         mode = rep.get("critical_mode", {})
-        print(f"floquet ({grid.scheme}, {n} x {n}): Γ_c = {rep['gamma_c']:.6g} (bracket {rep.get('gamma_c_bracket')}), "
-              f"{mode.get('crossing', '?')} of a {mode.get('symmetry', '?')} mode")
-    else:
-        print(f"floquet ({grid.scheme}, {n} x {n}): no multiplier leaves the unit circle on Γ = "
-              f"{', '.join(f'{g:g}' for g in args.floquet_gamma)} (largest |multiplier| {rep.get('max_modulus', float('nan')):.6g} "
-              f"at Γ = {rep.get('max_modulus_gamma')})")
+        return (f"Γ_c = {rep['gamma_c']:.6g} (bracket {rep.get('gamma_c_bracket')}), {mode.get('crossing', '?')} of a "
+                f"{mode.get('symmetry', '?')} mode; {rep['result']}")
+    return rep["result"]
 
 
 PARSER_HOOKS.append(_floquet_flags)

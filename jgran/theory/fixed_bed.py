@@ -9,6 +9,12 @@ which Appendix B's Q(z) = -rho0'/rho0 = V0/(tau T) agrees with. The profile is
 fixed by the mass constraint  int_0^Lz rho dz = mean_density * Lz  (the lid
 holds the grains in). With the cutoff law rho reaches rho_c at a finite depth
 ((rho_c - rho)^(1 - beta) is linear in z there) and stays locked below it.
+
+Both profiles here are references, computed on the host to NumPy arrays (not differentiable:
+the mass constraint is met by bisection), always in float64 whatever precision the runs use
+(`_float64`): the ODE's tolerances (rtol 1e-11) are below float32's rounding, where Tsit5 could
+never meet them (issue 24 item 1). A law made in float32 keeps its float32-rounded numbers, so
+the profile is that of the law the float32 run integrates.
 """
 
 from __future__ import annotations
@@ -18,6 +24,18 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+
+def _float64(fn):
+    """Run `fn` with JAX in float64 (`jax.enable_x64`), whatever the process's precision is."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapped(*args, **kwargs):
+        with jax.enable_x64(True):
+            return fn(*args, **kwargs)
+
+    return wrapped
 
 
 @eqx.filter_jit
@@ -44,6 +62,7 @@ def _descend(s_top, law, tau, te, lz, z_out):
     return jnp.exp(s[:-1]), m[-1]
 
 
+@_float64
 def fixed_bed_profile(law, tau, te, lz, mean_density, z=None):
     """rho(z) of the fixed bed with the given mean density, at heights `z`.
 
@@ -53,7 +72,7 @@ def fixed_bed_profile(law, tau, te, lz, mean_density, z=None):
     - `mean_density`: the fill; must be below the law's cutoff, if it has one.
     - `z`: heights (default: 256 points); any order.
 
-    **Returns:** `(z, rho)` as NumPy arrays.
+    **Returns:** `(z, rho)` as NumPy float64 arrays (computed in float64 in either precision).
     """
     lz = float(lz)
     mean_density = float(mean_density)
@@ -111,6 +130,7 @@ def _descend_discrete(u_top, law, tau, te, dz, nz: int):
     return jnp.concatenate([u_top[None], below])[::-1]  # plate first
 
 
+@_float64
 def discrete_profile(law, tau, te, dz, nz: int, mean_density):
     """The exact rest state (v = 0, Gamma = 0) of the upwind scheme in a column of `nz` cells.
 
@@ -120,7 +140,8 @@ def discrete_profile(law, tau, te, dz, nz: int, mean_density):
 
     solved cell by cell from the lid down, the lid density chosen (bisection)
     so that the mean is `mean_density`. It is eq. 7 to O(dz^2). For laws whose
-    V0 >= 0 falls with rho (cutoff, long tail). **Returns:** rho, plate first.
+    V0 >= 0 falls with rho (cutoff, long tail). **Returns:** rho, plate first (NumPy float64, computed in
+    float64 in either precision).
     """
     dz, tau, te = jnp.asarray(float(dz)), jnp.asarray(float(tau)), jnp.asarray(float(te))
     target = float(mean_density)

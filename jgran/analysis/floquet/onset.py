@@ -80,7 +80,7 @@ def _scan(an: _Analysis, gammas, y, spinup_periods, n_report, progress):
         ps, mults, mm = an(g, y, spinup_periods)
         entry = {"gamma": g, "periodic_state": ps.to_dict()}
         if mults is None:
-            entry["error"] = "periodic state not found (spin-up blew up or Newton did not converge)"
+            entry["error"] = _not_found(ps)
             scan.append(entry)
             if progress:
                 progress(entry)
@@ -107,6 +107,16 @@ def _scan(an: _Analysis, gammas, y, spinup_periods, n_report, progress):
     return scan, bracket, best
 
 
+def _not_found(ps) -> str:
+    """Why no periodic state was found at one Gamma (for the scan entry)."""
+    if not ps.residuals:
+        return f"periodic state not found: the spin-up of {ps.spinup_periods} periods blew up (non-finite state)"
+    if len(ps.residuals) < len(ps.linear_residuals) + 1 or not np.isfinite(ps.residuals[-1]):
+        return "periodic state not found: a Newton step blew up (non-finite state)"
+    return (f"periodic state not found: Newton stopped at |P(y) - y| / |y| = {ps.residuals[-1]:.3g} after "
+            f"{len(ps.linear_residuals)} steps, above the tolerance {ps.tol_used:.3g}")
+
+
 def _no_crossing(an: _Analysis, out: dict, ok: list, best) -> None:
     """Fill `out` (in place) when no multiplier crossed inside the scan."""
     out["gamma_c"] = None
@@ -127,7 +137,7 @@ def _no_crossing(an: _Analysis, out: dict, ok: list, best) -> None:
             f"largest |multiplier| {out['max_modulus']:.6f} at Gamma = {out['max_modulus_gamma']:g}"
         )
     else:
-        out["result"] = "no periodic state found"
+        out["result"] = "no periodic state found at any Gamma scanned (each scan entry's error says why)"
 
 
 def _bisect(an: _Analysis, bracket, bisect_tol):

@@ -42,6 +42,10 @@ def _newton_step(y, params, grid, r, tol, spp, method, restart, maxiter):
     return d, lin_res
 
 
+ROUNDING_FLOOR = 100.0
+"""The smallest Newton tolerance, in units of the dtype's epsilon: the period map's rounding (about 2 eps
+per period on 8 x 8 in float32, measured) leaves the residual there."""
+
 _newton_step_jit = jax.jit(_newton_step, static_argnames=STATIC_ARGS + ("restart", "maxiter"))
 
 
@@ -57,6 +61,7 @@ class PeriodicState:
     linear_residuals: list  # relative GMRES residual of each Newton step
     converged: bool
     seconds: float
+    tol_used: float = float("nan")
 
     def to_dict(self) -> dict:
         return {
@@ -65,6 +70,7 @@ class PeriodicState:
             "newton_residuals": [float(r) for r in self.residuals],
             "gmres_residuals": [float(r) for r in self.linear_residuals],
             "converged": bool(self.converged),
+            "tol": self.tol_used,
             "seconds": self.seconds,
         }
 
@@ -81,9 +87,15 @@ def find_periodic_state(pm: PeriodMap, params: Params, y0, *, spinup_periods: in
     With `symmetrise`, the spun-up state is replaced by its mirror-symmetric part before
     Newton (the period map commutes with the mirror, so Newton then stays on the
     symmetric branch: the basic state whose symmetry-breaking modes are wanted).
+
+    `tol` is raised to `ROUNDING_FLOOR` times the working dtype's epsilon where it is below it
+    (float32: 1.2e-5; float64: 2.2e-14, below any tolerance that could be met, so float64 results
+    are unchanged): in float32 |P(y) - y| / |y| stalls at about 2e-7 and a tolerance of 1e-11 is
+    never met. `tol_used` records the one applied.
     """
     t_start = time.perf_counter()
-    y = band(jnp.asarray(y0), pm.grid)  # (periodic box: the state lives in the dealiased band)
+    y = band(jnp.asarray(y0), pm.grid)
+    tol = max(float(tol), ROUNDING_FLOOR * float(jnp.finfo(y.dtype).eps))  # (periodic box: the state lives in the dealiased band)
     if spinup_periods > 0:
         y = pm.iterate(y, params, int(spinup_periods))
     if symmetrise:
@@ -113,5 +125,5 @@ def find_periodic_state(pm: PeriodMap, params: Params, y0, *, spinup_periods: in
     return PeriodicState(
         y=np.asarray(y), state=pm.unflatten(y), spinup_periods=int(spinup_periods),
         spinup_residual=float(spin_res if spin_res is not None else np.nan), residuals=residuals,
-        linear_residuals=lin, converged=converged, seconds=time.perf_counter() - t_start,
+        linear_residuals=lin, converged=converged, seconds=time.perf_counter() - t_start, tol_used=tol,
     )

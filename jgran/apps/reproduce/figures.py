@@ -67,11 +67,21 @@ def _flow_panel(ax, case, f, title, density=1.0):
               density)
 
 
-def _save(fig, path, dpi=90):
-    """Write a PNG quantised to a 256-colour palette (`jgran.plot.save_png`); returns its file name."""
+def footer(settings: Settings) -> str:
+    """The line every figure carries: which run made it (scheme and precision included)."""
+    import jgran
+
+    scheme = {"centred": "centred scheme (the paper's)", "upwind": "upwind scheme (robust)"}.get(settings.scheme, settings.scheme)
+    return f"jgran reproduce, {settings.label} run, {scheme}, {jgran.precision()}"
+
+
+def _save(fig, path, settings: Settings, dpi=90):
+    """Write a PNG quantised to a 256-colour palette (`jgran.plot.save_png`), the run's `footer` in its
+    bottom-right corner; returns its file name."""
 
     from ...plots.plot import save_png
 
+    fig.text(0.998, 0.002, footer(settings), ha="right", va="bottom", fontsize=6, color="0.35")
     save_png(fig, path, dpi, palette=True)
     return os.path.basename(path)
 
@@ -95,7 +105,7 @@ def _fig01(plt, results, num, settings, out, panel) -> list[str]:
     b.set_title(f"(b) fixed bed: max |Δρ| = {g['max_diff']:.2g}", fontsize=9)
     b.legend(fontsize=7)
     fig.tight_layout()
-    files.append(_save(fig, os.path.join(out, "fig01_mean_speed_fixed_bed.png")))
+    files.append(_save(fig, os.path.join(out, "fig01_mean_speed_fixed_bed.png"), settings))
     return files
 
 
@@ -133,7 +143,7 @@ def _fig02(plt, results, num, settings, out, panel) -> list[str]:
     ax[1, 1].set_title("(d) mean-flow amplitude against time", fontsize=9)
     ax[1, 1].legend(fontsize=6, ncol=2)
     fig.tight_layout()
-    files.append(_save(fig, os.path.join(out, "fig02_bouncing.png")))
+    files.append(_save(fig, os.path.join(out, "fig02_bouncing.png"), settings))
     return files
 
 
@@ -160,7 +170,7 @@ def _fig02_onset(plt, results, num, settings, out, panel) -> list[str]:
     b.legend(fontsize=7)
     b.set_title("log-log", fontsize=9)
     fig.tight_layout()
-    files.append(_save(fig, os.path.join(out, "fig02_onset.png")))
+    files.append(_save(fig, os.path.join(out, "fig02_onset.png"), settings))
     return files
 
 
@@ -180,14 +190,14 @@ def _fig03(plt, results, num, settings, out, panel) -> list[str]:
         cells = n if res == "n" else 2 * n
         panel(axx, c, f3[k], f"{m}, {cells}×{cells} cells, Γ = {settings.gamma_convection:g}")
     fig.tight_layout()
-    files.append(_save(fig, os.path.join(out, "fig03_mean_flow.png")))
+    files.append(_save(fig, os.path.join(out, "fig03_mean_flow.png"), settings))
     fig, ax = plt.subplots(1, 2, figsize=(7, 3.8))
     for axx, k in zip(ax, ("rk3_n", "rk3_2n")):
         if f3[k].get("ok"):
             draw_profile(axx, _dataset(cases3[k], f3[k]), fixed_bed=num["fig1b"]["_ode"])
             axx.set_title(f"{cases3[k].grid.nx}² cells: " + axx.get_title(), fontsize=8)
     fig.tight_layout()
-    files.append(_save(fig, os.path.join(out, "fig03_density.png")))
+    files.append(_save(fig, os.path.join(out, "fig03_density.png"), settings))
     return files
 
 
@@ -217,7 +227,7 @@ def _fig04(plt, results, num, settings, out, panel) -> list[str]:
     ax[2].set_title("(c) density in the centre column\n(lines: eq. 7)", fontsize=8)
     ax[2].legend(fontsize=6)
     fig.tight_layout()
-    files.append(_save(fig, os.path.join(out, "fig04_aspect_0.5.png")))
+    files.append(_save(fig, os.path.join(out, "fig04_aspect_0.5.png"), settings))
     return files
 
 
@@ -242,7 +252,7 @@ def _fig05(plt, results, num, settings, out, panel) -> list[str]:
     c.legend(fontsize=7)
     c.set_title("(c) convection intensity across the box", fontsize=8)
     fig.tight_layout()
-    files.append(_save(fig, os.path.join(out, "fig05_aspect_2_4.png")))
+    files.append(_save(fig, os.path.join(out, "fig05_aspect_2_4.png"), settings))
     return files
 
 
@@ -257,7 +267,7 @@ def _fig06_08(plt, results, num, settings, out, panel) -> list[str]:
             c = case_of(results, f"longtail_w{w:g}", f"alpha={alpha:g} ")
             panel(axx, c, num["longtail"][f"{alpha:g}_{w:g}"], f"({tag}) α = {alpha:g}, ω = {w:g}, Γ = {settings.gamma_longtail:g}")
         fig.tight_layout()
-        files.append(_save(fig, os.path.join(out, f"fig{fig_no:02d}_longtail_alpha_{alpha:g}.png")))
+        files.append(_save(fig, os.path.join(out, f"fig{fig_no:02d}_longtail_alpha_{alpha:g}.png"), settings))
     return files
 
 
@@ -283,15 +293,17 @@ def _fig09(plt, results, num, settings, out, panel) -> list[str]:
     b.set_title(f"(b) mean-flow amplitude at ω = {w:g}", fontsize=9)
     b.legend(fontsize=7)
     fig.tight_layout()
-    files.append(_save(fig, os.path.join(out, "fig09_high_frequency.png")))
-    return files
+    files.append(_save(fig, os.path.join(out, "fig09_high_frequency.png"), settings))
     return files
 
 FIGURES = (_fig01, _fig02, _fig02_onset, _fig03, _fig04, _fig05, _fig06_08, _fig09)
 
 
-def draw_figures(results: dict, num: dict, settings: Settings, out: str) -> list[str]:
-    """Every PNG of the reproduction into `out`; returns their file names."""
+def draw_figures(results: dict, num: dict, settings: Settings, out: str, failed=None) -> list[str]:
+    """Every PNG of the reproduction into `out`; returns their file names.
+
+    With `failed(name, exception)`, a figure that cannot be drawn is reported there and the others
+    are still drawn; without it the first failure is raised."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -304,5 +316,11 @@ def draw_figures(results: dict, num: dict, settings: Settings, out: str) -> list
 
     files = []
     for draw in FIGURES:
-        files += draw(plt, results, num, settings, out, panel)
+        try:
+            files += draw(plt, results, num, settings, out, panel)
+        except Exception as e:  # noqa: BLE001 - one figure's failure does not take the others with it
+            plt.close("all")
+            if failed is None:
+                raise
+            failed(draw.__name__.lstrip("_"), e)
     return files

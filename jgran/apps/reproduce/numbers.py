@@ -461,15 +461,20 @@ def _longtail(num, results, settings, measure):
                             "ok": c8.error is None, "blowup": c8.blowup}
 
 
-def analyse(results: dict, settings: Settings) -> dict:
-    """Numbers for the report from the cases of `run_all`, one figure at a time."""
+def analyse(results: dict, settings: Settings, done=None) -> dict:
+    """Numbers for the report from the cases of `run_all`, one figure at a time; `done(name, num)`
+    after each (reproduce writes them to numbers.json as they come)."""
     num = {"settings": dataclasses.asdict(settings)}
     measure = _Measure(settings)
-    _fig1(num, results, settings)
-    _uniform_bed(num, results, settings)
-    _fig2(num, results, settings, measure)
-    _onset(num, results, settings, measure)
-    _fig3(num, results, settings, measure)
-    _aspect(num, results, settings, measure)
-    _longtail(num, results, settings, measure)
+    steps = (("Fig. 1", lambda: _fig1(num, results, settings)),
+             ("the uniform bed", lambda: _uniform_bed(num, results, settings)),
+             ("Fig. 2", lambda: _fig2(num, results, settings, measure)),
+             ("the onset", lambda: _onset(num, results, settings, measure)),
+             ("Fig. 3", lambda: _fig3(num, results, settings, measure)),
+             ("Figs. 4-5", lambda: _aspect(num, results, settings, measure)),
+             ("Figs. 6-9", lambda: _longtail(num, results, settings, measure)))
+    for name, step in steps:
+        step()
+        if done is not None:
+            done(name, num)
     return num

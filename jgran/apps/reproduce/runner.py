@@ -157,8 +157,10 @@ def _run_longtail(results, settings, grid, s0, fine, s0f, sched, sched_hf, log):
                                            periods=k, schedule=tuple(range(k + 1)), log=log)
 
 
-def run_all(settings: Settings, log: Callable = print) -> dict:
-    """Run every case of the reproduction; returns {name: [Case, ...]} plus the probe cell."""
+def run_all(settings: Settings, log: Callable = print, done: Callable | None = None) -> dict:
+    """Run every case of the reproduction; returns {name: [Case, ...]} plus the probe cell.
+
+    `done(results)` is called after each group of figures' runs (reproduce records them as they come)."""
     n = settings.n
     dx = settings.box / n
     avg = settings.average_periods
@@ -169,10 +171,13 @@ def run_all(settings: Settings, log: Callable = print) -> dict:
     fine = _box_grid(settings, 2 * n, 2 * n, dx / 2)
     s0f = _start(settings, fine)
     results = {}
-    _run_sweep(results, settings, grid, s0, sched, log)
-    _run_fig3(results, settings, grid, s0, fine, s0f, sched, log)
-    _run_aspects(results, settings, sched, log)
-    _run_longtail(results, settings, grid, s0, fine, s0f, sched, sched_hf, log)
+    for group in (lambda: _run_sweep(results, settings, grid, s0, sched, log),
+                  lambda: _run_fig3(results, settings, grid, s0, fine, s0f, sched, log),
+                  lambda: _run_aspects(results, settings, sched, log),
+                  lambda: _run_longtail(results, settings, grid, s0, fine, s0f, sched, sched_hf, log)):
+        group()
+        if done is not None:
+            done(results)
     return results
 
 
