@@ -49,7 +49,9 @@ def add_parser(subparsers):
     g.add_argument("--noise-seed", type=int, default=0, help="seed of --add-noise (default %(default)s)")
     g.add_argument("--profile", action="store_true", help="also time one forward run and one gradient at the optimum")
     g.add_argument("--quiet", action="store_true", help="no line per iteration")
-    p.add_argument("--out", default="jgran_fit.json", help="JSON file to write (default %(default)s)")
+    p.add_argument("--out", default="jgran_fit.json",
+                   help="JSON file to write (default %(default)s); every iteration also goes to OUT's name with "
+                   ".iterations.jsonl, one line each as it is taken, so a killed fit keeps its path")
     p.add_argument("--plot", default=None, help="PNG to write (default: --out with .png)")
     p.add_argument("--no-plot", action="store_true", help="write no picture")
     p.set_defaults(_parser=p, _main=main)
@@ -104,6 +106,8 @@ def _main(args) -> int:
     if args.add_noise < 0:
         raise ValueError(f"--add-noise {args.add_noise}: a relative noise level must be >= 0")
     check_writable(args.out, "--out")
+    log_path = iterations_path(args.out)
+    check_writable(log_path, "--out (its .iterations.jsonl)")
     plot_path = args.plot or os.path.splitext(args.out)[0] + ".png"
     if not args.no_plot:
         check_writable(plot_path, "--plot")
@@ -121,12 +125,15 @@ def _main(args) -> int:
         raise ValueError(f"--params {','.join(shared_law_numbers)}: the files use different laws ({', '.join(sorted(laws))}), "
                          "where these numbers mean different things; fit them with --per-file, or fit files of one law")
 
+    log = _IterationLog(log_path, args, names)
+
     def progress(phase, it, loss, values):
+        log.add(phase, it, loss, values, time.perf_counter() - start)
         if not args.quiet:
             text = " ".join(f"{k}={v:.6g}" if not isinstance(v, list) else f"{k}=[{', '.join(f'{x:.6g}' for x in v)}]" for k, v in values.items())
             print(f"{phase:5s} {it:4d}  loss {loss:.6e}  {text}  ({time.perf_counter() - start:.1f} s)", flush=True)
 
-    with warnings.catch_warnings():  # printed below, once
+    with warnings.catch_warnings(), log.on_failure():  # warnings printed below, once
         warnings.simplefilter("ignore", FitWarning)
         result = fit(
             conditions,
@@ -145,23 +152,92 @@ def _main(args) -> int:
             noise_seed=args.noise_seed,
             callback=progress,
         )
-    return _write(args, result, start, plot_path)
+    return _write(args, result, start, plot_path, log)
 
 
-def _write(args, result, start, plot_path) -> int:
-    """The fit's JSON, its printed summary and its picture."""
+def iterations_path(out) -> str:
+    """Where `jgran fit --out OUT` logs its iterations: OUT's name with .iterations.jsonl."""
+    return os.path.splitext(out)[0] + ".iterations.jsonl"
+
+
+class _IterationLog:
+    """One JSON line per iteration (phase, iteration, loss, values, seconds), written and flushed as it
+    is taken: a fit killed or failed after N iterations leaves them all (results before analysis)."""
+
+    def __init__(self, path, args, names):
+        import jgran
+
+        self.path, self.n = path, 0
+        self.f = open(path, "w")
+        self._line({"jgran_fit": "iterations", "data": list(args.data), "params": names,
+                    "observables": args.observables, "precision": jgran.precision()})
+
+    def _line(self, obj):
+        import json
+
+        from ..apps.fit.optimise import json_safe
+
+        self.f.write(json.dumps(json_safe(obj), allow_nan=False) + "\n")
+        self.f.flush()
+
+    def add(self, phase, it, loss, values, seconds):
+        self.n += 1
+        self._line({"phase": phase, "iteration": it, "loss": loss, "values": values, "seconds": seconds})
+
+    def close(self):
+        if not self.f.closed:
+            self.f.close()
+
+    def on_failure(self):
+        """A context in which a failure says, in its one line, where the iterations so far are."""
+        import contextlib
+
+        log = self
+
+        @contextlib.contextmanager
+        def ctx():
+            try:
+                yield
+            except (ValueError, RuntimeError, OSError) as e:
+                log.close()
+                if not log.n:
+                    raise
+                raise type(e)(f"{e} (the {log.n} iterations taken are in {log.path})") from None
+            except Exception as e:  # noqa: BLE001 - a bug, but the path so far is still named
+                log.close()
+                if not log.n:
+                    raise
+                raise RuntimeError(f"unexpected {type(e).__name__}: {e} (a bug in jgran; the {log.n} iterations taken "
+                                   f"are in {log.path})") from None
+
+        return ctx()
+
+
+def _write(args, result, start, plot_path, log) -> int:
+    """The fit's JSON (strict: no NaN or Infinity), its printed summary and its picture."""
+    import json
+
     from ..apps.fit import peak_rss_mb, plot_fit, summary_lines
-    from ..files.io import write_json
+    from ..apps.fit.optimise import json_safe
+    from ..files.io import atomic_write
     from .common import warn
 
+    log.close()
     out = result.to_dict()
+    out["iterations_file"] = log.path
     out["add_noise"] = args.add_noise
     out["noise_seed"] = args.noise_seed
     if args.profile:
         out["cost"] = result.problem.cost(result.u)
     out["peak_rss_mb"] = peak_rss_mb()
     out["wall_time_s"] = time.perf_counter() - start
-    write_json(args.out, out)  # the result first: the picture below may fail alone
+    text = json.dumps(json_safe(out), indent=1, allow_nan=False)
+
+    def dump(tmp):
+        with open(tmp, "w") as f:
+            f.write(text)
+
+    atomic_write(args.out, dump)  # the result first: the picture below may fail alone
     for line in summary_lines(result, out["wall_time_s"], out["peak_rss_mb"]):
         print(line)
     if args.profile:
@@ -172,7 +248,7 @@ def _write(args, result, start, plot_path) -> int:
         )
     for w in result.warnings:
         print(f"warning: {w}")
-    print(f"wrote {args.out}")
+    print(f"wrote {args.out} (each iteration as it came: {log.path})")
     if not args.no_plot:
         data_conditions = result.problem.conditions  # the data as fitted (noise included)
         try:

@@ -233,12 +233,10 @@ def check_floquet_args(args) -> None:
     if n > FLOQUET_NX_MAX:
         raise ValueError(f"--floquet-nx {n}: more than {FLOQUET_NX_MAX} cells a side; the Floquet computation "
                          f"(3 x {n}^2 unknowns) would take days; give at most {FLOQUET_NX_MAX}")
-    if not math.isfinite(args.floquet_mu):
-        raise ValueError(f"--floquet-mu {args.floquet_mu}: the viscosity must be a finite number")
-    try:  # the same rule, and sentence, as --mu of `jgran run`
-        check_params(Params(mu=args.floquet_mu))
-    except ValueError as e:
-        raise ValueError(f"--floquet-mu {args.floquet_mu}: {e}") from None
+    mu = args.floquet_mu
+    if not math.isfinite(mu) or mu < 0:  # as --mu here and in `jgran run` (jgran.core.params.check_params)
+        raise ValueError(f"--floquet-mu {mu}: the viscosity must be {'a finite number' if not math.isfinite(mu) else 'non-negative'}")
+    check_params(Params(mu=mu))
     g = list(args.floquet_gamma)
     if any(b <= a for a, b in zip(g, g[1:])):
         raise ValueError(f"--floquet-gamma {','.join(f'{v:g}' for v in g)}: give the Γ values in ascending order, each once "

@@ -24,8 +24,16 @@ INITIAL_DAMPING = 1e-3
 """The first damping, relative to diag(J^T J) at the start (Marquardt's scaling of the variables)."""
 
 ROUNDING = 1e4
-"""A loss below ROUNDING N eps^2 (residuals of 100 eps of the data's scale each) is rounding: the model
-matches the data (noise-free data at the truth), and no step can lower it any more."""
+"""A loss below ROUNDING N eps^2 (residuals of 100 eps of the data's scale each; eps of the working
+dtype, float32 or float64) is rounding: the model matches the data (noise-free data at the truth),
+and no step can lower it any more."""
+
+_EPS64 = float(np.finfo(np.float64).eps)
+
+
+def working_eps(dtype=None) -> float:
+    """Machine epsilon of the precision the solves run in (`jnp.zeros(()).dtype` by default)."""
+    return float(jnp.finfo(jnp.zeros(()).dtype if dtype is None else dtype).eps)
 
 MIN_STEP_SIZE = 1e-10
 """The trust region (optimistix's step size, 1/damping) below which no step lowers the loss."""
@@ -174,7 +182,8 @@ def _iterate(host, fn, y, state, u, r, J, max_trials, tol, record, record_start)
     n_res, p = len(r), len(u)
     if record is not None and record_start:
         record("start", 0, out.loss, u)
-    rounding_loss = ROUNDING * n_res * np.finfo(float).eps ** 2  # residuals are relative to the data's scale
+    eps = working_eps(host.dtype)  # the solves' precision: float32's rounding is 5e8 times float64's
+    rounding_loss = ROUNDING * n_res * eps**2  # residuals are relative to the data's scale
     while True:
         if out.loss <= rounding_loss:
             out.converged, out.message = True, "converged (the model matches the data to rounding)"
@@ -190,7 +199,7 @@ def _iterate(host, fn, y, state, u, r, J, max_trials, tol, record, record_start)
             continue  # rejected: optimistix shrank the trust region
         u_new, r_new, J_new, _ = host.at(y)
         loss_new = float(r_new @ r_new)
-        small = _negligible(u_new - out.u, out.J, out.loss, loss_new, n_res, p, tol)
+        small = _negligible(u_new - out.u, out.J, out.loss, loss_new, n_res, p, tol, eps)
         out.u, out.r, out.J, out.loss, out.accepted = u_new, r_new, J_new, loss_new, out.accepted + 1
         if record is not None:
             record("lm", out.accepted, loss_new, u_new)
@@ -205,11 +214,13 @@ def _iterate(host, fn, y, state, u, r, J, max_trials, tol, record, record_start)
     return out
 
 
-def _negligible(step, J, loss, loss_new, n_res, p, tol) -> bool:
+def _negligible(step, J, loss, loss_new, n_res, p, tol, eps=_EPS64) -> bool:
     """Whether an accepted step is statistically negligible: every parameter moves by less than
     `tol` standard errors (Gauss-Newton, at the previous point), or the loss falls by less than
-    `tol`^2 residual variances, or by less than 1e-14 of itself (noise-free data: rounding)."""
+    `tol`^2 residual variances, or by less than 1e-14 of itself in float64 (noise-free data:
+    rounding; scaled by eps / eps_float64 in float32)."""
     s2 = loss_new / max(n_res - p, 1)
     sig_u = np.sqrt(np.clip(np.diag(s2 * np.linalg.pinv(J.T @ J)), 0, None))
     drop = loss - loss_new
-    return bool(np.all(np.abs(step) <= tol * sig_u) or drop <= tol**2 * s2 or drop <= 1e-14 * loss or not math.isfinite(drop))
+    rounding = 1e-14 * (eps / _EPS64)
+    return bool(np.all(np.abs(step) <= tol * sig_u) or drop <= tol**2 * s2 or drop <= rounding * loss or not math.isfinite(drop))

@@ -59,12 +59,17 @@ class FitResult:
     model_initial: list = dataclasses.field(default_factory=list, repr=False)
     warnings: list = dataclasses.field(default_factory=list)
     loss_at_file_values: float = math.nan
+    misfit: float = math.nan
+    misfit_limit: float = math.nan
+    undetermined: list = dataclasses.field(default_factory=list)
+    precision: str = ""
     u: np.ndarray | None = dataclasses.field(default=None, repr=False)
     problem: object = dataclasses.field(default=None, repr=False)
 
     def to_dict(self) -> dict:
-        """JSON-ready summary (no arrays of model fields)."""
-        return {
+        """JSON-ready summary (no arrays of model fields); a number that is not finite (an
+        undetermined uncertainty, a correlation with it) is null, so the file is strict JSON."""
+        return json_safe({
             "parameters": list(self.names),
             "labels": self.labels,
             "values": self.values,
@@ -92,7 +97,32 @@ class FitResult:
             "jacobian_condition_number": self.jacobian_condition,
             "warnings": self.warnings,
             "loss_at_file_values": self.loss_at_file_values,
-        }
+            "misfit": self.misfit,
+            "misfit_limit": self.misfit_limit,
+            "undetermined": list(self.undetermined),
+            "precision": self.precision,
+        })
+
+
+def json_safe(o):
+    """A copy for strict JSON (`allow_nan=False`): NumPy to Python, non-finite numbers to None."""
+    if isinstance(o, dict):
+        return {str(k): json_safe(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple, np.ndarray)):
+        return [json_safe(v) for v in (o.tolist() if isinstance(o, np.ndarray) else o)]
+    if isinstance(o, (bool, np.bool_)):
+        return bool(o)
+    if isinstance(o, (int, np.integer)):
+        return int(o)
+    if isinstance(o, (float, np.floating)):
+        return float(o) if math.isfinite(o) else None
+    return o
+
+
+MISFIT_FLOOR = 1e-3
+"""A converged fit explains the data: its RMS misfit, relative to the data's scale, is at most this
+(run files are noise-free model output: the truth fits them to rounding), or 3 times the data's
+relative noise where that is larger (`jgran fit --add-noise`)."""
 
 
 def peak_rss_mb() -> float:
@@ -121,6 +151,7 @@ def fit(
     probe_periods: int | None = None,
     noise: float = 0.0,
     noise_seed: int = 0,
+    data_noise: float | None = None,
     callback: Callable | None = None,
 ) -> FitResult:
     """Fit Params leaves to observed runs through the full PDE solve.
@@ -147,6 +178,10 @@ def fit(
       the default, about sqrt(2 n) for n steps; memory grows with it, see docs/fit.md).
     - `noise`, `noise_seed`: add Gaussian noise (relative to each observable's RMS) to the
       data, for synthetic tests.
+    - `data_noise`: the data's relative noise level, if they carry noise of their own (default:
+      `noise`). A fit counts as converged only where its RMS misfit (relative to the data's scale)
+      is at most max(`MISFIT_FLOOR`, 3 `data_noise`): a step test alone also passes at a local
+      minimum far from the data.
     - `callback(phase, iteration, loss, values)`: called after each iteration.
 
     **Returns:** a `FitResult`.
@@ -163,6 +198,12 @@ def fit(
             raise ValueError(f"{k} = {v!r}: must be a non-negative integer")
     if not learning_rate > 0:
         raise ValueError(f"learning_rate = {learning_rate}: must be positive")
+    for n, v in start_values.items():
+        if not np.all(np.isfinite(np.asarray(v, dtype=float))):
+            where = "given by --init" if n in dict(init or {}) else f"in {problem.conditions[0].name}"
+            raise ValueError(f"{n} = {v} {where}: a fit cannot start from a value that is not finite (slip=inf is "
+                             f"free-slip, where the loss no longer changes with the length); give a finite start, "
+                             f"e.g. --init {n}=10")
     u = problem.to_u(start_values)
     warn = problem.stability_warnings(u)
     path = _Path(problem, callback)
@@ -178,6 +219,20 @@ def fit(
     except ValueError:  # a stored value outside the transform's domain (e.g. smoothing = 0 under log)
         file_loss = math.nan
     warn.extend(problem.stability_warnings(u))
+    weight = sum(problem.weights[k] for k in problem.observables) * len(conditions)  # the loss is a sum over both
+    misfit = math.sqrt(lm.loss / weight) if weight > 0 and math.isfinite(lm.loss) else math.nan
+    limit = max(MISFIT_FLOOR, 3.0 * float(noise if data_noise is None else data_noise))
+    converged, message = lm.converged, lm.message
+    if gn["undetermined"]:
+        converged = False
+        message = (f"not converged: {', '.join(gn['undetermined'])} undetermined by these data (the loss does not change "
+                   f"with it at the fitted values; {lm.message})")
+        warn.append(f"{', '.join(gn['undetermined'])}: undetermined by these data (dr/du = 0): no uncertainty can be given")
+    elif converged and not misfit <= limit:
+        converged = False
+        message = (f"not converged: the fit stopped ({lm.message}) where the model misses the data by {misfit:.3g} RMS of "
+                   f"their scale, more than the {limit:.2g} their noise allows (a local minimum, or a model that cannot fit "
+                   "these data): start elsewhere (--init)")
     for w in warn:
         warnings.warn(w, FitWarning, stacklevel=2)
     return FitResult(
@@ -185,12 +240,13 @@ def fit(
         correlation=gn["correlation"], covariance=gn["covariance"], initial={k: start_values[k] for k in problem.names},
         loss=lm.loss, loss_history=path.history, phase_history=path.phases, value_history=path.values,
         adam_steps=n_adam, lm_steps=lm.accepted, lm_trials=lm.trials, n_gradient=problem.n_gradient,
-        n_forward=problem.n_forward, residual_variance=gn["s2"], n_residuals=len(lm.r), converged=lm.converged,
-        message=lm.message, wall_time_s=time.perf_counter() - start, peak_rss_mb=peak_rss_mb(),
+        n_forward=problem.n_forward, residual_variance=gn["s2"], n_residuals=len(lm.r), converged=converged,
+        message=message, wall_time_s=time.perf_counter() - start, peak_rss_mb=peak_rss_mb(),
         transforms=problem.transforms, observables=problem.observables, weights=problem.weights,
         conditions=[c.name for c in conditions], jacobian_condition=gn["condition"],
         model=_by_condition(problem, model), model_initial=_by_condition(problem, model_initial),
-        warnings=warn, loss_at_file_values=file_loss, u=u, problem=problem,
+        warnings=warn, loss_at_file_values=file_loss, u=u, problem=problem, misfit=misfit, misfit_limit=limit,
+        undetermined=gn["undetermined"], precision=str(jnp.zeros(()).dtype),
     )
 
 
@@ -274,12 +330,18 @@ def _gauss_newton(problem, u, r, J, warn) -> dict:
     if cond > 1e14:
         warn.append(f"J^T J is near singular (condition {cond:.2g}): some parameters are not determined by these data")
     D = problem.dtheta_du(u)
+    col = np.sqrt(np.sum(J * J, axis=0)) if np.all(np.isfinite(J)) else np.full(p, np.nan)
+    # a column of J that is zero to rounding: the residuals do not change with that parameter
+    flat = ~(col > np.sqrt(np.finfo(float).eps) * max(float(np.nanmax(col, initial=0.0)), 1e-300)) | (col == 0)
     cov = s2 * np.linalg.pinv(A) * np.outer(D, D)
     sig = np.sqrt(np.clip(np.diag(cov), 0, None))
+    sig = np.where(flat | ~np.isfinite(sig), np.nan, sig)
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(sig, sig)
-    unc = {lab: float(s) for lab, s in zip(problem.labels, sig)}
-    return {"s2": s2, "condition": cond, "covariance": cov, "correlation": corr, "uncertainties": unc}
+    undetermined = [lab for lab, f in zip(problem.labels, flat) if f]
+    unc = {lab: (None if lab in undetermined else float(s)) for lab, s in zip(problem.labels, sig)}
+    return {"s2": s2, "condition": cond, "covariance": cov, "correlation": corr, "uncertainties": unc,
+            "undetermined": undetermined}
 
 
 def _by_condition(problem, obs_groups):

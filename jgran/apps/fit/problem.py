@@ -24,7 +24,7 @@ from ...analysis.diagnostics import window_mean
 from ...core.boundaries import centre_vx, centre_vz
 from ...core.grid import Grid
 from ...core.laws import with_optional_leaves
-from ...core.params import NUMBERS, Params
+from ...core.params import NUMBERS, SLIP_LENGTHS, Params
 from ...core.state import State
 from ...integrate.solve import SolverConfig, choose_steps_per_period, solve_batch
 from .data import rms, fittable
@@ -130,6 +130,26 @@ def _stack(trees, keep=()):
     return jax.tree_util.tree_map(shrink, stacked)
 
 
+_WALL_WORDS = {"x_boundary": ("side walls", "--x-boundary"), "z_boundary": ("plate", "--z-boundary"),
+               "lid_boundary": ("lid", "--lid-boundary")}
+
+
+def check_determinable(conditions, names) -> None:
+    """Refuse, before any solve, a fitted slip length whose wall is not a slip wall in some run: the
+    model does not depend on it there, so no data can determine it (the fit would report ± 0)."""
+    for n in names:
+        attr = SLIP_LENGTHS.get(n)
+        if attr is None:
+            continue
+        for c in conditions:
+            kind = getattr(c.grid, attr)
+            if kind != "slip":
+                where, flag = _WALL_WORDS[attr]
+                raise ValueError(f"{c.name}: {n}: the {where} of this run are {kind}, so the model does not depend on a "
+                                 f"slip length there and these data cannot determine it; fit {n} to runs written with "
+                                 f"{flag} slip=B (B finite)")
+
+
 class FitProblem:
     """The loss of a fit as a function of the unconstrained vector u, and its derivatives.
 
@@ -158,6 +178,7 @@ class FitProblem:
         self.conditions = conditions
         if len(set(self.names)) != len(self.names):
             raise ValueError(f"parameters {self.names}: a name is repeated")
+        check_determinable(conditions, self.names)
         self.per_condition = tuple(per_condition)
         for n in self.per_condition:
             if n not in self.names:
@@ -388,7 +409,13 @@ class FitProblem:
             self.n_gradient += g.n_res
         return np.concatenate(rs), np.asarray(rows), oks
 
-    def _jacobian_fd(self, u, h=1e-5):
+    def _jacobian_fd(self, u, h=None):
+        """Central differences with the step h = 1e-5 in float64, scaled as eps^(1/3) (the balance of
+        truncation and rounding) in float32: 8e-3 there, where 1e-5 would leave 1% rounding error."""
+        if h is None:
+            from .lm import _EPS64, working_eps
+
+            h = 1e-5 * (working_eps() / _EPS64) ** (1.0 / 3.0)
         u = np.asarray(u, dtype=float)
         r0, ok, _ = self.residuals(u)
         cols = []

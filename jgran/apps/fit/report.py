@@ -22,7 +22,7 @@ def value_of(result: FitResult, label: str) -> float:
 
 def summary_lines(result: FitResult, wall_time_s: float, peak_rss: float) -> list[str]:
     """What `jgran fit` prints: value +- sigma per label, the correlations, and how it stopped."""
-    lines = [f"{lab} = {value_of(result, lab):.6g} ± {result.uncertainties[lab]:.2g}" for lab in result.labels]
+    lines = [f"{lab} = {_fmt(result, lab, 6)}" for lab in result.labels]
     if len(result.labels) > 1:
         rows = ", ".join(
             f"{a}/{b} {result.correlation[i, j]:+.3f}"
@@ -32,7 +32,8 @@ def summary_lines(result: FitResult, wall_time_s: float, peak_rss: float) -> lis
     lines.append(
         f"{result.message}; {result.adam_steps} Adam + {result.lm_steps} LM iterations (accepted steps, as logged; "
         f"{result.lm_trials} LM trials), {result.n_gradient} gradients, {result.n_forward} forward runs, loss {result.loss:.6e} "
-        f"(at the files' values {result.loss_at_file_values:.6e}); {wall_time_s:.1f} s, peak RSS {peak_rss:.0f} MB"
+        f"(at the files' values {result.loss_at_file_values:.6e}), RMS misfit {result.misfit:.3g} of the data's scale "
+        f"(converged needs <= {result.misfit_limit:.2g}); {result.precision}, {wall_time_s:.1f} s, peak RSS {peak_rss:.0f} MB"
     )
     return lines
 
@@ -82,5 +83,9 @@ def plot_fit(result: FitResult, conditions: Sequence[Condition], path) -> None:
     save_png(fig, path, dpi=110)
 
 
-def _fmt(result, label):
-    return f"{value_of(result, label):.5g} ± {result.uncertainties[label]:.2g}"
+def _fmt(result, label, digits=5):
+    """value ± sigma, or the value and 'undetermined' where the data do not fix it (no sigma)."""
+    sig = result.uncertainties[label]
+    if label in result.undetermined or sig is None:
+        return f"{value_of(result, label):.{digits}g} (undetermined by these data: the loss does not change with it)"
+    return f"{value_of(result, label):.{digits}g} ± {sig:.2g}"
