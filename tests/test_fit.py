@@ -286,3 +286,116 @@ def test_uncertainty_is_calibrated(conditions):
         est.append(du)
         sig.append(np.sqrt(np.diag(s2 * A_inv)))
     np.testing.assert_allclose(np.std(est, axis=0), np.mean(sig, axis=0), rtol=0.08)
+
+
+# ----------------------------------------------------------------------------- issue 24 (items 3, 12; results before analysis)
+
+
+def _strict_json(text):
+    def bad(c):
+        raise ValueError(f"not strict JSON: {c}")
+
+    return json.loads(text, parse_constant=bad)
+
+
+def _slip_inf_copy(path, tmp_path):
+    """A copy of a run file whose attributes say free-slip side walls written as slip=inf (only the
+    attributes matter here: the fit is refused before any solve)."""
+    import shutil
+
+    import netCDF4
+
+    out = tmp_path / "slip_inf.nc"
+    shutil.copy(path, out)
+    with netCDF4.Dataset(out, "a") as ds:
+        ds.setncattr("x_boundary", "slip")
+        ds.setncattr("side_slip", np.inf)
+    return str(out)
+
+
+def test_a_slip_length_the_data_cannot_determine_is_refused(small_files, tmp_path):
+    """Item 3: no-slip side walls gave 'side_slip = 1 ± 0, converged'; slip=inf gave 'inf ± 0' and
+    Infinity/NaN in fit.json. Both are now refused in one line before any solve, writing nothing."""
+    from cli_helpers import run_cli
+
+    out = tmp_path / "fit.json"
+    for data, words in ((small_files[0], "the side walls of this run are no-slip"),
+                        (_slip_inf_copy(small_files[0], tmp_path), "side_slip = inf in")):
+        code, stdout, err = run_cli(["fit", "--data", data, "--params", "side_slip", "--out", str(out), "--no-plot"])
+        assert code == 2 and words in err and err.count("\n") == 1, err
+        assert not out.exists() and not (tmp_path / "fit.iterations.jsonl").exists() and stdout == ""
+    from jgran.apps.fit import FitProblem as Problem, load_conditions as load
+
+    with pytest.raises(ValueError, match="cannot determine"):
+        Problem(load(small_files[:1], ("rho_mean",)), ("lid_slip",))
+
+
+def test_an_undetermined_parameter_has_no_uncertainty_and_strict_json():
+    """A zero column of J (the loss does not change with the parameter): no '± 0', null in the JSON."""
+    from types import SimpleNamespace
+
+    from jgran.apps.fit.optimise import _gauss_newton, json_safe
+
+    J = np.stack([np.linspace(1.0, 2.0, 10), np.zeros(10)], axis=1)
+    r = np.linspace(-1e-3, 1e-3, 10)
+    stub = SimpleNamespace(labels=["beta", "side_slip"], dtheta_du=lambda u: np.ones(2))
+    gn = _gauss_newton(stub, np.zeros(2), r, J, [])
+    assert gn["undetermined"] == ["side_slip"] and gn["uncertainties"]["side_slip"] is None
+    assert gn["uncertainties"]["beta"] > 0
+    _strict_json(json.dumps(json_safe({"corr": gn["correlation"], "cond": gn["condition"]}), allow_nan=False))
+
+
+def test_converged_needs_the_model_to_explain_the_data(small_files):
+    """Item 12: a step test alone said 'converged' at -80 ± 190 with a loss 1e28 times the truth's.
+    Data the model cannot fit (every density 3% too high: more mass than the model holds) stop LM's
+    step test, and are now reported not converged, with the misfit; stated noise of 3% makes it a fit."""
+    conds = load_conditions(small_files, ("rho_mean",))
+    off = [dataclasses.replace(c, data={"rho_mean": 1.03 * c.data["rho_mean"]}) for c in conds]
+    res = fit(off, ("beta",), {"beta": 0.6}, adam_steps=0, lm_steps=10)
+    assert not res.converged and "misses the data by" in res.message, res.message
+    assert 0.01 < res.misfit < 0.1 and res.misfit_limit == pytest.approx(1e-3) and res.precision == "float64"
+    ok = fit(off, ("beta",), {"beta": 0.6}, adam_steps=0, lm_steps=10, data_noise=0.03)
+    assert ok.converged, ok.message
+
+
+def test_fit_logs_every_iteration_as_it_goes_and_a_failure_names_the_log(small_files, tmp_path, monkeypatch):
+    """Results before analysis: each iteration is a line of OUT.iterations.jsonl as it is taken; a
+    failure after them (here the covariance step) says where they are; fit.json is strict JSON with
+    the precision."""
+    from cli_helpers import run_cli
+
+    out = tmp_path / "fit.json"
+    argv = ["fit", "--data", *small_files, "--params", "beta", "--init", "beta=0.6", "--adam-steps", "0",
+            "--lm-steps", "3", "--out", str(out), "--no-plot", "--quiet"]
+    code, stdout, err = run_cli(argv)
+    assert code == 0, err
+    d = _strict_json(out.read_text())
+    log = [json.loads(line) for line in (tmp_path / "fit.iterations.jsonl").read_text().splitlines()]
+    assert log[0]["jgran_fit"] == "iterations" and log[0]["precision"] == "float64" == d["precision"]
+    assert [e["values"]["beta"] for e in log[1:]] == [v["beta"] for v in d["value_history"]]
+    assert len(log) >= 3 and d["iterations_file"].endswith("fit.iterations.jsonl")
+
+    import jgran.apps.fit.optimise as opt
+
+    def broken(*a, **k):
+        raise RuntimeError("the covariance failed (stand-in for a kill)")
+
+    monkeypatch.setattr(opt, "_gauss_newton", broken)
+    out.unlink()
+    code, stdout, err = run_cli(argv)
+    assert code == 1 and err.count("\n") == 1 and "iterations taken are in" in err, err
+    log2 = (tmp_path / "fit.iterations.jsonl").read_text().splitlines()
+    assert len(log2) == len(log) and not out.exists()
+
+
+@pytest.mark.slow
+def test_float32_fit_converges(small_files):
+    """Item 12: in float32 the rounding tests used float64's eps, so no fit ever converged. ~30 s."""
+    jgran.set_precision("float32")
+    try:
+        res = fit(small_files, ("beta",), {"beta": 0.6}, adam_steps=0)
+    finally:
+        jgran.set_precision("float64")
+    assert res.precision == "float32"
+    assert res.converged, res.message
+    assert abs(res.values["beta"] - TRUTH["beta"]) < 1e-4, res.values

@@ -126,14 +126,86 @@ def test_mach_number_of_the_paper_cases():
 # ----------------------------------------------------------------------------- the fast run, end to end
 
 
+_RESULTS: dict = {}  # the fast run's simulated cases, kept for the tests that rerun only the analysis
+
+
 @pytest.fixture(scope="module")
 def fast_run(tmp_path_factory):
+    import jgran.apps.reproduce as app
     from jgran.cli import main
 
     out = tmp_path_factory.mktemp("reproduce")
-    rc = main(["reproduce", "--out", str(out), "--fast", "--quiet"])
+    real = app.run_all
+
+    def keep(*a, **k):
+        _RESULTS["results"] = real(*a, **k)
+        return _RESULTS["results"]
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(app, "run_all", keep)
+        rc = main(["reproduce", "--out", str(out), "--fast", "--quiet"])
     assert rc == 0
     return out
+
+
+def test_numbers_json_says_it_is_complete_and_how_each_case_ran(fast_run):
+    num = json.loads((fast_run / "numbers.json").read_text())
+    assert num["complete"] is True and num["status"] == "complete"
+    assert num["scheme"] == "centred" and num["precision"] == "float64"
+    assert [c["label"] for c in num["runs"]["sweep"]] == [f"cutoff Gamma={g:g}" for g in R.FAST.gammas]
+
+
+def test_a_late_failure_keeps_the_numbers_computed_and_says_so(fast_run, tmp_path, monkeypatch):
+    """Issue 24 item 1 (the class of failure): the analysis failing after every simulation left nothing
+    on disk behind a 50-line traceback. Now numbers.json holds how each case ran and the numbers of each
+    figure done so far, and the error is one line naming both."""
+    import jgran.apps.reproduce as app
+    import jgran.apps.reproduce.numbers as numbers
+    from cli_helpers import run_cli
+
+    results = _RESULTS["results"]
+    monkeypatch.setattr(app, "run_all", lambda settings, log=print, done=None: (done(results), results)[1])
+
+    def broken(*a, **k):
+        raise ValueError("the long-tail numbers failed (stand-in)")
+
+    monkeypatch.setattr(numbers, "_longtail", broken)
+    code, _, err = run_cli(["reproduce", "--out", str(tmp_path), "--fast", "--quiet"])
+    assert code == 2 and err.count("\n") == 1, err
+    assert "the numbers failed (ValueError: the long-tail numbers failed (stand-in))" in err, err
+    assert "numbers.json holds how its" in err and "the numbers of Fig. 1, the uniform bed" in err, err
+    num = json.loads((tmp_path / "numbers.json").read_text())
+    assert num["complete"] is False and num["status"].startswith("failed in the numbers")
+    assert num["fig1b"]["max_diff"] < 0.02 and "aspect" in num and "longtail" not in num
+    assert set(num["runs"]) >= {"sweep", "longtail_w1"}
+
+
+def test_report_and_figures_name_the_scheme(fast_run, monkeypatch):
+    """Item 13: with --scheme robust neither report.md nor the figures said which scheme ran."""
+    import dataclasses
+
+    import jgran.plots.plot as plot
+    from jgran.apps.reproduce.figures import _fig01, footer
+
+    text = (fast_run / "report.md").read_text()
+    assert "the paper's centred scheme" in text.split("## Claims")[0]
+    settings = dataclasses.replace(R.FAST, scheme="upwind")
+    assert "upwind scheme (robust)" in footer(settings) and "float64" in footer(settings)
+    from jgran.apps.reproduce.report import _header
+
+    lines = []
+    _header(lines, None, {}, [], settings, 1.0)
+    assert "`jgran reproduce --fast --scheme upwind`" in lines[1] and "the upwind (robust) scheme" in lines[1]
+    seen = []
+    monkeypatch.setattr(plot, "save_png", lambda fig, path, *a, **k: seen.append([t.get_text() for t in fig.texts]))
+    num = json.loads((fast_run / "numbers.json").read_text())
+    num["fig1b"]["_ode"] = ([0.0, 32.0], [0.5, 0.0])
+    num["fig1b"]["_pde"], num["fig1b"]["_z"] = np.zeros((16, 16)), np.arange(16.0)
+    num["fig1a"]["rho"], num["fig1a"]["v0"] = np.linspace(0, 0.6, 7), np.zeros(7)
+    import matplotlib.pyplot as plt
+
+    _fig01(plt, {}, num, settings, "unused", None)
+    assert seen and footer(settings) in seen[0]
 
 
 def test_fast_run_writes_every_figure_small(fast_run):

@@ -162,21 +162,25 @@ def iterations_path(out) -> str:
 
 class _IterationLog:
     """One JSON line per iteration (phase, iteration, loss, values, seconds), written and flushed as it
-    is taken: a fit killed or failed after N iterations leaves them all (results before analysis)."""
+    is taken: a fit killed or failed after N iterations leaves them all (results before analysis).
+    The file is opened at the first iteration (a fit refused before computing leaves none)."""
 
     def __init__(self, path, args, names):
         import jgran
 
-        self.path, self.n = path, 0
-        self.f = open(path, "w")
-        self._line({"jgran_fit": "iterations", "data": list(args.data), "params": names,
-                    "observables": args.observables, "precision": jgran.precision()})
+        self.path, self.n, self.f = path, 0, None
+        self.header = {"jgran_fit": "iterations", "data": list(args.data), "params": names,
+                       "observables": args.observables, "precision": jgran.precision()}
 
     def _line(self, obj):
         import json
 
         from ..apps.fit.optimise import json_safe
 
+        if self.f is None:
+            os.makedirs(os.path.dirname(os.path.abspath(self.path)), exist_ok=True)
+            self.f = open(self.path, "w")
+            self._line(self.header)
         self.f.write(json.dumps(json_safe(obj), allow_nan=False) + "\n")
         self.f.flush()
 
@@ -185,7 +189,7 @@ class _IterationLog:
         self._line({"phase": phase, "iteration": it, "loss": loss, "values": values, "seconds": seconds})
 
     def close(self):
-        if not self.f.closed:
+        if self.f is not None and not self.f.closed:
             self.f.close()
 
     def on_failure(self):
@@ -224,7 +228,7 @@ def _write(args, result, start, plot_path, log) -> int:
 
     log.close()
     out = result.to_dict()
-    out["iterations_file"] = log.path
+    out["iterations_file"] = log.path if log.n else None
     out["add_noise"] = args.add_noise
     out["noise_seed"] = args.noise_seed
     if args.profile:
@@ -248,7 +252,7 @@ def _write(args, result, start, plot_path, log) -> int:
         )
     for w in result.warnings:
         print(f"warning: {w}")
-    print(f"wrote {args.out} (each iteration as it came: {log.path})")
+    print(f"wrote {args.out}" + (f" (each iteration as it came: {log.path})" if log.n else ""))
     if not args.no_plot:
         data_conditions = result.problem.conditions  # the data as fitted (noise included)
         try:

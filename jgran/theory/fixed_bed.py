@@ -31,9 +31,11 @@ def _float64(fn):
     import functools
 
     @functools.wraps(fn)
-    def wrapped(*args, **kwargs):
+    def wrapped(law, *args, **kwargs):
         with jax.enable_x64(True):
-            return fn(*args, **kwargs)
+            # the law's leaves as float64 (a float32 law keeps its rounded values): one compile for both
+            law = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64) if eqx.is_inexact_array(x) else x, law)
+            return fn(law, *args, **kwargs)
 
     return wrapped
 

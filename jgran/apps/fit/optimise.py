@@ -230,7 +230,8 @@ def fit(
         warn.append(f"{', '.join(gn['undetermined'])}: undetermined by these data (dr/du = 0): no uncertainty can be given")
     elif converged and not misfit <= limit:
         converged = False
-        message = (f"not converged: the fit stopped ({lm.message}) where the model misses the data by {misfit:.3g} RMS of "
+        why = lm.message.removeprefix("converged (").removesuffix(")")
+        message = (f"not converged: the fit stopped ({why}) where the model misses the data by {misfit:.3g} RMS of "
                    f"their scale, more than the {limit:.2g} their noise allows (a local minimum, or a model that cannot fit "
                    "these data): start elsewhere (--init)")
     for w in warn:
