@@ -30,12 +30,17 @@ def _float64(fn):
     """Run `fn` with JAX in float64 (`jax.enable_x64`), whatever the process's precision is."""
     import functools
 
+    def as64(law):  # the law's leaves as float64 (a float32 law keeps its rounded values): one compile for both
+        return jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64) if eqx.is_inexact_array(x) else x, law)
+
     @functools.wraps(fn)
-    def wrapped(law, *args, **kwargs):
+    def wrapped(*args, **kwargs):
         with jax.enable_x64(True):
-            # the law's leaves as float64 (a float32 law keeps its rounded values): one compile for both
-            law = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64) if eqx.is_inexact_array(x) else x, law)
-            return fn(law, *args, **kwargs)
+            if "law" in kwargs:
+                kwargs["law"] = as64(kwargs["law"])
+            else:
+                args = (as64(args[0]),) + args[1:]
+            return fn(*args, **kwargs)
 
     return wrapped
 
