@@ -768,16 +768,3 @@ def bouncing_existence(mu=1.0, tau=1.0, te=2.0, L=32.0, m=1):
         "exists": bool(b2 > 2 * te * ph2),
         "exists_printed_typo": bool((mu + ph2 + 1.0 / tau) ** 2 > 2 * te * ph2),
     }
-
-
-# --------------------------------------------------------------------------- #
-# plots
-# --------------------------------------------------------------------------- #
-
-
-def __getattr__(name):  # the figures moved to jgran.plots.stability (pictures sit above the theory)
-    if name in ("plot_fig10", "plot_fig11"):
-        from ..plots import stability as _figures
-
-        return getattr(_figures, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
