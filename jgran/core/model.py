@@ -19,15 +19,7 @@ from ..core.boundaries import plate_lid_factors, side_factors, with_ghosts, with
 from ..core.grid import Grid
 from ..core.params import Params
 from ..core.state import State
-
-
-def x_mean(a):
-    """Mean of neighbours along x (centres -> interior x-faces, or faces -> centres)."""
-    return 0.5 * (a[1:] + a[:-1])
-
-
-def z_mean(a):
-    return 0.5 * (a[:, 1:] + a[:, :-1])
+from ..core.stencils import centred_difference, second_difference, x_mean, z_mean  # noqa: F401  (model's, as before)
 
 
 def face_density(left, right, v, flux_limit=None):
@@ -89,20 +81,6 @@ def relaxation(t, state: State, params: Params):
     """(V(rho, t) - vz)/tau on interior z-faces, V0 taken at the face density."""
     v = params.law(z_mean(state.rho)) * params.forcing(t)
     return (v - state.vz) / params.tau
-
-
-def second_difference(a_padded, h, axis: int):
-    """(a[k+1] - 2 a[k] + a[k-1]) / h^2 along `axis` of an array padded by one on that axis."""
-    if axis == 0:
-        return (a_padded[2:] - 2 * a_padded[1:-1] + a_padded[:-2]) / h**2
-    return (a_padded[:, 2:] - 2 * a_padded[:, 1:-1] + a_padded[:, :-2]) / h**2
-
-
-def centred_difference(a_padded, h, axis: int):
-    """(a[k+1] - a[k-1]) / (2h) along `axis` of an array padded by one on that axis."""
-    if axis == 0:
-        return (a_padded[2:] - a_padded[:-2]) / (2 * h)
-    return (a_padded[:, 2:] - a_padded[:, :-2]) / (2 * h)
 
 
 def rhs(t, state: State, params: Params, grid: Grid, dt=None) -> State:

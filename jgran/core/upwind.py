@@ -50,7 +50,7 @@ import jax.numpy as jnp
 
 from ..core.boundaries import plate_lid_factors, side_factors, with_ghosts, with_wall_faces
 from ..core.grid import Grid
-from ..core.model import second_difference, x_mean, z_mean
+from ..core.stencils import second_difference, x_mean, z_mean
 from ..core.params import Params
 from ..core.state import State
 
