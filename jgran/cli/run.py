@@ -17,7 +17,7 @@ import os
 import sys
 import time
 
-from .common import check_writable, one_line_main, warn
+from .common import check_writable, one_line, one_line_main, warn
 
 # flags that a resumed run may change; every other flag is the checkpoint's
 RESUME_OVERRIDES = ("out", "plot", "no_plot", "checkpoint_every", "dry_run", "movie", "movie_periods", "frames_per_period")
@@ -277,7 +277,8 @@ def _run_in_pieces(args, state0, params, grid, config, dt, every, ck, ck_path):
 
 
 def _write_outputs(args, run, params, grid, elapsed, plot_path) -> dict:
-    """The run file first, then its summary line and the picture (which may fail alone)."""
+    """The run file first, then its summary line and the picture; a failure after the file is
+    written says in one line that the data are there (the picture alone is a warning)."""
     from ..analysis.diagnostics import summary
     from ..files.io import run_dataset, write_dataset
 
@@ -286,28 +287,45 @@ def _write_outputs(args, run, params, grid, elapsed, plot_path) -> dict:
     if dense:
         ds.attrs["rho_bound_warning"] = dense
     write_dataset(ds, args.out)
+    # pictures of an older run under the same names would sit beside this run's data as if they were its own
+    stale = [p for p in (plot_path, args.movie) if p and os.path.isfile(p)]
+    for path in stale:
+        os.remove(path)
     if dense:
         warn(dense)
-    info = summary(run, args.average_periods)
+    try:
+        info = summary(run, args.average_periods)
+    except Exception as e:  # noqa: BLE001
+        raise RuntimeError(f"the run's summary failed after its data were written ({type(e).__name__}: {one_line(e)}); "
+                           f"the data are in {args.out}") from None
     print(
         f"wrote {args.out}: {args.periods} periods ({run.config.method}, dt = {run.dt if run.dt else 'adaptive'}) in {elapsed:.1f} s; "
         f"{info['n_rolls']} rolls ({ds.attrs['n_main_rolls']} main), convection amplitude max|psi| = {info['amplitude']:.4g}, mass drift {info['mass_drift']:.1e}"
     )
     if plot_path:
-        from ..plots.plot import plot_run
-        from ..theory.fixed_bed import fixed_bed_profile
-
-        fixed = None
-        try:
-            fixed = fixed_bed_profile(params.law, args.tau, args.te, grid.lz, args.mean_density)
-        except ValueError:
-            pass
-        try:  # a picture of the data: if it fails, the file stays
-            plot_run(ds, plot_path, fixed_bed=fixed)
-            print(f"wrote {plot_path}")
-        except Exception as e:  # noqa: BLE001
-            warn(f"the picture {plot_path} could not be drawn ({type(e).__name__}: {e}); the data are in {args.out}")
+        _draw_picture(args, ds, params, grid, plot_path, removed=plot_path in stale)
     return info
+
+
+def _draw_picture(args, ds, params, grid, plot_path, removed=False):
+    """The PNG of the run, with the fixed bed's profile where it can be computed; a failure is one warning line."""
+    from ..plots.plot import plot_run
+    from ..theory.fixed_bed import fixed_bed_profile
+
+    fixed = None
+    try:  # a reference curve only: the picture is drawn without it if it cannot be had
+        fixed = fixed_bed_profile(params.law, args.tau, args.te, grid.lz, args.mean_density)
+    except ValueError:
+        pass  # no fixed bed exists (a fill at or above rho_c)
+    except Exception as e:  # noqa: BLE001 - e.g. its ODE cannot meet its tolerances in float32
+        warn(f"the fixed-bed curve (eq. 7) is left out of {plot_path}: it could not be computed "
+             f"in {ds.attrs.get('precision', 'this precision')} ({one_line(e).split(' (an internal check')[0]})")
+    try:  # a picture of the data: if it fails, the file stays
+        plot_run(ds, plot_path, fixed_bed=fixed)
+        print(f"wrote {plot_path}")
+    except Exception as e:  # noqa: BLE001
+        old = "; the older picture of that name was removed" if removed else ""
+        warn(f"the picture {plot_path} could not be drawn ({type(e).__name__}: {one_line(e)}){old}; the data are in {args.out}")
 
 
 def _check_movie_flags(args, config, plot_path, ck_path):
@@ -355,7 +373,7 @@ def _make_movie(args, run, start):
                         rtol=run.config.rtol, atol=run.config.atol)
         print(f"wrote {args.movie}: {n} frames, periods {start}..{run.config.periods}")
     except Exception as e:  # noqa: BLE001
-        warn(f"the movie {args.movie} could not be made ({type(e).__name__}: {e}); the data are in {args.out}")
+        warn(f"the movie {args.movie} could not be made ({type(e).__name__}: {one_line(e)}); the data are in {args.out}")
 
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -37,6 +39,25 @@ def check_state(state: State, grid: Grid) -> None:
         raise ValueError(f"the density must be positive everywhere (min {rho.min():g}); T/rho is singular at rho = 0")
 
 
+@functools.lru_cache(maxsize=64)
+def _noise64(nx: int, nz: int, seed: int) -> np.ndarray:
+    with jax.enable_x64(True):  # JAX's float64 stream, also in a float32 process
+        xi = jax.random.normal(jax.random.PRNGKey(seed), (nx, nz), dtype=jnp.float64)
+        xi = np.asarray(xi - jnp.mean(xi))
+    xi.flags.writeable = False  # shared by every caller of the cache
+    return xi
+
+
+def initial_noise(nx: int, nz: int, seed) -> np.ndarray:
+    """The zero-mean N(0, 1) field of `initial_state`, (nx, nz), drawn in float64 from `seed`
+    in either precision (a draw in the working dtype would give float32 runs other numbers)."""
+    if isinstance(seed, jax.core.Tracer):
+        raise ValueError("initial_state: the seed must be a concrete integer (not traced by jit or vmap)")
+    if isinstance(seed, bool) or int(seed) != seed:
+        raise ValueError(f"seed = {seed!r}: must be an integer")
+    return _noise64(int(nx), int(nz), int(seed))
+
+
 def initial_state(grid: Grid, mean_density=0.35, noise=1e-3, seed=0) -> State:
     """The uniform state rho = mean_density, v = 0, with seeded small noise.
 
@@ -50,12 +71,12 @@ def initial_state(grid: Grid, mean_density=0.35, noise=1e-3, seed=0) -> State:
     - `grid`: the grid.
     - `mean_density`: the fill, mean of rho over the box (array leaf).
     - `noise`: relative amplitude of the perturbation (0 for none).
-    - `seed`: integer seed of the perturbation.
+    - `seed`: integer seed of the perturbation. The noise is drawn in float64
+      whatever the precision (`initial_noise`), so float32 and float64 runs of a
+      seed start from the same state to float32 rounding.
     """
     mean_density = jnp.asarray(mean_density, dtype=float)
-    xi = jax.random.normal(jax.random.PRNGKey(seed), (grid.nx, grid.nz), dtype=mean_density.dtype)
-    xi = xi - jnp.mean(xi)
-    rho = mean_density * (1.0 + noise * xi)
+    rho = mean_density * (1.0 + noise * jnp.asarray(initial_noise(grid.nx, grid.nz, seed), dtype=mean_density.dtype))
     zeros = jnp.zeros_like(mean_density)
     return State(
         rho=rho,
