@@ -54,7 +54,7 @@ def split_boundary(text) -> tuple[str, float]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r}: the slip length {value!r} is not a number") from None
     if math.isnan(b) or b == -math.inf:
-        raise argparse.ArgumentTypeError(f"{text!r}: the slip length must be a number >= 0 or inf (free-slip)")
+        raise argparse.ArgumentTypeError(f"{text!r}: the slip length must be a number (negative only on the side walls) or inf (free-slip)")
     return "slip", b
 
 
@@ -65,6 +65,16 @@ def positive_int(text):
         raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
     if v < 1:
         raise argparse.ArgumentTypeError(f"{v} must be at least 1")
+    return v
+
+
+def non_negative_int(text):
+    try:
+        v = int(text)
+    except (TypeError, ValueError):
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"{v} must be 0 or more")
     return v
 
 

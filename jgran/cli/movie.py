@@ -48,6 +48,8 @@ def open_sweep(path):
     """A sweep file as an xarray Dataset; a one-line ValueError if it is not one, or holds no final states."""
     import xarray as xr
 
+    if os.path.isdir(path):
+        raise ValueError(f"{path}: is a folder; give a file written by jgran sweep (SWEEP.nc)")
     if not os.path.isfile(path):
         raise ValueError(f"{path}: no such file")
     try:
@@ -89,11 +91,20 @@ def pick_member(ds, member=None, at=None) -> int:
             raise ValueError(f"--at {at!r}: give NAME=VALUE pairs separated by commas, e.g. {swept[0]}=1.5")
         if name not in swept:
             raise ValueError(f"--at {name}: not swept in this file (swept: {', '.join(swept)})")
+        if name in wanted:
+            raise ValueError(f"--at {at!r}: {name} is given twice; give each swept name once")
         wanted[name] = v
     cost = np.zeros(size)
     for name, v in wanted.items():
-        vals = np.asarray([member_values(ds, np.unravel_index(k, shape))[name] for k in range(size)])
-        span = float(np.ptp(vals)) or max(abs(v), 1.0)  # distances in units of the swept range
+        vals = np.asarray([member_values(ds, np.unravel_index(k, shape))[name] for k in range(size)], dtype=float)
+        lo, hi = float(np.min(vals)), float(np.max(vals))
+        # the values as a summary line prints them (%g) still count as inside the range
+        slack = 1e-5 * max(abs(lo), abs(hi), hi - lo)
+        if not lo - slack <= v <= hi + slack:
+            where = f"only {name} = {lo:g}" if hi == lo else f"{name} from {lo:g} to {hi:g}"
+            raise ValueError(f"--at {name}={value.strip()}: outside the sweep, which has {where}; give a value in that "
+                             "range, or --member K")
+        span = (hi - lo) or 1.0  # distances in units of the swept range
         cost += ((vals - v) / span) ** 2
     return int(np.argmin(cost))
 

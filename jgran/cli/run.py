@@ -24,6 +24,13 @@ RESUME_OVERRIDES = ("out", "plot", "no_plot", "checkpoint_every", "dry_run", "mo
 NOT_STORED = ("_parser", "_main", "command", "config", "resume", "dry_run")
 
 
+class Default(int):
+    """A flag's default, told apart from the same number given on the command line (or in --config)."""
+
+
+MOVIE_ONLY = ("movie_periods", "frames_per_period")
+
+
 def add_parser(subparsers):
     from .common import add_model_flags, positive_int
 
@@ -54,9 +61,9 @@ def add_parser(subparsers):
     g.add_argument("--movie", default=None, metavar="FILE.gif",
                    help="after the run, a movie of its last --movie-periods periods: density, mass flux, plate position "
                    "(.gif with Pillow, or .mp4 with ffmpeg on PATH)")
-    g.add_argument("--movie-periods", type=positive_int, default=2, metavar="N",
+    g.add_argument("--movie-periods", type=positive_int, default=Default(2), metavar="N",
                    help="periods the movie shows, re-integrated from the saved snapshot at their start (default %(default)s)")
-    g.add_argument("--frames-per-period", "--movie-fps", dest="frames_per_period", type=positive_int, default=24, metavar="N",
+    g.add_argument("--frames-per-period", "--movie-fps", dest="frames_per_period", type=positive_int, default=Default(24), metavar="N",
                    help="movie frames per forcing period, at least 2; it plays one period a second (default %(default)s)")
     p.set_defaults(_parser=p, _main=main)
     return p
@@ -171,9 +178,13 @@ def _main(args) -> int:
     from .common import make_model
 
     ck = None
+    given = [f for f in MOVIE_ONLY if not isinstance(getattr(args, f), Default)]
     if args.resume:
         ck = ckm.read_checkpoint(args.resume)
         args = merge_resume_flags(args, ck, args.resume)
+    if given and not args.movie:
+        raise ValueError(f"{' and '.join(_flag(f) for f in given)} only shape a movie: give --movie FILE.gif with "
+                         f"{'them' if len(given) > 1 else 'it'}, or drop {'them' if len(given) > 1 else 'it'}")
     grid, params, state0 = make_model(args)
     probe = parse_probe(args.probe, grid)
     run_options = dict(periods=args.periods, method=args.method, dt=args.dt, save_every=args.save_every,
@@ -351,7 +362,12 @@ def _check_movie_flags(args, config, plot_path, ck_path):
         raise ValueError(
             f"--movie-periods {args.movie_periods} starts the movie at period {start}, which --save-every {args.save_every} "
             f"does not save: give a --save-every that divides {start} (e.g. 1), or --movie-periods {near}")
+    from ..plots.movie import frames_path
+
     others = {"--out": args.out, "--plot": plot_path, "checkpoint": ck_path}
+    if any(p and os.path.abspath(p) == os.path.abspath(frames_path(args.movie)) for p in others.values()):
+        raise ValueError(f"--movie {args.movie}: its frames would be kept in {frames_path(args.movie)} if it cannot be "
+                         "drawn, which is another output's name: give the movie another name")
     for flag, path in others.items():
         if path and os.path.abspath(path) == os.path.abspath(args.movie):
             raise ValueError(f"--movie {args.movie} is the same file as {flag}: give the movie its own name")

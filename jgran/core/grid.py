@@ -89,9 +89,9 @@ class Grid(eqx.Module):
                 raise ValueError(f"{name} = {b!r}: choose one of {', '.join(allowed)}")
         if flux_limit is not None:
             if isinstance(flux_limit, bool) or not isinstance(flux_limit, (int, float, np.integer, np.floating)):
-                raise ValueError(f"flux_limit = {flux_limit!r}: give a number >= 1, or None for the centred flux")
+                raise ValueError(f"flux_limit = {flux_limit!r}: give a number >= 1, or leave it out for the paper's centred flux")
             if not (np.isfinite(flux_limit) and flux_limit >= 1):
-                raise ValueError(f"flux_limit = {flux_limit}: must be a finite number >= 1 (None: the centred flux)")
+                raise ValueError(f"flux_limit = {flux_limit}: must be a finite number >= 1 (leave it out for the paper's centred flux)")
             flux_limit = float(flux_limit)
         scheme = scheme_name(scheme)
         if scheme != "centred" and flux_limit is not None:

@@ -169,6 +169,7 @@ def check_walls(params: Params, grid) -> None:
 
     flags = {"x_boundary": "--x-boundary", "z_boundary": "--z-boundary", "lid_boundary": "--lid-boundary"}
     walls = {"x_boundary": "side walls", "z_boundary": "plate", "lid_boundary": "lid"}
+    verbs = {"x_boundary": "are", "z_boundary": "is", "lid_boundary": "is"}
     for name, attr in SLIP_LENGTHS.items():
         b = concrete(getattr(params, name))
         if b is None:
@@ -176,8 +177,8 @@ def check_walls(params: Params, grid) -> None:
         kind = getattr(grid, attr)
         if kind != "slip":
             if np.any(b != 0):
-                raise ValueError(f"{name} = {b}: the {walls[attr]} are {kind}, so a slip length has no meaning there; "
-                                 f"make them slip walls ({attr}='slip', CLI {flags[attr]} slip=B) or drop {name}")
+                raise ValueError(f"{name} = {b}: the {walls[attr]} {verbs[attr]} {kind}, so a slip length has no meaning there; "
+                                 f"make {'them slip walls' if verbs[attr] == 'are' else 'it a slip wall'} ({attr}='slip', CLI {flags[attr]} slip=B) or drop {name}")
             continue
         if not np.any(b < 0):
             continue
@@ -190,7 +191,7 @@ def check_walls(params: Params, grid) -> None:
             raise ValueError(f"side_slip = {b[bad] if b.ndim else b}: a negative side-wall slip length must have |b| >= "
                              f"max(sqrt(mu tau) coth(Lx / (2 sqrt(mu tau))), sqrt(mu tau + dx^2/4)) = {np.min(limit):.4g} "
                              "here, else a wall mode of the viscous term grows faster than vz relaxes "
-                             "(jgran.params.negative_slip_limit); "
+                             "(docs/regimes.md); "
                              "use b >= 0 or b <= -that")
 
 
@@ -206,7 +207,7 @@ def check_params(params: Params, grid=None) -> None:
             continue
         if name in SLIP_LENGTHS:  # inf is free-slip
             if np.any(np.isnan(v)) or np.any(v == -np.inf):
-                raise ValueError(f"{name} = {v}: a slip length must be a number >= 0 or inf (free-slip)")
+                raise ValueError(f"{name} = {v}: a slip length must be a number (negative only on the side walls) or inf (free-slip)")
         elif not np.all(np.isfinite(v)):
             raise ValueError(f"{name} = {v}: must be finite")
     rules = {"omega": "positive", "tau": "positive", "te": "positive", "mu": "non-negative", "gamma": "non-negative"}

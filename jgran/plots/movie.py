@@ -251,8 +251,40 @@ def write_movie(
         raise ValueError(f"fps = {fps!r}: must be a positive number")
     frames = movie_frames(state0, params, grid, t0, periods, frames_per_period, method=method,
                           steps_per_period=steps_per_period, rtol=rtol, atol=atol)
-    draw_movie(path, frames, params, grid, fps=fps, dpi=dpi, label=label, suffix=suffix)
+    if os.path.isfile(path):  # an older movie of this name would pass for this one if the drawing fails
+        os.remove(path)
+    try:
+        draw_movie(path, frames, params, grid, fps=fps, dpi=dpi, label=label, suffix=suffix)
+    except Exception as e:  # noqa: BLE001 - the integrated frames are the result: keep them
+        kept = frames_path(path)
+        try:
+            write_frames(kept, frames, grid)
+        except Exception:  # noqa: BLE001
+            raise e from None
+        raise RuntimeError(f"the movie {path} could not be drawn ({type(e).__name__}: {' '.join(str(e).split())}); "
+                           f"its {frames.n_frames} integrated frames are in {kept}") from None
     return frames.n_frames
+
+
+def frames_path(path) -> str:
+    """Where `write_movie` keeps the frames of a movie it could not draw: beside it, `.frames.nc`."""
+    return os.path.splitext(os.fspath(path))[0] + ".frames.nc"
+
+
+def write_frames(path, frames: MovieFrames, grid: Grid) -> None:
+    """The frames of a movie as a netCDF file (rho, and the mass flux at the cell centres, on (t, x, z))."""
+    import xarray as xr
+
+    from ..files.io import write_dataset
+
+    ds = xr.Dataset(
+        {"rho": (("t", "x", "z"), np.asarray(frames.state.rho)), "jx": (("t", "x", "z"), np.asarray(frames.jx)),
+         "jz": (("t", "x", "z"), np.asarray(frames.jz))},
+        coords={"t": ("t", np.asarray(frames.t)), "x": ("x", grid.x_centres()), "z": ("z", grid.z_centres())},
+        attrs={"start_period": frames.start_period, "periods": frames.periods, "frames_per_period": frames.frames_per_period,
+               "method": frames.method, "steps_per_period": frames.steps_per_period, "software": "jgran"},
+    )
+    write_dataset(ds, path)
 
 
 def draw_movie(path, frames: MovieFrames, params: Params, grid: Grid, *, fps=None, dpi: int = 80, label=None,
