@@ -7,12 +7,13 @@ from ..files.io import check_writable  # noqa: F401  (an output path is the file
 import argparse
 import math
 import os
+import re
 import sys
 import tomllib
 
 from ..core.grid import Grid
 from ..core.laws import CutoffLaw, LongTailLaw
-from ..core.params import Params
+from ..core.params import Params, check_number
 from ..core.state import initial_state
 
 from ..core.laws import LAWS
@@ -100,7 +101,12 @@ def one_line_errors(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
         parser.exit(2, f"{parser.prog}: error: {message} (see {parser.prog} --help)\n")
 
     parser.error = error
+    # argparse reads '-1e308', '-inf' and '-5e-324' as unknown options ('expected one argument'); they are numbers
+    parser._negative_number_matcher = NEGATIVE_NUMBER
     return parser
+
+
+NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)(e[-+]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
 
 
 def add_model_flags(p: argparse.ArgumentParser) -> None:
@@ -174,10 +180,13 @@ def make_law(args):
 
 def make_model(args):
     """Grid, Params and initial State from parsed flags (validated before any compile)."""
+    apply_precision(args)
+    check_flag_numbers(args)
     if getattr(args, "mass", None) is not None:
         if args.mass <= 0:
             raise ValueError(f"--mass {args.mass}: must be positive")
         args.mean_density = args.mass / (args.nx * args.nz * args.dx**2)  # recorded as the run's fill
+        check_number("mean_density", args.mean_density, flag="--mass / (Lx Lz), the fill,")
     if args.mean_density <= 0:
         raise ValueError(f"--mean-density {args.mean_density}: must be positive")
     if args.law == "enskog" and args.mean_density >= 1:
@@ -188,7 +197,6 @@ def make_model(args):
         raise ValueError(f"--seed {args.seed!r}: must be an integer between -2**63 and 2**63 - 1")
     if args.nx * args.nz > 4096 * 4096:
         raise ValueError(f"--nx {args.nx} --nz {args.nz}: {args.nx * args.nz} cells is more than this tool will allocate")
-    apply_precision(args)
     (xb, side), (zb, plate) = split_boundary(args.x_boundary), split_boundary(args.z_boundary)
     lb, lid = (zb, plate) if getattr(args, "lid_boundary", None) is None else split_boundary(args.lid_boundary)
     grid = Grid(args.nx, args.nz, dx=args.dx, x_boundary=xb, z_boundary=zb, lid_boundary=lb,
@@ -200,6 +208,20 @@ def make_model(args):
     check_walls(params, grid)  # a negative slip length: one line, before any compile
     state0 = initial_state(grid, args.mean_density, args.noise, args.seed)
     return grid, params, state0
+
+
+#: the model's number flags, each checked as its concept is (`jgran.core.params.check_number`)
+NUMBER_FLAGS = {"gamma": "gamma", "omega": "omega", "tau": "tau", "mu": "mu", "te": "te", "rho_c": "rho_c",
+                "beta": "beta", "alpha": "alpha", "dx": "dx", "mean_density": "mean_density", "mass": "mass",
+                "noise": "noise", "dt": "dx"}  # dt: like a spacing, positive and a divisor
+
+
+def check_flag_numbers(args) -> None:
+    """Every number flag within what the working precision computes with (one line naming the flag)."""
+    for dest, concept in NUMBER_FLAGS.items():
+        v = getattr(args, dest, None)
+        if v is not None:
+            check_number(concept, v, flag="--" + dest.replace("_", "-"))
 
 
 def parse_with_config(parser: argparse.ArgumentParser, argv):

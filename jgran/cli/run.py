@@ -202,7 +202,7 @@ def _main(args) -> int:
         if os.path.abspath(ck_path) == os.path.abspath(args.out):
             raise ValueError(f"--out {args.out}: the checkpoint would overwrite the output; name the output *.nc")
         check_writable(ck_path, "checkpoint")
-    every = args.checkpoint_every or config.periods
+    every = min(args.checkpoint_every or config.periods, config.periods)  # more than the run: one piece
     movie_start = _check_movie_flags(args, config, plot_path, ck_path if pieces else None)
 
     if ck is not None and not args.dry_run:

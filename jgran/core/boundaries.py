@@ -31,6 +31,10 @@ def ghost_factor(kind: str, b=None, h=None):
     b = jnp.asarray(b)
     finite = jnp.isfinite(b)
     b_safe = jnp.where(finite, b, 1.0)  # keeps inf/inf (and its NaN cotangent) out of the untaken branch
+    # |b| near the largest float: 2b would overflow to inf/inf = NaN; there s = 1 to every digit (free-slip)
+    lim = float(jnp.finfo(b_safe.dtype).max) / 4 if jnp.issubdtype(b_safe.dtype, jnp.floating) else None
+    if lim is not None:
+        b_safe = jnp.clip(b_safe, -lim, lim)
     return jnp.where(finite, (2 * b_safe - h) / (2 * b_safe + h), 1.0)
 
 

@@ -82,6 +82,10 @@ class Grid(eqx.Module):
         for name, h in (("dx", dx), ("dz", dz)):
             if isinstance(h, (int, float, np.floating, np.integer)) and not (np.isfinite(h) and h > 0):
                 raise ValueError(f"{name} = {h}: the grid spacing must be a positive finite number")
+            if isinstance(h, (int, float, np.floating, np.integer)):  # and within what the precision computes with
+                from ..core.params import check_number
+
+                check_number(name, h, jnp.asarray(0.0, dtype=float).dtype)
         lid_boundary = z_boundary if lid_boundary is None else lid_boundary
         for name, b, allowed in (("x_boundary", x_boundary, X_BOUNDARIES), ("z_boundary", z_boundary, WALLS),
                                  ("lid_boundary", lid_boundary, WALLS)):

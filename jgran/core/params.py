@@ -57,9 +57,9 @@ class Params(eqx.Module):
         self.mu = jnp.asarray(mu, dtype=float)
         self.te = jnp.asarray(te, dtype=float)
         self.law = CutoffLaw() if law is None else law
-        self.side_slip = jnp.asarray(side_slip, dtype=float)
-        self.plate_slip = jnp.asarray(plate_slip, dtype=float)
-        self.lid_slip = jnp.asarray(lid_slip, dtype=float)
+        self.side_slip = slip_leaf(side_slip)
+        self.plate_slip = slip_leaf(plate_slip)
+        self.lid_slip = slip_leaf(lid_slip)
 
     @property
     def period(self):
@@ -195,35 +195,90 @@ def check_walls(params: Params, grid) -> None:
                              "use b >= 0 or b <= -that")
 
 
+#: What each number may be, besides finite: "positive" (a divisor or a scale: tiny values refused too),
+#: "non-negative" (0 allowed; a value below the dtype's range computes as 0, its limit), "number" (any sign),
+#: "slip" (any sign or inf; |b| beyond the range computes as free-slip, its limit).
+RULES = {"gamma": "non-negative", "omega": "positive", "tau": "positive", "mu": "non-negative", "te": "positive",
+         "side_slip": "slip", "plate_slip": "slip", "lid_slip": "slip", "rho_c": "positive", "alpha": "non-negative",
+         "g_over_gamma": "number", "smoothing": "non-negative", "dx": "positive", "dz": "positive",
+         "mean_density": "positive", "noise": "non-negative", "mass": "positive"}
+
+
+def number_range(dtype=None) -> tuple[float, float]:
+    """(small, big): the magnitudes a model number may have in `dtype` (default: the working precision).
+
+    big = (largest float)^(1/4), small = 1 / big: a product or quotient of four such numbers (the
+    scheme's terms, e.g. T / rho * d_z rho / dx, or mu dt / dx^2) stays finite and normal. float64:
+    8.6e-78 .. 1.2e77; float32: 2.3e-10 .. 4.3e9.
+    """
+    dtype = jnp.asarray(0.0, dtype=float).dtype if dtype is None else np.dtype(dtype)
+    big = float(np.finfo(dtype).max) ** 0.25
+    return 1.0 / big, big
+
+
+def check_number(name: str, value, dtype=None, rule=None, flag=None) -> None:
+    """Raise a one-line ValueError if a (concrete, possibly batched) number cannot be computed with in
+    `dtype` (default: the working precision): NaN; inf (but for a slip length); the wrong sign for its
+    rule (`RULES`); a magnitude beyond `number_range`, or, for a "positive" one, below it. `flag`: the
+    command line's name for it (e.g. '--gamma'). The one range check of each number, for runs, sweeps, fits."""
+    v = np.asarray(value, dtype=float)
+    rule = rule or RULES.get(name.split(".")[-1], "number")
+    dtype = jnp.asarray(0.0, dtype=float).dtype if dtype is None else np.dtype(dtype)
+    small, big = number_range(dtype)
+
+    def fail(mask, why):
+        x = v[mask].flat[0] if v.ndim else v  # the first offending value
+        raise ValueError(f"{flag} {x:g}: {why}" if flag else f"{name} = {x:g}: {why}")
+
+    if np.any(np.isnan(v)):
+        fail(np.isnan(v), "give a number")
+    if rule == "slip":
+        if np.any(v == -np.inf):
+            fail(v == -np.inf, "a slip length must be a number (negative only on the side walls) or inf (free-slip)")
+        return  # |b| beyond the range: free-slip to every digit (`jgran.core.boundaries.ghost_factor`)
+    if np.any(np.isinf(v)):
+        beyond = f" (in {dtype} every number beyond {float(np.finfo(dtype).max):.2g} is inf)" if dtype != np.float64 else ""
+        fail(np.isinf(v), f"must be finite{beyond}")
+    if rule == "positive" and np.any(v <= 0):
+        fail(v <= 0, "must be positive")
+    if rule == "non-negative" and np.any(v < 0):
+        fail(v < 0, "must be non-negative")
+    if np.any(np.abs(v) > big):
+        fail(np.abs(v) > big, f"too large to compute with in {dtype} (at most {big:.2g}, so that the scheme's "
+                              "products of such numbers stay finite)")
+    if rule == "positive" and np.any(v < small):
+        fail(v < small, f"too small to compute with in {dtype} (at least {small:.2g}: it divides other numbers "
+                        "of the scheme, which would overflow)")
+
+
+def slip_leaf(b):
+    """A slip length as a leaf: b beyond what the working precision holds is inf (free-slip, its limit), and
+    b below minus that the most negative float (free-slip too, still refused on the plate and lid), not an
+    overflow warning and a cast to -inf."""
+    dtype = jnp.asarray(0.0, dtype=float).dtype
+    if isinstance(b, (int, float, np.integer, np.floating, np.ndarray)) and not isinstance(b, bool):
+        arr, top = np.asarray(b, dtype=np.float64), float(np.finfo(dtype).max)
+        b = np.where(arr > top, np.inf, np.where((arr < -top) & np.isfinite(arr), -top, arr))
+    return jnp.asarray(b, dtype=float)
+
+
 def check_params(params: Params, grid=None) -> None:
     """Raise ValueError for values no run can use (works on concrete, possibly batched, leaves);
     with the `grid`, also the slip lengths against its walls (`check_walls`)."""
     if grid is not None:
         check_walls(params, grid)
 
-    for name in NUMBERS:
-        v = concrete(getattr(params, name))
-        if v is None:
-            continue
-        if name in SLIP_LENGTHS:  # inf is free-slip
-            if np.any(np.isnan(v)) or np.any(v == -np.inf):
-                raise ValueError(f"{name} = {v}: a slip length must be a number (negative only on the side walls) or inf (free-slip)")
-        elif not np.all(np.isfinite(v)):
-            raise ValueError(f"{name} = {v}: must be finite")
-    rules = {"omega": "positive", "tau": "positive", "te": "positive", "mu": "non-negative", "gamma": "non-negative"}
-    for name, rule in rules.items():
-        v = concrete(getattr(params, name))
-        if v is None:
-            continue
-        bad = (v <= 0) if rule == "positive" else (v < 0)
-        if np.any(bad):
-            raise ValueError(f"{name} = {v}: must be {rule} (got {v[bad] if v.ndim else v})")
+    for name in NUMBERS:  # finite, in the working precision's range, of the sign the model needs
+        leaf = getattr(params, name)
+        v = concrete(leaf)
+        if v is not None:
+            check_number(name, v, np.asarray(leaf).dtype if eqx.is_array(leaf) else None)
     law = params.law
-    for leaf_name in ("rho_c", "beta", "alpha", "g_over_gamma"):
-        if hasattr(law, leaf_name):
-            v = concrete(getattr(law, leaf_name))
-            if v is not None and not np.all(np.isfinite(v)):
-                raise ValueError(f"law.{leaf_name} = {v}: must be finite")
+    for leaf_name in ("rho_c", "beta", "alpha", "g_over_gamma", "smoothing"):
+        leaf = getattr(law, leaf_name, None)
+        v = None if leaf is None else concrete(leaf)
+        if v is not None:
+            check_number(leaf_name, v, np.asarray(leaf).dtype if eqx.is_array(leaf) else None)
     if hasattr(law, "rho_c"):
         v = concrete(law.rho_c)
         if v is not None and np.any(v <= 0):
