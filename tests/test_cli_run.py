@@ -103,3 +103,66 @@ def test_help_lists_defaults():
                  "--out", "--plot", "--config"):
         assert flag in out, flag
     assert "default 2.25" in out
+
+
+# --- results before analysis: a failure after the computation keeps the data and says where -----------------
+
+
+def _fail(*a, **k):
+    raise RuntimeError("drawing failed on purpose")
+
+
+def test_a_failed_picture_keeps_the_data_and_removes_an_older_picture(tmp_path, monkeypatch):
+    import jgran.plots.plot as plot_mod
+    from cli_helpers import run_cli
+
+    out = tmp_path / "r.nc"
+    (tmp_path / "r.png").write_text("an older run's picture")
+    monkeypatch.setattr(plot_mod, "plot_run", _fail)
+    code, stdout, err = run_cli(["run", *SMALL, "--gamma", "2.0", "--out", str(out)])
+    assert code == 0, err
+    assert err.strip().splitlines() == [f"jgran: warning: the picture {tmp_path / 'r.png'} could not be drawn (drawing failed "
+                                        f"on purpose); the older picture of that name was removed; the data are in {out}"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.nc"]
+    assert xr.open_dataset(out).sizes["t"] == 7 and '"amplitude"' in stdout  # the summary still comes
+
+
+def test_a_failed_summary_keeps_the_data_and_says_so(tmp_path, monkeypatch):
+    import jgran.analysis.diagnostics as diag
+    from cli_helpers import run_cli
+
+    out = tmp_path / "r.nc"
+    monkeypatch.setattr(diag, "summary", _fail)
+    code, _, err = run_cli(["run", *SMALL, "--gamma", "2.0", "--out", str(out), "--no-plot"])
+    assert code == 1 and len(err.strip().splitlines()) == 1, err
+    assert f"the run's summary failed after its data were written (RuntimeError: drawing failed on purpose); the data are in {out}" in err
+    assert xr.open_dataset(out).sizes["t"] == 7
+
+
+def test_a_fixed_bed_that_cannot_be_computed_leaves_the_picture_without_it(tmp_path, monkeypatch):
+    """Issue 24 item 2: in float32 the fixed-bed profile (Tsit5 at rtol 1e-11) reaches its step limit on a
+    32-high box; that reference curve failing made `jgran run` fail after writing the file (no picture, no summary)."""
+    import jgran.theory.fixed_bed as fb
+    from cli_helpers import run_cli
+
+    def step_limit(*a, **k):
+        raise RuntimeError("The maximum number of solver steps was reached. Try increasing `max_steps`.")
+
+    monkeypatch.setattr(fb, "fixed_bed_profile", step_limit)
+    out = tmp_path / "r.nc"
+    code, stdout, err = run_cli(["run", *SMALL, "--gamma", "2.0", "--out", str(out)])
+    assert code == 0, err
+    assert err.strip().splitlines() == [f"jgran: warning: the fixed-bed curve (eq. 7) is left out of {tmp_path / 'r.png'}: it "
+                                        "could not be computed in float64 (The maximum number of solver steps was reached. "
+                                        "Try increasing `max_steps`.)"]
+    assert (tmp_path / "r.png").exists() and '"amplitude"' in stdout
+
+
+@pytest.mark.parametrize("flags", [["--movie-periods", "3"], ["--frames-per-period", "8"], ["--movie-fps", "8", "--movie-periods", "1"]])
+def test_movie_flags_without_a_movie_are_refused(flags, tmp_path):
+    from cli_helpers import run_cli
+
+    code, _, err = run_cli(["run", *SMALL, *flags, "--out", str(tmp_path / "r.nc"), "--dry-run"])
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert "only shape a movie: give --movie FILE.gif with" in err
+    assert list(tmp_path.iterdir()) == []

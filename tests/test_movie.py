@@ -125,7 +125,8 @@ def test_sweep_file_holds_the_final_states(sweep_file):
         assert ds["vz_final"].dims == ("gamma", "x", "z_face") and ds.sizes["z_face"] == 7
         mass = ds["rho_final"].sum(("x", "z")).values
         np.testing.assert_allclose(mass, 0.35 * 64, rtol=1e-13)
-        assert pick_member(ds, at="gamma=1.9") == 1 and pick_member(ds, at="gamma=0") == 0
+        assert pick_member(ds, at="gamma=1.9") == 1 and pick_member(ds, at="gamma=1.2") == 0
+        assert pick_member(ds, at="gamma=2.000001") == 1  # as a summary prints it (%g): inside
         grid, params, state, method, spp, values = member_model(ds, 1)
         assert float(params.gamma) == 2.0 and values == {"gamma": 2.0} and spp == ds.attrs["steps_per_period"]
         assert grid.nx == 8 and method == "rk3"
@@ -215,7 +216,12 @@ def test_mp4_with_ffmpeg(tmp_path):
     (["--member", "0", "--out", "m.webm"], "name it *.gif or *.mp4"),
     (["--at", "tau=1"], "not swept in this file (swept: gamma)"),
     (["--at", "gamma"], "give NAME=VALUE pairs"),
-], ids=["member-range", "member-negative", "frames-per-period", "suffix", "at-unswept", "at-syntax"])
+    (["--at", "gamma=1,gamma=2"], "gamma is given twice"),
+    (["--at", "gamma=1e300"], "--at gamma=1e300: outside the sweep, which has gamma from 1 to 2"),
+    (["--at", "gamma=100"], "outside the sweep"),
+    (["--at", "gamma=0"], "outside the sweep"),
+], ids=["member-range", "member-negative", "frames-per-period", "suffix", "at-unswept", "at-syntax", "at-twice",
+        "at-overflow", "at-above", "at-below"])
 def test_movie_refusals(sweep_file, flags, message, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     argv = ["movie", str(sweep_file), *flags]
@@ -239,3 +245,44 @@ def test_library_refusals(tmp_path):
     with pytest.raises(ValueError, match=r"\*.gif or \*.mp4"):
         check_movie(tmp_path / "m.png")
     assert check_movie(tmp_path / "M.GIF") == ".gif"
+
+
+# --- results before analysis: a movie that cannot be drawn keeps what was computed --------------------------
+
+
+def _fail(*a, **k):
+    raise RuntimeError("drawing failed on purpose")
+
+
+def test_run_movie_that_cannot_be_drawn_keeps_the_run_and_the_frames(tmp_path, monkeypatch):
+    import jgran.plots.movie as movie_mod
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "m.gif").write_text("an older movie")
+    monkeypatch.setattr(movie_mod, "draw_movie", _fail)
+    code, out, err = run_cli(["run", *RUN, "--out", "r.nc", "--movie", "m.gif", "--frames-per-period", str(FPP),
+                              "--checkpoint-every", "2"])
+    assert code == 0, err
+    assert err.strip().splitlines() == ["jgran: warning: the movie m.gif could not be drawn (RuntimeError: drawing failed "
+                                        "on purpose); its 8 integrated frames are in m.frames.nc; the data are in r.nc"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.frames.nc", "r.nc"]  # no older movie, no checkpoint
+    with xr.open_dataset(tmp_path / "m.frames.nc") as fr, xr.open_dataset(tmp_path / "r.nc") as ds:
+        assert fr["rho"].shape == (2 * FPP, 8, 8) and fr.attrs["start_period"] == 2
+        np.testing.assert_allclose(fr["rho"].values[0], ds["rho"].values[2], rtol=0, atol=0)  # the snapshot it starts at
+
+
+def test_movie_of_a_member_that_cannot_be_drawn_keeps_the_frames(sweep_file, tmp_path, monkeypatch):
+    import jgran.plots.movie as movie_mod
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(movie_mod, "draw_movie", _fail)
+    code, _, err = run_cli(["movie", str(sweep_file), "--member", "1", "--frames-per-period", str(FPP), "--out", "sm.gif"])
+    assert code == 1 and len(err.strip().splitlines()) == 1, err
+    assert "the movie sm.gif could not be drawn (RuntimeError: drawing failed on purpose); its 8 integrated frames are in sm.frames.nc" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sm.frames.nc"]
+
+
+def test_movie_of_a_folder_says_it_is_a_folder(tmp_path):
+    code, _, err = run_cli(["movie", str(tmp_path), "--member", "0", "--out", str(tmp_path / "m.gif")])
+    one_line_error(code, err)
+    assert "is a folder; give a file written by jgran sweep" in err and "no such file" not in err

@@ -389,7 +389,10 @@ def _make_movie(args, run, start):
                         rtol=run.config.rtol, atol=run.config.atol)
         print(f"wrote {args.movie}: {n} frames, periods {start}..{run.config.periods}")
     except Exception as e:  # noqa: BLE001
-        warn(f"the movie {args.movie} could not be made ({type(e).__name__}: {one_line(e)}); the data are in {args.out}")
+        text = one_line(e)
+        if not text.startswith(f"the movie {args.movie} "):  # write_movie's own sentence says where its frames are
+            text = f"the movie {args.movie} could not be made ({type(e).__name__}: {text})"
+        warn(f"{text}; the data are in {args.out}")
 
 
 

@@ -51,6 +51,10 @@ class Params(eqx.Module):
 
     def __init__(self, gamma=2.25, omega=1.0, tau=1.0, mu=1.0, te=2.0, law=None, side_slip=0.0, plate_slip=0.0,
                  lid_slip=0.0):
+        with np.errstate(over="ignore"):  # a number beyond float32 is inf there, refused by check_params with the reason
+            self._set(gamma, omega, tau, mu, te, law, side_slip, plate_slip, lid_slip)
+
+    def _set(self, gamma, omega, tau, mu, te, law, side_slip, plate_slip, lid_slip):
         self.gamma = jnp.asarray(gamma, dtype=float)
         self.omega = jnp.asarray(omega, dtype=float)
         self.tau = jnp.asarray(tau, dtype=float)

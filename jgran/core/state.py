@@ -75,6 +75,15 @@ def initial_state(grid: Grid, mean_density=0.35, noise=1e-3, seed=0) -> State:
       whatever the precision (`initial_noise`), so float32 and float64 runs of a
       seed start from the same state to float32 rounding.
     """
+    from ..core.params import check_number, concrete
+
+    for name, v in (("mean_density", mean_density), ("noise", noise)):
+        v = concrete(v)  # traced (a vmapped sweep): checked by its caller
+        if v is not None:
+            check_number(name, v)
+    v = concrete(noise)
+    if v is not None and np.any(v >= 1):
+        raise ValueError(f"noise = {np.max(v):g}: must be below 1 (rho = mean_density (1 + noise N(0, 1)) must stay positive)")
     mean_density = jnp.asarray(mean_density, dtype=float)
     rho = mean_density * (1.0 + noise * jnp.asarray(initial_noise(grid.nx, grid.nz, seed), dtype=mean_density.dtype))
     zeros = jnp.zeros_like(mean_density)
