@@ -121,7 +121,7 @@ def test_a_failed_picture_keeps_the_data_and_removes_an_older_picture(tmp_path, 
     monkeypatch.setattr(plot_mod, "plot_run", _fail)
     code, stdout, err = run_cli(["run", *SMALL, "--gamma", "2.0", "--out", str(out)])
     assert code == 0, err
-    assert err.strip().splitlines() == [f"jgran: warning: the picture {tmp_path / 'r.png'} could not be drawn (drawing failed "
+    assert err.strip().splitlines() == [f"jgran: warning: the picture {tmp_path / 'r.png'} could not be drawn (RuntimeError: drawing failed "
                                         f"on purpose); the older picture of that name was removed; the data are in {out}"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r.nc"]
     assert xr.open_dataset(out).sizes["t"] == 7 and '"amplitude"' in stdout  # the summary still comes

@@ -126,7 +126,7 @@ def test_sweep_over_side_slip_weakens_the_rolls():
         (Grid(6, 6), Params(side_slip=2.0), "side walls are no-slip"),
         (Grid(6, 6, z_boundary="free-slip"), Params(plate_slip=1.0), "plate is free-slip"),
         (Grid(6, 6, lid_boundary="slip"), Params(plate_slip=1.0, lid_slip=1.0), "plate is no-slip"),
-        (Grid(6, 6, x_boundary="slip"), Params(side_slip=np.nan), "negative only on the side walls"),
+        (Grid(6, 6, x_boundary="slip"), Params(side_slip=np.nan), "side_slip = nan: give a number"),
         (Grid(6, 6, z_boundary="slip"), Params(plate_slip=-1.0), "negative slip length on the plate is unstable"),
         (Grid(6, 6, lid_boundary="slip"), Params(lid_slip=-3.0), "negative slip length on the lid"),
         (Grid(6, 6, x_boundary="slip"), Params(side_slip=-0.5), r"\|b\| >= .* = 1\.118"),
