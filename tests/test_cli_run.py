@@ -166,3 +166,27 @@ def test_movie_flags_without_a_movie_are_refused(flags, tmp_path):
     assert code == 2 and len(err.strip().splitlines()) == 1, err
     assert "only shape a movie: give --movie FILE.gif with" in err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_float32_and_float64_start_from_the_same_noise():
+    """Issue 24 item 6: the noise was drawn in the working dtype (jax.random.normal's float32 stream is
+    another sequence), so the two precisions started 1.8e-3 apart in rho on the 32 x 32 default. Now it is
+    drawn once in float64: float32 is its rounding, float64 is bitwise what it was (values from before the change)."""
+    import jax
+
+    from jgran.core.grid import Grid
+    from jgran.core.state import initial_state
+
+    r64 = np.asarray(initial_state(Grid(8, 8), 0.35, 1e-3, 0).rho)
+    assert r64.dtype == np.float64
+    assert (r64[0, 0], r64[3, 5], r64[7, 7]) == (0.34996523531576573, 0.350142756610316, 0.35029818267353885)
+    assert float(np.sum(r64 * np.arange(64).reshape(8, 8))) == 705.5501937259978
+    r = np.asarray(initial_state(Grid(8, 8), 0.2, 0.3, 7).rho)  # (one shape: each new one compiles the draw, ~3 s)
+    with jax.enable_x64(False):
+        r32 = np.asarray(initial_state(Grid(8, 8), 0.35, 1e-3, 0).rho)
+        r32b = np.asarray(initial_state(Grid(8, 8), 0.2, 0.3, 7).rho)
+    assert r32.dtype == np.float32
+    np.testing.assert_allclose(r32, r64, rtol=4 * np.finfo(np.float32).eps, atol=0)
+    np.testing.assert_allclose(r32b, r, rtol=4 * np.finfo(np.float32).eps, atol=0)
+    with pytest.raises(ValueError, match="concrete integer"):
+        jax.jit(lambda s: initial_state(Grid(8, 8), 0.35, 1e-3, s).rho)(0)

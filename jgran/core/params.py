@@ -139,7 +139,10 @@ def with_number(params: Params, name: str, value) -> Params:
     get = number_path(name, params)
     if get(params) is None:
         params = eqx.tree_at(lambda p: p.law, params, with_optional_leaves(params.law, [name.split(".")[-1]]))
-    return eqx.tree_at(get, params, jnp.asarray(value, dtype=float))
+    if name.replace("-", "_") in SLIP_LENGTHS:
+        return eqx.tree_at(get, params, slip_leaf(value))
+    with np.errstate(over="ignore"):  # beyond float32: inf, which check_params refuses with the reason
+        return eqx.tree_at(get, params, jnp.asarray(value, dtype=float))
 
 
 def concrete(x):
@@ -266,6 +269,15 @@ def slip_leaf(b):
     return jnp.asarray(b, dtype=float)
 
 
+def _dtype(leaf):
+    """The precision a leaf is computed in: a JAX array's own, else (NumPy, Python) the working one."""
+    import jax
+
+    if isinstance(leaf, jax.Array) and jnp.issubdtype(leaf.dtype, jnp.floating):
+        return leaf.dtype
+    return None
+
+
 def check_params(params: Params, grid=None) -> None:
     """Raise ValueError for values no run can use (works on concrete, possibly batched, leaves);
     with the `grid`, also the slip lengths against its walls (`check_walls`)."""
@@ -276,13 +288,13 @@ def check_params(params: Params, grid=None) -> None:
         leaf = getattr(params, name)
         v = concrete(leaf)
         if v is not None:
-            check_number(name, v, np.asarray(leaf).dtype if eqx.is_array(leaf) else None)
+            check_number(name, v, _dtype(leaf))
     law = params.law
     for leaf_name in ("rho_c", "beta", "alpha", "g_over_gamma", "smoothing"):
         leaf = getattr(law, leaf_name, None)
         v = None if leaf is None else concrete(leaf)
         if v is not None:
-            check_number(leaf_name, v, np.asarray(leaf).dtype if eqx.is_array(leaf) else None)
+            check_number(leaf_name, v, _dtype(leaf))
     if hasattr(law, "rho_c"):
         v = concrete(law.rho_c)
         if v is not None and np.any(v <= 0):
