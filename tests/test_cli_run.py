@@ -190,3 +190,18 @@ def test_float32_and_float64_start_from_the_same_noise():
     np.testing.assert_allclose(r32b, r, rtol=4 * np.finfo(np.float32).eps, atol=0)
     with pytest.raises(ValueError, match="concrete integer"):
         jax.jit(lambda s: initial_state(Grid(8, 8), 0.35, 1e-3, s).rho)(0)
+
+
+def test_a_failed_analysis_keeps_the_snapshots(tmp_path, monkeypatch):
+    import jgran.files.io as io_mod
+    from cli_helpers import run_cli
+
+    out = tmp_path / "r.nc"
+    monkeypatch.setattr(io_mod, "find_rolls", _fail)
+    code, _, err = run_cli(["run", *SMALL, "--gamma", "2.0", "--out", str(out)])
+    assert code == 1 and len(err.strip().splitlines()) == 1, err
+    assert f"the analysis of the run failed (RuntimeError: drawing failed on purpose); its snapshots are in {out}" in err
+    with xr.open_dataset(out) as ds:
+        assert ds.sizes["t"] == 7 and ds.attrs["analysis"] == "failed: snapshots only" and ds.attrs["gamma"] == 2.0
+        np.testing.assert_allclose(ds["rho"].sum(("x", "z")).values, 0.35 * 64, rtol=1e-13)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.nc"]

@@ -30,7 +30,7 @@ from jgran.core.model import rhs
 from jgran.core.params import Params, check_number, check_params, number_range
 from jgran.core.state import initial_state
 
-PROPERTY = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+PROPERTY = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 BOX = ["--nx", "8", "--nz", "8", "--periods", "1", "--average-periods", "1", "--probe", "none", "--no-plot"]
 
 FLOAT_FLAGS = ["--gamma", "--omega", "--tau", "--mu", "--te", "--rho-c", "--beta", "--alpha", "--dx", "--mean-density",

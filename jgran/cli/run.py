@@ -291,9 +291,15 @@ def _write_outputs(args, run, params, grid, elapsed, plot_path) -> dict:
     """The run file first, then its summary line and the picture; a failure after the file is
     written says in one line that the data are there (the picture alone is a warning)."""
     from ..analysis.diagnostics import summary
-    from ..files.io import run_dataset, write_dataset
+    from ..files.io import raw_run_dataset, run_dataset, write_dataset
 
-    ds = run_dataset(run, args.average_periods, attrs={"mean_density": args.mean_density, "noise": args.noise, "seed": args.seed, "wall_time_s": elapsed})
+    attrs = {"mean_density": args.mean_density, "noise": args.noise, "seed": args.seed, "wall_time_s": elapsed}
+    try:
+        ds = run_dataset(run, args.average_periods, attrs=attrs)
+    except Exception as e:  # noqa: BLE001 - the analysis failed: keep the snapshots, then say so
+        write_dataset(raw_run_dataset(run, attrs), args.out)
+        raise RuntimeError(f"the analysis of the run failed ({type(e).__name__}: {one_line(e)}); its snapshots are in "
+                           f"{args.out} (without means, streamfunction or rolls)") from None
     dense = _packing_warning(run, params)
     if dense:
         ds.attrs["rho_bound_warning"] = dense

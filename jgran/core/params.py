@@ -206,8 +206,8 @@ def check_walls(params: Params, grid) -> None:
 #: "non-negative" (0 allowed; a value below the dtype's range computes as 0, its limit), "number" (any sign),
 #: "slip" (any sign or inf; |b| beyond the range computes as free-slip, its limit).
 RULES = {"gamma": "non-negative", "omega": "positive", "tau": "positive", "mu": "non-negative", "te": "positive",
-         "side_slip": "slip", "plate_slip": "slip", "lid_slip": "slip", "rho_c": "positive", "alpha": "non-negative",
-         "g_over_gamma": "number", "smoothing": "non-negative", "dx": "positive", "dz": "positive",
+         "side_slip": "slip", "plate_slip": "slip", "lid_slip": "slip", "rho_c": "positive", "alpha": "number",
+         "g_over_gamma": "number", "smoothing": "number", "dx": "positive", "dz": "positive",
          "mean_density": "positive", "noise": "non-negative", "mass": "positive"}
 
 

@@ -40,7 +40,7 @@ def law_from_attrs(attrs, name="file"):
     if cls is None:
         raise ValueError(
             f"{name}: law {kind!r} cannot be rebuilt from the file (known: {', '.join(c.__name__ for c in LAWS.values())}; "
-            "jgran.laws.register_law adds one); for a FunctionLaw build the Condition with condition_from_dataset(ds, law=...)"
+            "jgran.core.laws.register_law adds one); for a FunctionLaw build the Condition with condition_from_dataset(ds, law=...)"
         )
     kwargs = {}
     for f in dataclasses.fields(cls):
@@ -152,6 +152,25 @@ def run_dataset(run, average_periods: int = 4, attrs: dict | None = None) -> xr.
             "software": "jgran",
         }
     )
+    for k, v in (attrs or {}).items():
+        ds.attrs[k] = v if isinstance(v, (int, float, str)) else str(v)
+    return ds
+
+
+def raw_run_dataset(run, attrs: dict | None = None) -> xr.Dataset:
+    """The snapshots of a run as integrated (`rho`, `vx_face`, `vz_face` on t), with its parameters and
+    grid: what `run_dataset` keeps when its analysis (means, streamfunction, rolls) fails."""
+    grid, sol = run.grid, run.solution
+    st = jax.tree_util.tree_map(np.asarray, sol.state)
+    ds = xr.Dataset(
+        {"rho": (("t", "x", "z"), st.rho), "vx_face": (("t", "x_face", "z"), st.vx), "vz_face": (("t", "x", "z_face"), st.vz)},
+        coords={"t": ("t", np.asarray(sol.t)), "x": ("x", grid.x_centres()), "z": ("z", grid.z_centres()),
+                "x_face": ("x_face", grid.x_vx()), "z_face": ("z_face", grid.z_faces()[1:-1]),
+                "period": ("t", np.asarray(run.config.save_periods))},
+    )
+    ds.attrs.update({**params_attrs(run.params), **grid_attrs(grid), "method": run.config.method,
+                     "dt": float(run.dt) if run.dt is not None else "adaptive", "periods": run.config.periods,
+                     "software": "jgran", "analysis": "failed: snapshots only"})
     for k, v in (attrs or {}).items():
         ds.attrs[k] = v if isinstance(v, (int, float, str)) else str(v)
     return ds
