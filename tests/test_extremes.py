@@ -11,6 +11,7 @@ planned step finite and positive. The solver is never called here (a tripwire), 
 
 import math
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -30,6 +31,7 @@ from jgran.core.model import rhs
 from jgran.core.params import Params, check_number, check_params, number_range
 from jgran.core.state import initial_state
 
+RHS = eqx.filter_jit(rhs)
 PROPERTY = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 BOX = ["--nx", "8", "--nz", "8", "--periods", "1", "--average-periods", "1", "--probe", "none", "--no-plot"]
 
@@ -88,8 +90,7 @@ def computes(argv, precision):
     for t in (0.0, 0.25, 0.5):  # the forcing over a period, and the fields' time derivative
         t = float(t * 2 * np.pi / float(params.omega))
         assert np.isfinite(float(params.forcing(t)))
-    with jax.disable_jit():  # op by op: no compile of the whole right-hand side per example
-        d = rhs(0.0, state, params, grid, None)
+    d = RHS(0.0, state, params, grid, None)  # compiled once per kind of walls and precision (~1 s)
     for leaf in (d.rho, d.vx, d.vz):
         assert np.all(np.isfinite(np.asarray(leaf))), (argv, leaf)
 
