@@ -205,3 +205,23 @@ def test_a_failed_analysis_keeps_the_snapshots(tmp_path, monkeypatch):
         assert ds.sizes["t"] == 7 and ds.attrs["analysis"] == "failed: snapshots only" and ds.attrs["gamma"] == 2.0
         np.testing.assert_allclose(ds["rho"].sum(("x", "z")).values, 0.35 * 64, rtol=1e-13)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r.nc"]
+
+
+@pytest.mark.slow
+def test_float32_run_of_a_tall_box_draws_its_picture(tmp_path):
+    """Issue 24 item 2 as the user met it (a real float32 process, 8 x 32 cells): the fixed-bed curve cannot be
+    computed in float32 (Tsit5 at rtol 1e-11), so the picture comes without it, with one warning; before, rc 1
+    after the .nc, no picture, no summary."""
+    import os
+
+    (tmp_path / "a.png").write_text("an older picture")
+    p = subprocess.run([sys.executable, "-m", "jgran.cli", "run", "--precision", "float32", "--nx", "8", "--nz", "32",
+                        "--periods", "2", "--average-periods", "1", "--out", str(tmp_path / "a.nc")],
+                       capture_output=True, text=True, timeout=600, env={**os.environ, "JGRAN_CPU_DEVICES": "1"})
+    assert p.returncode == 0, p.stderr
+    # (once jgran.theory.fixed_bed meets float32 tolerances, the curve is drawn and there is no warning)
+    assert p.stderr.strip().splitlines() in ([], [f"jgran: warning: the fixed-bed curve (eq. 7) is left out of "
+                                                  f"{tmp_path / 'a.png'}: it could not be computed in float32 (The maximum "
+                                                  "number of solver steps was reached. Try increasing `max_steps`.)"]), p.stderr
+    assert '"amplitude"' in p.stdout and f"wrote {tmp_path / 'a.png'}" in p.stdout
+    assert (tmp_path / "a.png").read_bytes()[:4] == b"\x89PNG"
