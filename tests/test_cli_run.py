@@ -164,7 +164,8 @@ def test_movie_flags_without_a_movie_are_refused(flags, tmp_path):
 
     code, _, err = run_cli(["run", *SMALL, *flags, "--out", str(tmp_path / "r.nc"), "--dry-run"])
     assert code == 2 and len(err.strip().splitlines()) == 1, err
-    assert "only shape a movie: give --movie FILE.gif with" in err
+    assert ("only shape a movie: give --movie FILE.gif with them" if len(flags) > 2 else
+            "only shapes a movie: give --movie FILE.gif with it") in err
     assert list(tmp_path.iterdir()) == []
 
 

@@ -183,8 +183,9 @@ def _main(args) -> int:
         ck = ckm.read_checkpoint(args.resume)
         args = merge_resume_flags(args, ck, args.resume)
     if given and not args.movie:
-        raise ValueError(f"{' and '.join(_flag(f) for f in given)} only shape a movie: give --movie FILE.gif with "
-                         f"{'them' if len(given) > 1 else 'it'}, or drop {'them' if len(given) > 1 else 'it'}")
+        two = len(given) > 1
+        raise ValueError(f"{' and '.join(_flag(f) for f in given)} only shape{'' if two else 's'} a movie: give --movie "
+                         f"FILE.gif with {'them' if two else 'it'}, or drop {'them' if two else 'it'}")
     grid, params, state0 = make_model(args)
     probe = parse_probe(args.probe, grid)
     run_options = dict(periods=args.periods, method=args.method, dt=args.dt, save_every=args.save_every,
