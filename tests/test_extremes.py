@@ -95,15 +95,21 @@ def computes(argv, precision):
         assert np.all(np.isfinite(np.asarray(leaf))), (argv, leaf)
 
 
-@PROPERTY
-@given(flag=st.sampled_from(FLOAT_FLAGS + SLIP_FLAGS + INT_FLAGS), value=st.one_of(edge, huge_int),
-       precision=st.sampled_from(["float64", "float32"]))
-def test_every_number_flag_at_its_edges_is_refused_or_computes(flag, value, precision, float64_after, tmp_path):
+def flag_text(flag, value):
     text = repr(value) if isinstance(value, float) else str(value)
-    if flag in SLIP_FLAGS:
-        text = f"slip={text}"
-    argv = [*BOX, "--precision", precision, "--out", str(tmp_path / "x.nc"), f"{flag}={text}"]
-    if flag == "--lid-boundary":
+    return f"{flag}=slip={text}" if flag in SLIP_FLAGS else f"{flag}={text}"
+
+
+flag_values = st.tuples(st.sampled_from(FLOAT_FLAGS + SLIP_FLAGS + INT_FLAGS), st.one_of(edge, huge_int))
+
+
+@PROPERTY
+@given(pairs=st.lists(flag_values, min_size=1, max_size=2, unique_by=lambda p: p[0]),
+       precision=st.sampled_from(["float64", "float32"]))
+def test_every_number_flag_at_its_edges_is_refused_or_computes(pairs, precision, float64_after, tmp_path):
+    """One or two flags at once (two: products of extremes, e.g. --te 1e70 --dx 1e-70)."""
+    argv = [*BOX, "--precision", precision, "--out", str(tmp_path / "x.nc"), *(flag_text(f, v) for f, v in pairs)]
+    if any(f == "--lid-boundary" for f, _ in pairs) and not any(f == "--z-boundary" for f, _ in pairs):
         argv += ["--z-boundary", "slip=0"]
     code, out, err = run_cli(["run", "--dry-run", *argv])
     if code != 0:
