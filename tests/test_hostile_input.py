@@ -382,3 +382,10 @@ def test_a_real_process_prints_one_line_for_a_corrupt_checkpoint(workdir, good_c
     assert p.returncode == 2 and p.stdout == ""
     lines = p.stderr.splitlines()
     assert len(lines) == 1 and lines[0].startswith("jgran run: error: ") and str(bad) in lines[0], p.stderr
+
+
+def test_a_config_that_is_not_utf8_says_so(workdir):
+    """(Python's decoder text, 'unexpected end of data', read like a jgran bug)"""
+    (workdir / "u.toml").write_bytes(b"gamma = 2\n# \xc2")
+    line = check_outcome(*dry(workdir, "--config", "u.toml"))
+    assert "not valid TOML (not UTF-8 text: byte 0xc2 at position 12)" in line

@@ -240,7 +240,9 @@ def parse_with_config(parser: argparse.ArgumentParser, argv):
             fail(f"--config {args.config}: is a directory, not a TOML file")
         except OSError as e:
             fail(f"--config {args.config}: cannot be read ({e.strerror or e})")
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        except UnicodeDecodeError as e:  # (Python's own text says 'unexpected end of data', which reads like a bug)
+            fail(f"--config {args.config}: not valid TOML (not UTF-8 text: byte {e.object[e.start]:#04x} at position {e.start})")
+        except tomllib.TOMLDecodeError as e:
             fail(f"--config {args.config}: not valid TOML ({e})")
         actions = {a.dest: a for a in sub._actions}
         defaults = {}
