@@ -112,11 +112,11 @@ def test_any_flag_values_end_in_a_plan_or_one_line(workdir, pairs):
         (["--nx", "100000", "--nz", "100000"], "more than this tool will allocate"),
         (["--nx", "1000", "--nz", "1000", "--periods", "2000", "--average-periods", "2"], "GiB"),  # snapshots of a huge grid
         (["--periods", str(10**12)], "steps"),
-        (["--dt", "1e-300"], "steps"),
-        (["--gamma", "1e300"], "steps"),
-        (["--dx", "1e-200"], "no stable time step"),
-        (["--te", "1e300"], "steps"),
-        (["--omega", "1e-300"], "steps"),
+        (["--dt", "1e-300"], "too small to compute with"),
+        (["--gamma", "1e300"], "too large to compute with"),
+        (["--dx", "1e-200"], "too small to compute with"),
+        (["--te", "1e300"], "too large to compute with"),
+        (["--omega", "1e-300"], "too small to compute with"),
         (["--seed", str(2**63)], "--seed"),
         (["--probe", "1,2,3"], "--probe"),
         (["--law", "enskog", "--mean-density", "1.0"], "singular at rho = 1"),
@@ -382,3 +382,10 @@ def test_a_real_process_prints_one_line_for_a_corrupt_checkpoint(workdir, good_c
     assert p.returncode == 2 and p.stdout == ""
     lines = p.stderr.splitlines()
     assert len(lines) == 1 and lines[0].startswith("jgran run: error: ") and str(bad) in lines[0], p.stderr
+
+
+def test_a_config_that_is_not_utf8_says_so(workdir):
+    """(Python's decoder text, 'unexpected end of data', read like a jgran bug)"""
+    (workdir / "u.toml").write_bytes(b"gamma = 2\n# \xc2")
+    line = check_outcome(*dry(workdir, "--config", "u.toml"))
+    assert "not valid TOML (not UTF-8 text: byte 0xc2 at position 12)" in line

@@ -7,12 +7,13 @@ from ..files.io import check_writable  # noqa: F401  (an output path is the file
 import argparse
 import math
 import os
+import re
 import sys
 import tomllib
 
 from ..core.grid import Grid
 from ..core.laws import CutoffLaw, LongTailLaw
-from ..core.params import Params
+from ..core.params import Params, check_number
 from ..core.state import initial_state
 
 from ..core.laws import LAWS
@@ -54,7 +55,7 @@ def split_boundary(text) -> tuple[str, float]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r}: the slip length {value!r} is not a number") from None
     if math.isnan(b) or b == -math.inf:
-        raise argparse.ArgumentTypeError(f"{text!r}: the slip length must be a number >= 0 or inf (free-slip)")
+        raise argparse.ArgumentTypeError(f"{text!r}: the slip length must be a number (negative only on the side walls) or inf (free-slip)")
     return "slip", b
 
 
@@ -65,6 +66,16 @@ def positive_int(text):
         raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
     if v < 1:
         raise argparse.ArgumentTypeError(f"{v} must be at least 1")
+    return v
+
+
+def non_negative_int(text):
+    try:
+        v = int(text)
+    except (TypeError, ValueError):
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"{v} must be 0 or more")
     return v
 
 
@@ -90,7 +101,12 @@ def one_line_errors(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
         parser.exit(2, f"{parser.prog}: error: {message} (see {parser.prog} --help)\n")
 
     parser.error = error
+    # argparse reads '-1e308', '-inf' and '-5e-324' as unknown options ('expected one argument'); they are numbers
+    parser._negative_number_matcher = NEGATIVE_NUMBER
     return parser
+
+
+NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)(e[-+]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
 
 
 def add_model_flags(p: argparse.ArgumentParser) -> None:
@@ -164,10 +180,13 @@ def make_law(args):
 
 def make_model(args):
     """Grid, Params and initial State from parsed flags (validated before any compile)."""
+    apply_precision(args)
+    check_flag_numbers(args)
     if getattr(args, "mass", None) is not None:
         if args.mass <= 0:
             raise ValueError(f"--mass {args.mass}: must be positive")
         args.mean_density = args.mass / (args.nx * args.nz * args.dx**2)  # recorded as the run's fill
+        check_number("mean_density", args.mean_density, flag="--mass / (Lx Lz), the fill,")
     if args.mean_density <= 0:
         raise ValueError(f"--mean-density {args.mean_density}: must be positive")
     if args.law == "enskog" and args.mean_density >= 1:
@@ -178,7 +197,6 @@ def make_model(args):
         raise ValueError(f"--seed {args.seed!r}: must be an integer between -2**63 and 2**63 - 1")
     if args.nx * args.nz > 4096 * 4096:
         raise ValueError(f"--nx {args.nx} --nz {args.nz}: {args.nx * args.nz} cells is more than this tool will allocate")
-    apply_precision(args)
     (xb, side), (zb, plate) = split_boundary(args.x_boundary), split_boundary(args.z_boundary)
     lb, lid = (zb, plate) if getattr(args, "lid_boundary", None) is None else split_boundary(args.lid_boundary)
     grid = Grid(args.nx, args.nz, dx=args.dx, x_boundary=xb, z_boundary=zb, lid_boundary=lb,
@@ -190,6 +208,20 @@ def make_model(args):
     check_walls(params, grid)  # a negative slip length: one line, before any compile
     state0 = initial_state(grid, args.mean_density, args.noise, args.seed)
     return grid, params, state0
+
+
+#: the model's number flags, each checked as its concept is (`jgran.core.params.check_number`)
+NUMBER_FLAGS = {"gamma": "gamma", "omega": "omega", "tau": "tau", "mu": "mu", "te": "te", "rho_c": "rho_c",
+                "beta": "beta", "alpha": "alpha", "dx": "dx", "mean_density": "mean_density", "mass": "mass",
+                "noise": "noise", "dt": "dx"}  # dt: like a spacing, positive and a divisor
+
+
+def check_flag_numbers(args) -> None:
+    """Every number flag within what the working precision computes with (one line naming the flag)."""
+    for dest, concept in NUMBER_FLAGS.items():
+        v = getattr(args, dest, None)
+        if v is not None:
+            check_number(concept, v, flag="--" + dest.replace("_", "-"))
 
 
 def parse_with_config(parser: argparse.ArgumentParser, argv):
@@ -208,7 +240,9 @@ def parse_with_config(parser: argparse.ArgumentParser, argv):
             fail(f"--config {args.config}: is a directory, not a TOML file")
         except OSError as e:
             fail(f"--config {args.config}: cannot be read ({e.strerror or e})")
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        except UnicodeDecodeError as e:  # (Python's own text says 'unexpected end of data', which reads like a bug)
+            fail(f"--config {args.config}: not valid TOML (not UTF-8 text: byte {e.object[e.start]:#04x} at position {e.start})")
+        except tomllib.TOMLDecodeError as e:
             fail(f"--config {args.config}: not valid TOML ({e})")
         actions = {a.dest: a for a in sub._actions}
         defaults = {}

@@ -17,11 +17,18 @@ import os
 import sys
 import time
 
-from .common import check_writable, one_line_main, warn
+from .common import check_writable, one_line, one_line_main, warn
 
 # flags that a resumed run may change; every other flag is the checkpoint's
 RESUME_OVERRIDES = ("out", "plot", "no_plot", "checkpoint_every", "dry_run", "movie", "movie_periods", "frames_per_period")
 NOT_STORED = ("_parser", "_main", "command", "config", "resume", "dry_run")
+
+
+class Default(int):
+    """A flag's default, told apart from the same number given on the command line (or in --config)."""
+
+
+MOVIE_ONLY = ("movie_periods", "frames_per_period")
 
 
 def add_parser(subparsers):
@@ -54,9 +61,9 @@ def add_parser(subparsers):
     g.add_argument("--movie", default=None, metavar="FILE.gif",
                    help="after the run, a movie of its last --movie-periods periods: density, mass flux, plate position "
                    "(.gif with Pillow, or .mp4 with ffmpeg on PATH)")
-    g.add_argument("--movie-periods", type=positive_int, default=2, metavar="N",
+    g.add_argument("--movie-periods", type=positive_int, default=Default(2), metavar="N",
                    help="periods the movie shows, re-integrated from the saved snapshot at their start (default %(default)s)")
-    g.add_argument("--frames-per-period", "--movie-fps", dest="frames_per_period", type=positive_int, default=24, metavar="N",
+    g.add_argument("--frames-per-period", "--movie-fps", dest="frames_per_period", type=positive_int, default=Default(24), metavar="N",
                    help="movie frames per forcing period, at least 2; it plays one period a second (default %(default)s)")
     p.set_defaults(_parser=p, _main=main)
     return p
@@ -171,9 +178,14 @@ def _main(args) -> int:
     from .common import make_model
 
     ck = None
+    given = [f for f in MOVIE_ONLY if not isinstance(getattr(args, f), Default)]
     if args.resume:
         ck = ckm.read_checkpoint(args.resume)
         args = merge_resume_flags(args, ck, args.resume)
+    if given and not args.movie:
+        two = len(given) > 1
+        raise ValueError(f"{' and '.join(_flag(f) for f in given)} only shape{'' if two else 's'} a movie: give --movie "
+                         f"FILE.gif with {'them' if two else 'it'}, or drop {'them' if two else 'it'}")
     grid, params, state0 = make_model(args)
     probe = parse_probe(args.probe, grid)
     run_options = dict(periods=args.periods, method=args.method, dt=args.dt, save_every=args.save_every,
@@ -191,7 +203,7 @@ def _main(args) -> int:
         if os.path.abspath(ck_path) == os.path.abspath(args.out):
             raise ValueError(f"--out {args.out}: the checkpoint would overwrite the output; name the output *.nc")
         check_writable(ck_path, "checkpoint")
-    every = args.checkpoint_every or config.periods
+    every = min(args.checkpoint_every or config.periods, config.periods)  # more than the run: one piece
     movie_start = _check_movie_flags(args, config, plot_path, ck_path if pieces else None)
 
     if ck is not None and not args.dry_run:
@@ -277,37 +289,61 @@ def _run_in_pieces(args, state0, params, grid, config, dt, every, ck, ck_path):
 
 
 def _write_outputs(args, run, params, grid, elapsed, plot_path) -> dict:
-    """The run file first, then its summary line and the picture (which may fail alone)."""
+    """The run file first, then its summary line and the picture; a failure after the file is
+    written says in one line that the data are there (the picture alone is a warning)."""
     from ..analysis.diagnostics import summary
-    from ..files.io import run_dataset, write_dataset
+    from ..files.io import raw_run_dataset, run_dataset, write_dataset
 
-    ds = run_dataset(run, args.average_periods, attrs={"mean_density": args.mean_density, "noise": args.noise, "seed": args.seed, "wall_time_s": elapsed})
+    attrs = {"mean_density": args.mean_density, "noise": args.noise, "seed": args.seed, "wall_time_s": elapsed}
+    try:
+        ds = run_dataset(run, args.average_periods, attrs=attrs)
+    except Exception as e:  # noqa: BLE001 - the analysis failed: keep the snapshots, then say so
+        write_dataset(raw_run_dataset(run, attrs), args.out)
+        raise RuntimeError(f"the analysis of the run failed ({type(e).__name__}: {one_line(e)}); its snapshots are in "
+                           f"{args.out} (without means, streamfunction or rolls)") from None
     dense = _packing_warning(run, params)
     if dense:
         ds.attrs["rho_bound_warning"] = dense
     write_dataset(ds, args.out)
+    # pictures of an older run under the same names would sit beside this run's data as if they were its own
+    stale = [p for p in (plot_path, args.movie) if p and os.path.isfile(p)]
+    for path in stale:
+        os.remove(path)
     if dense:
         warn(dense)
-    info = summary(run, args.average_periods)
+    try:
+        info = summary(run, args.average_periods)
+    except Exception as e:  # noqa: BLE001
+        raise RuntimeError(f"the run's summary failed after its data were written ({type(e).__name__}: {one_line(e)}); "
+                           f"the data are in {args.out}") from None
     print(
         f"wrote {args.out}: {args.periods} periods ({run.config.method}, dt = {run.dt if run.dt else 'adaptive'}) in {elapsed:.1f} s; "
         f"{info['n_rolls']} rolls ({ds.attrs['n_main_rolls']} main), convection amplitude max|psi| = {info['amplitude']:.4g}, mass drift {info['mass_drift']:.1e}"
     )
     if plot_path:
-        from ..plots.plot import plot_run
-        from ..theory.fixed_bed import fixed_bed_profile
-
-        fixed = None
-        try:
-            fixed = fixed_bed_profile(params.law, args.tau, args.te, grid.lz, args.mean_density)
-        except ValueError:
-            pass
-        try:  # a picture of the data: if it fails, the file stays
-            plot_run(ds, plot_path, fixed_bed=fixed)
-            print(f"wrote {plot_path}")
-        except Exception as e:  # noqa: BLE001
-            warn(f"the picture {plot_path} could not be drawn ({type(e).__name__}: {e}); the data are in {args.out}")
+        _draw_picture(args, ds, params, grid, plot_path, removed=plot_path in stale)
     return info
+
+
+def _draw_picture(args, ds, params, grid, plot_path, removed=False):
+    """The PNG of the run, with the fixed bed's profile where it can be computed; a failure is one warning line."""
+    from ..plots.plot import plot_run
+    from ..theory.fixed_bed import fixed_bed_profile
+
+    fixed = None
+    try:  # a reference curve only: the picture is drawn without it if it cannot be had
+        fixed = fixed_bed_profile(params.law, args.tau, args.te, grid.lz, args.mean_density)
+    except ValueError:
+        pass  # no fixed bed exists (a fill at or above rho_c)
+    except Exception as e:  # noqa: BLE001 - e.g. its ODE cannot meet its tolerances in float32
+        warn(f"the fixed-bed curve (eq. 7) is left out of {plot_path}: it could not be computed "
+             f"in {ds.attrs.get('precision', 'this precision')} ({one_line(e).split(' (an internal check')[0]})")
+    try:  # a picture of the data: if it fails, the file stays
+        plot_run(ds, plot_path, fixed_bed=fixed)
+        print(f"wrote {plot_path}")
+    except Exception as e:  # noqa: BLE001
+        old = "; the older picture of that name was removed" if removed else ""
+        warn(f"the picture {plot_path} could not be drawn ({type(e).__name__}: {one_line(e)}){old}; the data are in {args.out}")
 
 
 def _check_movie_flags(args, config, plot_path, ck_path):
@@ -333,7 +369,12 @@ def _check_movie_flags(args, config, plot_path, ck_path):
         raise ValueError(
             f"--movie-periods {args.movie_periods} starts the movie at period {start}, which --save-every {args.save_every} "
             f"does not save: give a --save-every that divides {start} (e.g. 1), or --movie-periods {near}")
+    from ..plots.movie import frames_path
+
     others = {"--out": args.out, "--plot": plot_path, "checkpoint": ck_path}
+    if any(p and os.path.abspath(p) == os.path.abspath(frames_path(args.movie)) for p in others.values()):
+        raise ValueError(f"--movie {args.movie}: its frames would be kept in {frames_path(args.movie)} if it cannot be "
+                         "drawn, which is another output's name: give the movie another name")
     for flag, path in others.items():
         if path and os.path.abspath(path) == os.path.abspath(args.movie):
             raise ValueError(f"--movie {args.movie} is the same file as {flag}: give the movie its own name")
@@ -355,7 +396,10 @@ def _make_movie(args, run, start):
                         rtol=run.config.rtol, atol=run.config.atol)
         print(f"wrote {args.movie}: {n} frames, periods {start}..{run.config.periods}")
     except Exception as e:  # noqa: BLE001
-        warn(f"the movie {args.movie} could not be made ({type(e).__name__}: {e}); the data are in {args.out}")
+        text = one_line(e)
+        if not text.startswith(f"the movie {args.movie} "):  # write_movie's own sentence says where its frames are
+            text = f"the movie {args.movie} could not be made ({type(e).__name__}: {text})"
+        warn(f"{text}; the data are in {args.out}")
 
 
 

@@ -82,6 +82,10 @@ class Grid(eqx.Module):
         for name, h in (("dx", dx), ("dz", dz)):
             if isinstance(h, (int, float, np.floating, np.integer)) and not (np.isfinite(h) and h > 0):
                 raise ValueError(f"{name} = {h}: the grid spacing must be a positive finite number")
+            if isinstance(h, (int, float, np.floating, np.integer)):  # and within what the precision computes with
+                from ..core.params import check_number
+
+                check_number(name, h, jnp.asarray(0.0, dtype=float).dtype)
         lid_boundary = z_boundary if lid_boundary is None else lid_boundary
         for name, b, allowed in (("x_boundary", x_boundary, X_BOUNDARIES), ("z_boundary", z_boundary, WALLS),
                                  ("lid_boundary", lid_boundary, WALLS)):
@@ -89,9 +93,9 @@ class Grid(eqx.Module):
                 raise ValueError(f"{name} = {b!r}: choose one of {', '.join(allowed)}")
         if flux_limit is not None:
             if isinstance(flux_limit, bool) or not isinstance(flux_limit, (int, float, np.integer, np.floating)):
-                raise ValueError(f"flux_limit = {flux_limit!r}: give a number >= 1, or None for the centred flux")
+                raise ValueError(f"flux_limit = {flux_limit!r}: give a number >= 1, or leave it out for the paper's centred flux")
             if not (np.isfinite(flux_limit) and flux_limit >= 1):
-                raise ValueError(f"flux_limit = {flux_limit}: must be a finite number >= 1 (None: the centred flux)")
+                raise ValueError(f"flux_limit = {flux_limit}: must be a finite number >= 1 (leave it out for the paper's centred flux)")
             flux_limit = float(flux_limit)
         scheme = scheme_name(scheme)
         if scheme != "centred" and flux_limit is not None:
