@@ -1,0 +1,121 @@
+# The documentation site: `pip install -e '.[docs]'`, then `mkdocs build --strict` (or `mkdocs serve`).
+site_name: jgran
+site_description: Differentiable, vectorised JAX solver for the traffic equations (model B) of granular convection
+docs_dir: docs
+site_dir: site
+strict: true
+
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - navigation.indexes
+    - navigation.top
+    - navigation.footer
+    - content.code.copy
+    - search.highlight
+  palette:
+    - scheme: default
+      primary: indigo
+      toggle: { icon: material/brightness-7, name: Dark mode }
+    - scheme: slate
+      primary: indigo
+      toggle: { icon: material/brightness-4, name: Light mode }
+
+# Everything under docs/ that is not a page: the scripts that made the figures and their data.
+exclude_docs: |
+  scripts/
+  hooks/
+  figures/**/*.json
+  figures/**/*.nc
+
+hooks:
+  - docs/hooks/site_links.py
+
+validation:
+  omitted_files: warn
+  absolute_links: warn
+  unrecognized_links: warn
+  anchors: warn   # a link to a missing #anchor fails the strict build too
+
+markdown_extensions:
+  - admonition
+  - attr_list
+  - md_in_html
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.details
+  - pymdownx.superfences
+  - pymdownx.highlight:
+      anchor_linenums: true
+  - pymdownx.inlinehilite
+
+extra_css:
+  - stylesheets/extra.css
+
+plugins:
+  - search
+  # README.md and REPRODUCTION.md live at the repository root: included, with their
+  # relative links rewritten to the including page.
+  - include-markdown
+  - mkdocs-jupyter:
+      include: ["*.ipynb"]
+      execute: false
+      cache: false   # its default cache writes .cache/ into the repository
+      include_source: true
+      ignore_h1_titles: true
+  - mkdocstrings:
+      default_handler: python
+      handlers:
+        python:
+          paths: [.]
+          options:
+            docstring_style: numpy
+            docstring_section_style: table
+            show_source: true
+            show_root_heading: true
+            show_root_full_path: false
+            show_symbol_type_heading: true
+            show_symbol_type_toc: true
+            show_signature_annotations: true
+            separate_signature: true
+            signature_crossrefs: false
+            members_order: source
+            merge_init_into_class: true
+            filters: ["!^_"]
+            heading_level: 2
+
+nav:
+  - Home: index.md
+  - Getting started: getting-started.md
+  - User guide:
+      - Sweeps and bifurcation diagrams: sweep.md
+      - Regime maps: regimes.md
+      - Fits of the mean-speed law: fit.md
+      - The robust scheme: robust-scheme.md
+      - float64 and float32: precision.md
+      - Reliability: reliability.md
+  - Theory and the paper:
+      - Exact onset (Floquet): floquet.md
+      - Linear stability (section III): stability.md
+      - Notes on the paper: paper-notes.md
+      - Reproduction of the paper: reproduction.md
+  - Notebooks:
+      - 1. Fixed bed and bouncing: notebooks/01_fixed_bed_and_bouncing.ipynb
+      - 2. Convection rolls: notebooks/02_convection_rolls.ipynb
+      - 3. Aspect ratio and laws: notebooks/03_aspect_ratio_and_laws.ipynb
+  - API reference:
+      - api/index.md
+      - Model: api/model.md
+      - Solving: api/solving.md
+      - Diagnostics: api/diagnostics.md
+      - Floquet: api/floquet.md
+      - Sweeps: api/sweeps.md
+      - Fits: api/fits.md
+      - Files: api/files.md
+      - Pictures: api/pictures.md
+      - Precision and devices: api/precision.md
+  - Development:
+      - Internals for contributors: api-notes.md
+      - Benchmarks: benchmarks.md
