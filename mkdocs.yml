@@ -49,6 +49,7 @@ markdown_extensions:
   - pymdownx.superfences
   - pymdownx.highlight:
       anchor_linenums: true
+      pygments_lang_class: true   # a language-* class on each block (the CSS wraps only text blocks)
   - pymdownx.inlinehilite
 
 extra_css:
@@ -63,6 +64,8 @@ plugins:
       include: ["*.ipynb"]
       execute: false
       cache: false   # its default cache writes .cache/ into the repository
+      # the notebooks' $...$ (its template configures MathJax 2; the plugin's default URL is empty)
+      custom_mathjax_url: https://cdnjs.cloudflare.com/ajax/libs/mathjax/2.7.7/MathJax.js?config=TeX-AMS_CHTML-full,Safe
       include_source: true
       ignore_h1_titles: true
   - mkdocstrings:

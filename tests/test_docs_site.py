@@ -1,0 +1,73 @@
+"""The documentation site: `mkdocs build --strict` passes, and the API reference covers jgran's public names.
+
+The strict build fails on a broken link or anchor, a page missing from the nav, or an API entry
+(`::: jgran.x.y`) that does not resolve. It needs the docs extra (`pip install -e '.[docs]'`) and
+is skipped without it.
+"""
+
+import ast
+import importlib.util
+import os
+import pathlib
+import subprocess
+import sys
+import time
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+PLUGINS = ("mkdocs", "material", "mkdocstrings_handlers.python", "mkdocs_jupyter", "mkdocs_include_markdown_plugin")
+
+
+def _missing_plugins():
+    missing = []
+    for name in PLUGINS:
+        try:
+            found = importlib.util.find_spec(name) is not None
+        except ModuleNotFoundError:
+            found = False
+        if not found:
+            missing.append(name)
+    return missing
+
+
+def _documented_names():
+    """Names imported from `jgran` in the code blocks of docs/api/*.md (`from jgran import ...`)."""
+    names = set()
+    for page in sorted((ROOT / "docs" / "api").glob("*.md")):
+        text = page.read_text(encoding="utf-8")
+        for block in text.split("```python")[1:]:
+            code = block.split("```")[0]
+            for node in ast.walk(ast.parse(code)):
+                if isinstance(node, ast.ImportFrom) and node.module == "jgran":
+                    names.update(a.name for a in node.names)
+    return names
+
+
+def test_api_reference_lists_every_public_name():
+    import jgran
+
+    missing = sorted(set(jgran.__all__) - _documented_names())
+    assert not missing, f"jgran.__all__ names with no page in docs/api/*.md: {missing}"
+
+
+def test_mkdocs_build_strict(tmp_path):
+    missing = _missing_plugins()
+    if missing:
+        pytest.skip(f"the docs extra is not installed (missing {', '.join(missing)}): pip install -e '.[docs]'")
+    site = tmp_path / "site"
+    env = dict(os.environ, NO_MKDOCS_2_WARNING="1")
+    start = time.perf_counter()
+    proc = subprocess.run(
+        [sys.executable, "-m", "mkdocs", "build", "--strict", "--quiet", "-f", str(ROOT / "mkdocs.yml"), "-d", str(site)],
+        cwd=ROOT, env=env, capture_output=True, text=True, timeout=300,
+    )
+    seconds = time.perf_counter() - start
+    assert proc.returncode == 0, f"mkdocs build --strict failed after {seconds:.1f} s:\n{proc.stdout}\n{proc.stderr}"
+    # the pages exist and carry what they are for: the reference rendered from a docstring, a notebook's cells
+    solving = (site / "api" / "solving" / "index.html").read_text(encoding="utf-8")
+    assert "Run model B from" in solving  # simulate's docstring
+    notebook = (site / "notebooks" / "02_convection_rolls" / "index.html").read_text(encoding="utf-8")
+    assert "initial_state" in notebook and "MathJax" in notebook
+    assert (site / "reproduction" / "index.html").is_file() and (site / "getting-started" / "index.html").is_file()
+    assert not (ROOT / ".cache").exists() or not any((ROOT / ".cache").glob("mkdocs-jupyter/*")), "the build wrote a cache into the repository"
