@@ -51,15 +51,30 @@ def test_api_reference_lists_every_public_name():
     assert not missing, f"jgran.__all__ names with no page in docs/api/*.md: {missing}"
 
 
+def test_every_reference_entry_has_a_docstring():
+    """Each `::: jgran.x.y` of docs/api/*.md has a docstring (mkdocstrings renders an empty entry without a warning)."""
+    griffe = pytest.importorskip("griffe", reason="the docs extra is not installed: pip install -e '.[docs]'")
+    package = griffe.load("jgran", search_paths=[str(ROOT)], resolve_aliases=True)
+    undocumented = []
+    for page in sorted((ROOT / "docs" / "api").glob("*.md")):
+        for line in page.read_text(encoding="utf-8").splitlines():
+            if line.startswith("::: "):
+                ident = line[4:].strip()
+                obj = package if ident == "jgran" else package[ident.removeprefix("jgran.")]
+                if obj.docstring is None or not obj.docstring.value.strip():
+                    undocumented.append(f"{page.name}: {ident}")
+    assert not undocumented, f"API entries without a docstring: {undocumented}"
+
+
 def test_mkdocs_build_strict(tmp_path):
     missing = _missing_plugins()
     if missing:
         pytest.skip(f"the docs extra is not installed (missing {', '.join(missing)}): pip install -e '.[docs]'")
     site = tmp_path / "site"
-    env = dict(os.environ, NO_MKDOCS_2_WARNING="1")
+    env = dict(os.environ, NO_MKDOCS_2_WARNING="1")  # no --quiet: it hides the warnings that --strict counts
     start = time.perf_counter()
     proc = subprocess.run(
-        [sys.executable, "-m", "mkdocs", "build", "--strict", "--quiet", "-f", str(ROOT / "mkdocs.yml"), "-d", str(site)],
+        [sys.executable, "-m", "mkdocs", "build", "--strict", "-f", str(ROOT / "mkdocs.yml"), "-d", str(site)],
         cwd=ROOT, env=env, capture_output=True, text=True, timeout=300,
     )
     seconds = time.perf_counter() - start

@@ -15,7 +15,8 @@ from ...core.state import State
 from ...integrate.solve import period_times
 from ...integrate.stepper import TABLEAUX, rk_step
 
-METHODS = tuple(TABLEAUX)  # the fixed-step methods of jgran.solve that the period map can use
+METHODS = tuple(TABLEAUX)
+"""The fixed-step methods of `jgran.integrate.solve` that the period map can use."""
 
 def _augmented_rhs(t, y, params, grid, h=None):
     """rhs and face fluxes of the grid's scheme; `h`, the step, feeds the upwind scheme's positivity limiter."""
@@ -58,6 +59,7 @@ def flatten_state(state: State):
 
 
 def unflatten_state(y, grid: Grid) -> State:
+    """The inverse of `flatten_state`: the State of `grid` whose raveled fields are the vector `y`."""
     sh = grid.shapes
     n1 = sh["rho"][0] * sh["rho"][1]
     n2 = n1 + sh["vx"][0] * sh["vx"][1]
