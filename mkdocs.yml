@@ -22,17 +22,17 @@ theme:
       primary: indigo
       toggle: { icon: material/brightness-4, name: Light mode }
 
-# Everything under docs/ that is not a page: the scripts that made the figures and their data.
+# Not part of the site: the scripts that made the figures, and this site's build hook.
+# (The figures' JSON numbers are published beside the PNGs: the pages link to them.)
 exclude_docs: |
   scripts/
   hooks/
-  figures/**/*.json
-  figures/**/*.nc
 
 hooks:
   - docs/hooks/site_links.py
 
 validation:
+  not_found: warn
   omitted_files: warn
   absolute_links: warn
   unrecognized_links: warn
