@@ -12,7 +12,7 @@ import posixpath
 import re
 
 # repository file (relative to the repository root) -> site page (relative to docs/)
-PAGES = {"REPRODUCTION.md": "reproduction.md", "benchmarks/README.md": "benchmarks.md", "README.md": "index.md"}
+PAGES = {"REPRODUCTION.md": "reproduction.md", "benchmarks/README.md": "benchmarks.md", "README.md": "getting-started.md"}
 
 _LINK = re.compile(r"(!?)\[([^\]]*)\]\(([^)\s]+)\)")
 
