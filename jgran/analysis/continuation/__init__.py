@@ -1,0 +1,27 @@
+"""Pseudo-arclength continuation of the periodic state of model B (and of fixed points of small
+maps), with Floquet stability, bifurcation points located and branches switched.
+
+- `problems`: `Problem` (the interface), `PeriodicProblem` (y = P(y; p), the period map of
+  `jgran.analysis.floquet` with the mass held fixed and the mirror symmetry imposed on the
+  symmetric branch; GMRES on the bordered systems, Arnoldi multipliers by class) and `MapProblem`
+  (a small map, dense; the analytic test problems).
+- `branch`: `continue_branch` (tangent predictor, bordered Newton corrector, adaptive step, stops
+  with their reasons), `Settings`, `Branch`, `Point`.
+- `bifurcations`: `detect_and_locate` (fold, pitchfork, branch point, period doubling,
+  Neimark-Sacker; bisection along the arclength), `switch_branch` (pitchfork -> asymmetric
+  branch, period doubling -> period-2 branch).
+- `periodic`: `start_periodic` (spin-up and Newton by `floquet.find_periodic_state`), the
+  default steps per period.
+
+docs/continuation.md describes the method and the measured examples.
+"""
+
+from .bifurcations import KINDS, detect_and_locate, switch_branch
+from .branch import Branch, CorrectorFailed, Point, Settings, continue_branch, correct, tangent
+from .problems import MapProblem, PeriodicProblem, PeriodResidual, Problem
+
+__all__ = [
+    "KINDS", "detect_and_locate", "switch_branch",
+    "Branch", "CorrectorFailed", "Point", "Settings", "continue_branch", "correct", "tangent",
+    "MapProblem", "PeriodicProblem", "PeriodResidual", "Problem",
+]

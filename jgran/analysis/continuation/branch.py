@@ -1,0 +1,333 @@
+"""Pseudo-arclength continuation of the roots of F(x, p) = 0 (a `Problem`): tangent predictor,
+Newton corrector on the bordered system, adaptive step, stability at every point, and detection
+(then location, `bifurcations.py`) of folds and multiplier crossings.
+
+Arclength. Points X = (x, p) are measured in <a, b> = w a_x . b_x + a_p b_p with w = theta / n (the
+state's mean square, so that the step is about a parameter step where the branch is flat and
+the state takes over near a fold). From a point X_k with unit tangent t_k the predictor is
+X_k + ds t_k and the corrector is Newton on
+
+    F(x, p) = 0,   <t_k, X - X_k> = ds,
+
+each step a bordered solve [[F_x, F_p], [w t_x^T, t_p]]. The tangent at the new point solves
+[[F_x, F_p], [w t_k,x^T, t_k,p]] t = (0, 1) (the previous tangent borders the system, so it is
+regular at a fold), normalised and oriented along t_k: its parameter component t_p changes sign at
+a fold (a turning point in p).
+
+Step control: a corrector that converged in few iterations lengthens the step (x `grow`, up to
+`ds_max`), a slow one shortens it; a corrector that fails (diverges, non-finite, too many
+iterations, linear solve not converged) halves the step and the reason is logged; below
+`ds_min` the branch ends with that reason. A point that leaves the model's range
+(`Problem.check`) ends the branch. A step that would leave [p_min, p_max] is replaced by a
+Newton solve at the bound, which ends the branch there.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Callable
+
+import numpy as np
+
+from .problems import Problem
+
+
+@dataclasses.dataclass
+class Point:
+    """One point of a branch: the root, its tangent, how it was found, its stability."""
+
+    index: int
+    p: float
+    x: np.ndarray
+    tx: np.ndarray
+    tp: float
+    ds: float  # the step that reached it (0 for the first)
+    newton: list  # relative residuals of the corrector iterates
+    linear: list  # relative residuals of its linear solves
+    multipliers: dict  # class -> Multipliers
+    info: dict  # Problem.describe (amplitude, ...)
+    s: float = 0.0  # arclength from the start of the branch
+
+    @property
+    def moduli(self) -> dict:
+        return {c: np.abs(M.values) for c, M in self.multipliers.items()}
+
+    @property
+    def n_unstable(self) -> dict:
+        return {c: int(np.sum(np.abs(M.values) > 1.0)) for c, M in self.multipliers.items()}
+
+    @property
+    def stable(self) -> bool:
+        return all(n == 0 for n in self.n_unstable.values())
+
+    def to_dict(self, n_report: int = 6) -> dict:
+        mults = {c: [[float(v.real), float(v.imag)] for v in M.values[:n_report]] for c, M in self.multipliers.items()}
+        return {
+            "index": self.index, "p": float(self.p), "s": float(self.s), "ds": float(self.ds), "tangent_p": float(self.tp),
+            **{k: v for k, v in self.info.items()},
+            "max_modulus": {c: float(np.max(m)) if len(m) else None for c, m in self.moduli.items()},
+            "n_unstable": self.n_unstable, "stable": self.stable, "multipliers": mults,
+            "newton_residuals": [float(r) for r in self.newton], "linear_residuals": [float(r) for r in self.linear],
+        }
+
+
+@dataclasses.dataclass
+class Branch:
+    """The points of a continued branch, its special points and why it ended."""
+
+    name: str  # the parameter's name
+    points: list = dataclasses.field(default_factory=list)
+    special: list = dataclasses.field(default_factory=list)  # dicts (bifurcations.locate_*)
+    log: list = dataclasses.field(default_factory=list)  # step-control messages
+    stop_reason: str = ""
+    seconds: float = 0.0
+    label: str = "branch"
+
+    @property
+    def p(self) -> np.ndarray:
+        return np.array([pt.p for pt in self.points])
+
+    @property
+    def amplitude(self) -> np.ndarray:
+        return np.array([pt.info.get("amplitude", np.nan) for pt in self.points])
+
+    @property
+    def stable(self) -> np.ndarray:
+        return np.array([pt.stable for pt in self.points])
+
+    def to_dict(self, n_report: int = 6) -> dict:
+        return {"label": self.label, "parameter": self.name, "points": [pt.to_dict(n_report) for pt in self.points],
+                "special_points": [_public(sp) for sp in self.special], "log": list(self.log),
+                "stop_reason": self.stop_reason, "seconds": self.seconds}
+
+
+def _public(sp: dict) -> dict:
+    return {k: v for k, v in sp.items() if not k.startswith("_")}
+
+
+@dataclasses.dataclass
+class Settings:
+    """Continuation settings (see `continue_branch`)."""
+
+    ds: float = 0.1
+    ds_min: float = 1e-4
+    ds_max: float | None = None
+    max_steps: int = 100
+    tol: float = 1e-10
+    max_iter: int = 8
+    grow: float = 1.5
+    fast_iter: int = 2  # converged in at most this many corrector iterations: lengthen the step
+    slow_iter: int = 5  # in at least this many: shorten it
+    linear_tol: float = 1e-3  # a linear solve worse than this fails the corrector step
+    detect: bool = True
+    locate_tol: float = 1e-3  # arclength bracket of a located point
+    max_locate: int = 40
+
+    def __post_init__(self):
+        for name in ("ds", "ds_min", "tol", "grow", "locate_tol"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} = {v!r}: must be a positive finite number")
+        if self.ds_max is None:
+            self.ds_max = 10 * self.ds
+        if not (math.isfinite(self.ds_max) and self.ds_max >= self.ds >= self.ds_min):
+            raise ValueError(f"need ds_min <= ds <= ds_max (got {self.ds_min}, {self.ds}, {self.ds_max})")
+        for name in ("max_steps", "max_iter"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or int(v) != v or v < 1:
+                raise ValueError(f"{name} = {v!r}: must be a positive integer")
+
+
+class CorrectorFailed(Exception):
+    pass
+
+
+def _norm(problem: Problem, tx, tp) -> float:
+    return math.sqrt(problem.weight * float(np.dot(tx, tx)) + float(tp) ** 2)
+
+
+def correct(problem: Problem, x0, p0, tx, tp, ds, settings: Settings, p_fixed: float | None = None):
+    """Newton from the predictor (x0, p0) + ds t on F = 0, <t, X - X0> = ds (or, with `p_fixed`,
+    F = 0 at p = p_fixed). Returns (x, p, residuals, linear residuals); raises CorrectorFailed with
+    the reason."""
+    x0 = np.asarray(x0, dtype=float)
+    tx = np.asarray(tx, dtype=float)
+    if p_fixed is None:
+        x, p = x0 + ds * tx, float(p0) + ds * tp
+        bx, bp = tx, float(tp)
+    else:
+        x, p = x0.copy(), float(p_fixed)
+        bx, bp = np.zeros_like(x0), 1.0
+    x = np.asarray(problem.symmetrise(x))
+    res, lin = [], []
+    for it in range(settings.max_iter + 1):
+        r = np.asarray(problem.residual(x, p))
+        rel = problem.relative(r, x)
+        if not math.isfinite(rel):
+            raise CorrectorFailed(f"non-finite residual at iterate {it} ({problem_name(problem)} = {p:.6g})")
+        res.append(rel)
+        if rel < settings.tol:
+            return x, p, res, lin
+        if it == settings.max_iter:
+            break
+        if it >= 2 and rel > 10 * res[-2]:
+            raise CorrectorFailed(f"Newton diverges (residual {res[-2]:.2e} -> {rel:.2e})")
+        if p_fixed is None:
+            h = problem.weight * float(np.dot(bx, x - x0)) + bp * (p - p0) - ds
+        else:
+            h = p - p_fixed
+        dx, dp, lres = problem.solve_bordered(x, p, bx, bp, -r, -h)
+        lin.append(lres)
+        if not (math.isfinite(lres) and np.all(np.isfinite(dx)) and math.isfinite(dp)):
+            raise CorrectorFailed("the bordered linear solve gave non-finite values (singular system?)")
+        if lres > settings.linear_tol:
+            raise CorrectorFailed(f"the bordered linear solve did not converge (relative residual {lres:.1e})")
+        x, p = np.asarray(problem.symmetrise(x + dx)), p + dp
+    raise CorrectorFailed(f"no convergence in {settings.max_iter} Newton iterations (residual {res[-1]:.2e}, "
+                          f"tolerance {settings.tol:.1e})")
+
+
+def problem_name(problem) -> str:
+    return getattr(problem, "name", "p")
+
+
+def tangent(problem: Problem, x, p, tx_prev, tp_prev):
+    """The unit tangent at a root, bordered by (and oriented along) the previous tangent."""
+    n = np.asarray(x).size
+    dx, dp, lres = problem.solve_bordered(x, p, tx_prev, tp_prev, np.zeros(n), 1.0)
+    dx = np.asarray(problem.symmetrise(dx)) if problem.symmetric else np.asarray(dx)
+    nrm = _norm(problem, dx, dp)
+    if not math.isfinite(nrm) or nrm == 0:
+        raise CorrectorFailed("the tangent system is singular")
+    dx, dp = dx / nrm, dp / nrm
+    if problem.weight * float(np.dot(dx, tx_prev)) + dp * tp_prev < 0:
+        dx, dp = -dx, -dp
+    return dx, float(dp), lres
+
+
+def make_point(problem, index, x, p, tx, tp, ds, res, lin, s, stability=True) -> Point:
+    mults = problem.multipliers(x, p) if stability else {}
+    return Point(index=index, p=float(p), x=np.asarray(x), tx=np.asarray(tx), tp=float(tp), ds=float(ds),
+                 newton=list(res), linear=list(lin), multipliers=mults, info=problem.describe(x, p), s=float(s))
+
+
+def continue_branch(problem: Problem, x0, p0: float, stop: float, *, settings: Settings | None = None,
+                    p_bounds: tuple | None = None, first_tangent: tuple | None = None,
+                    on_point: Callable | None = None, label: str = "branch", **kw) -> Branch:
+    """Continue the branch of roots of `problem` from (x0, p0) towards p = `stop`.
+
+    `x0` need not be a root: it is first corrected at p = p0 (Newton at fixed p), unless
+    `first_tangent` = (tx, tp) is given (branch switching: x0 is then the bifurcation point and
+    the first step goes along that direction). The branch ends at a parameter bound
+    (`p_bounds`, by default [min(p0, stop), max(p0, stop)]), after `settings.max_steps` steps,
+    when the step falls below `ds_min` (the corrector's reason is given), or when a point leaves
+    the model's range. `on_point(branch)` is called after every point and every special point
+    (write the file there: nothing computed is lost). Keyword arguments build the `Settings`.
+
+    Returns a `Branch`; `branch.special` lists the located bifurcation points.
+    """
+    from .bifurcations import detect_and_locate
+
+    if settings is None:
+        settings = Settings(**kw)
+    elif kw:
+        raise TypeError("give either settings or keyword settings, not both")
+    if not math.isfinite(p0) or not math.isfinite(stop) or stop == p0:
+        raise ValueError(f"start {p0} and stop {stop}: give two different finite values")
+    lo, hi = p_bounds if p_bounds is not None else (min(p0, stop), max(p0, stop))
+    branch = Branch(name=problem_name(problem), label=label)
+    t_start = time.perf_counter()
+
+    def emit():
+        branch.seconds = time.perf_counter() - t_start
+        if on_point is not None:
+            on_point(branch)
+
+    direction = 1.0 if stop > p0 else -1.0
+    n = np.asarray(x0).size
+    try:
+        if first_tangent is None:
+            x, p, res, lin = correct(problem, x0, p0, np.zeros(n), 1.0, 0.0, settings, p_fixed=p0)
+            tx, tp, tl = tangent(problem, x, p, np.zeros(n), direction)
+        else:
+            x, p = np.asarray(x0, dtype=float), float(p0)
+            res, lin = [problem.relative_residual(x, p)], []
+            tx, tp = np.asarray(first_tangent[0], dtype=float), float(first_tangent[1])
+            nrm = _norm(problem, tx, tp)
+            tx, tp, tl = tx / nrm, tp / nrm, 0.0
+    except CorrectorFailed as e:
+        branch.stop_reason = f"no root at the start ({problem_name(problem)} = {p0:g}): {e}"
+        emit()
+        return branch
+    reason = problem.check(x, p)
+    if reason:
+        branch.stop_reason = f"the start is outside the model's range: {reason}"
+        emit()
+        return branch
+    branch.points.append(make_point(problem, 0, x, p, tx, tp, 0.0, res, lin + [tl], 0.0))
+    emit()
+    ds = settings.ds
+    steps = 0
+    while True:
+        if steps >= settings.max_steps:
+            branch.stop_reason = f"max_steps = {settings.max_steps} reached"
+            break
+        A = branch.points[-1]
+        try:
+            x, p, res, lin = correct(problem, A.x, A.p, A.tx, A.tp, ds, settings)
+        except CorrectorFailed as e:
+            msg = f"step {steps + 1} at {branch.name} = {A.p:.6g}, ds = {ds:.3g}: corrector failed ({e})"
+            ds /= 2
+            if ds < settings.ds_min:
+                branch.log.append(msg + "; step below ds_min")
+                branch.stop_reason = f"the step fell below ds_min = {settings.ds_min:g} at {branch.name} = {A.p:.6g}: {e}"
+                break
+            branch.log.append(msg + f"; step halved to {ds:.3g}")
+            continue
+        at_bound = None
+        if p > hi or p < lo:  # land on the bound instead
+            at_bound = hi if p > hi else lo
+            try:
+                x, p, res, lin = correct(problem, x, p, A.tx, A.tp, 0.0, settings, p_fixed=at_bound)
+            except CorrectorFailed as e:
+                ds /= 2
+                branch.log.append(f"Newton at the bound {at_bound:g} failed ({e}); step halved to {ds:.3g}")
+                if ds < settings.ds_min:
+                    branch.stop_reason = f"the step fell below ds_min at the bound {at_bound:g}: {e}"
+                    break
+                continue
+        reason = problem.check(x, p)
+        if reason:
+            branch.stop_reason = f"the branch leaves the model's range: {reason}"
+            break
+        try:
+            tx, tp, tl = tangent(problem, x, p, A.tx, A.tp)
+        except CorrectorFailed as e:
+            ds /= 2
+            branch.log.append(f"tangent at {branch.name} = {p:.6g} failed ({e}); step halved to {ds:.3g}")
+            if ds < settings.ds_min:
+                branch.stop_reason = f"the step fell below ds_min: {e}"
+                break
+            continue
+        # the step along A's tangent (= ds, or less where the point was moved onto a bound)
+        s_step = ds if at_bound is None else problem.weight * float(np.dot(A.tx, x - A.x)) + A.tp * (p - A.p)
+        B = make_point(problem, len(branch.points), x, p, tx, tp, s_step, res, lin + [tl], A.s + s_step)
+        steps += 1
+        iters = len(res) - 1
+        # (after a branch switch the first point is the bifurcation itself, with |mu| = 1: no test there)
+        if settings.detect and s_step > 0 and not (first_tangent is not None and A.index == 0):
+            found = detect_and_locate(problem, A, B, s_step, settings)
+            branch.special.extend(found)
+        branch.points.append(B)
+        emit()
+        if at_bound is not None:
+            branch.stop_reason = f"reached the bound {branch.name} = {at_bound:g}"
+            break
+        if iters <= settings.fast_iter:
+            ds = min(ds * settings.grow, settings.ds_max)
+        elif iters >= settings.slow_iter:
+            ds = max(ds / settings.grow, settings.ds_min)
+    emit()
+    return branch
