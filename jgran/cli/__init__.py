@@ -7,7 +7,7 @@ import importlib
 import os
 import sys
 
-SUBCOMMANDS = ("run", "sweep", "stability", "fit", "reproduce", "movie")
+SUBCOMMANDS = ("run", "sweep", "stability", "fit", "reproduce", "movie", "continue_")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -18,10 +18,11 @@ docs/continuation.md describes the method and the measured examples.
 
 from .bifurcations import KINDS, detect_and_locate, switch_branch
 from .branch import Branch, CorrectorFailed, Point, Settings, continue_branch, correct, tangent
+from .periodic import default_steps_per_period, start_periodic
 from .problems import MapProblem, PeriodicProblem, PeriodResidual, Problem
 
 __all__ = [
     "KINDS", "detect_and_locate", "switch_branch",
     "Branch", "CorrectorFailed", "Point", "Settings", "continue_branch", "correct", "tangent",
-    "MapProblem", "PeriodicProblem", "PeriodResidual", "Problem",
+    "MapProblem", "PeriodicProblem", "PeriodResidual", "Problem", "default_steps_per_period", "start_periodic",
 ]

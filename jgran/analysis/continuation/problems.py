@@ -307,6 +307,15 @@ class PeriodicProblem(Problem):
     def params_at(self, p) -> Params:
         return with_number(self.params, self.name, float(p))
 
+    def residual(self, x, p):
+        # the floquet package's compiled period map and projection (shared with find_periodic_state);
+        # the same numbers as PeriodResidual, whose jvp the bordered solves take
+        if self.periods != 1:
+            return super().residual(x, p)
+        y = jnp.asarray(x)
+        r = self.pm.project_mass(self.pm.apply(y, self.params_at(p)) - y)
+        return r.at[: self.pm.n_rho].add(jnp.mean(y[: self.pm.n_rho]) - self.rho_bar)
+
     def relative(self, r, x) -> float:
         # as find_periodic_state: |Pi (P(y) - y)| / |y|, and the mass error relative to the fill
         r, x = np.array(r), np.asarray(x)

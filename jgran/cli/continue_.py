@@ -1,0 +1,294 @@
+"""`jgran continue`: pseudo-arclength continuation of the periodic state in one Params number,
+with Floquet multipliers by symmetry class at every point, bifurcation points located, and
+(--switch) the branches that bifurcate at pitchforks and period doublings continued.
+
+Writes the branch file (JSON, rewritten atomically after every point: nothing computed is lost)
+and a picture (amplitude max|psi| against the parameter, stable solid, unstable dashed, special
+points marked; below it the largest |multiplier| of each class). docs/continuation.md.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+
+from .common import check_writable, finite_float, one_line_main, positive_int, warn
+
+
+def add_parser(subparsers):
+    from .common import add_model_flags
+
+    p = subparsers.add_parser(
+        "continue",
+        help="continue the periodic state in a parameter: branch, Floquet stability, bifurcation points",
+        description=(
+            "Pseudo-arclength continuation of the time-periodic state of model B in one Params number "
+            "(--param, default gamma) from --start to --stop: Newton-Krylov on the period map with the mass held "
+            "fixed and the mirror symmetry imposed (the floquet machinery of `jgran stability --floquet`), the "
+            "leading Floquet multipliers of each symmetry class at every point, folds, pitchforks, period doublings "
+            "and Neimark-Sacker points located by bisection. The model flags are those of `jgran run`; --periods is "
+            "the spin-up from rest before the first Newton solve. Writes a JSON branch file after every point and a PNG."
+        ),
+    )
+    add_model_flags(p)
+    g = p.add_argument_group("continuation")
+    g.add_argument("--param", default="gamma", help="the Params number continued: gamma, tau, mu, omega, te, beta, "
+                   "rho_c, ... (default %(default)s)")
+    g.add_argument("--start", type=finite_float, required=True, help="the parameter's value at the first point")
+    g.add_argument("--stop", type=finite_float, required=True, help="the parameter's value where the branch ends")
+    g.add_argument("--ds", type=finite_float, default=0.25, help="first arclength step (about a parameter step) "
+                   "(default %(default)s)")
+    g.add_argument("--ds-min", type=finite_float, default=1e-3, help="smallest step: a corrector failing below it "
+                   "ends the branch (default %(default)s)")
+    g.add_argument("--ds-max", type=finite_float, default=None, help="largest step (default 4 x --ds)")
+    g.add_argument("--max-steps", type=positive_int, default=60, help="most continuation steps (default %(default)s)")
+    g.add_argument("--newton-tol", type=finite_float, default=1e-10,
+                   help="corrector tolerance on |P(y) - y| / |y| (default %(default)s)")
+    g.add_argument("--steps-per-period", type=positive_int, default=None,
+                   help="fixed steps per forcing period along the whole branch (default: the stability estimate at "
+                   "the more demanding end, or from --dt)")
+    g.add_argument("--k", type=positive_int, default=6, help="Floquet multipliers computed per symmetry class "
+                   "(default %(default)s)")
+    g.add_argument("--locate-tol", type=finite_float, default=1e-3,
+                   help="bifurcation points are bracketed to this arclength (about the parameter) (default %(default)s)")
+    g.add_argument("--gmres-restart", type=positive_int, default=40,
+                   help="Krylov space of the bordered GMRES solves, as the floquet Newton's (default %(default)s)")
+    g.add_argument("--gmres-maxiter", type=positive_int, default=4, help="GMRES restarts (default %(default)s)")
+    g.add_argument("--no-detect", action="store_true", help="record the stability but do not locate bifurcation points")
+    g.add_argument("--asymmetric", action="store_true",
+                   help="do not impose the mirror symmetry (multipliers of the whole zero-mass space)")
+    g.add_argument("--switch", action="store_true",
+                   help="at each located pitchfork or period doubling, continue the bifurcating branch (asymmetric, "
+                   "or period 2) towards --stop")
+    g.add_argument("--from-run", default=None, metavar="FILE.nc",
+                   help="start from the last snapshot of this `jgran run` file (its grid, walls, law and parameters; "
+                   "--start still sets the continued number) instead of spinning up from rest")
+    g.add_argument("--out", default="jgran_branch.json", help="branch file to write (default %(default)s)")
+    g.add_argument("--plot", default=None, help="PNG to write (default: --out with .png)")
+    g.add_argument("--no-plot", action="store_true", help="write no picture")
+    p.set_defaults(_parser=p, _main=main)
+    return p
+
+
+def main(args) -> int:
+    return one_line_main(_main, args)
+
+
+def _check_args(args) -> None:
+    """Every continuation flag, before anything is compiled (one-line ValueError)."""
+    if args.start == args.stop:
+        raise ValueError(f"--start {args.start:g} --stop {args.stop:g}: give two different values")
+    for flag, v in (("--ds", args.ds), ("--ds-min", args.ds_min), ("--newton-tol", args.newton_tol),
+                    ("--locate-tol", args.locate_tol)):
+        if v <= 0:
+            raise ValueError(f"{flag} {v:g}: must be positive")
+    ds_max = args.ds_max if args.ds_max is not None else 4 * args.ds
+    if not args.ds_min <= args.ds <= ds_max:
+        raise ValueError(f"--ds-min {args.ds_min:g} --ds {args.ds:g} --ds-max {ds_max:g}: need ds-min <= ds <= ds-max")
+    if args.method == "tsit5":
+        raise ValueError("--method tsit5: the period map needs a fixed-step method; give rk3, ssprk3 or euler")
+    if args.newton_tol >= 1e-2:
+        raise ValueError(f"--newton-tol {args.newton_tol:g}: must be well below 1 (e.g. 1e-10)")
+    if args.from_run is not None and not os.path.isfile(args.from_run):
+        raise ValueError(f"--from-run {args.from_run}: no such file")
+
+
+def _model(args):
+    """Grid, Params and the starting state: from the flags (spin-up from rest) or from a run file."""
+    from .common import make_model
+
+    if args.from_run is None:
+        grid, params, state0 = make_model(args)
+        return grid, params, state0, "rest"
+    import jax.numpy as jnp
+
+    from ..core.state import State
+    from ..files.io import grid_from_attrs, open_run, params_from_attrs
+    from .common import apply_precision
+
+    apply_precision(args)
+    ds = open_run(args.from_run)
+    grid, params = grid_from_attrs(ds.attrs, args.from_run), params_from_attrs(ds.attrs, args.from_run)
+    if "vx_face" not in ds or "vz_face" not in ds:
+        raise ValueError(f"--from-run {args.from_run}: the file holds no staggered velocities (vx_face, vz_face)")
+    state0 = State(rho=jnp.asarray(ds["rho"].values[-1]), vx=jnp.asarray(ds["vx_face"].values[-1]),
+                   vz=jnp.asarray(ds["vz_face"].values[-1]))
+    if args.method is None and "method" in ds.attrs and ds.attrs["method"] != "tsit5":
+        args.method = str(ds.attrs["method"])
+    return grid, params, state0, f"the last snapshot of {args.from_run}"
+
+
+def _main(args) -> int:
+    import numpy as np
+
+    from ..analysis.continuation import (PeriodicProblem, Settings, continue_branch, default_steps_per_period,
+                                         start_periodic, switch_branch)
+    from ..core.params import number_path, with_number
+    from ..files.io import grid_attrs, params_attrs, write_json
+    from ..integrate.solve import default_method
+
+    _check_args(args)
+    check_writable(args.out, "--out")
+    plot_path = None if args.no_plot else (args.plot or os.path.splitext(args.out)[0] + ".png")
+    if plot_path:
+        check_writable(plot_path, "--plot")
+    grid, params, state0, origin = _model(args)
+    name = args.param.replace("-", "_")
+    number_path(name, params)  # an unknown name: the list of names, before any compile
+    params = with_number(params, name, args.start)
+    method = args.method or default_method(grid)
+    settings = Settings(ds=args.ds, ds_min=args.ds_min, ds_max=args.ds_max if args.ds_max is not None else 4 * args.ds,
+                        max_steps=args.max_steps, tol=args.newton_tol, detect=not args.no_detect,
+                        locate_tol=args.locate_tol)
+    if args.steps_per_period is not None:
+        spp = args.steps_per_period
+    elif args.dt is not None:
+        spp = max(1, int(round(float(params.period) / args.dt)))
+    else:
+        spp = default_steps_per_period(method, params, grid, state0, name, (args.start, args.stop))
+    problem = PeriodicProblem(grid, params, name, steps_per_period=spp, method=method, symmetric=not args.asymmetric,
+                              k=args.k, restart=args.gmres_restart, maxiter=args.gmres_maxiter)
+    head = {
+        "command": "jgran continue " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["continue"] else "jgran continue",
+        "parameter": name, "start": args.start, "stop": args.stop, "origin": origin,
+        "grid": grid_attrs(grid), "params": params_attrs(params), "mean_density": None,
+        "time_stepping": {"method": method, "steps_per_period": spp},
+        "settings": {k: getattr(settings, k) for k in ("ds", "ds_min", "ds_max", "max_steps", "tol", "locate_tol")},
+        "symmetry": "mirror-symmetric branch (imposed)" if problem.symmetric else "no symmetry imposed",
+        "mass_mode": "excluded: multipliers on the zero-mass subspace (the neutral multiplier 1 of the mass)",
+        "spinup_periods": args.periods,
+    }
+    branches, states = [], {}
+    t0 = time.perf_counter()
+
+    def save(extra=None):
+        out = dict(head, branches=[b.to_dict() for b in branches] + ([extra.to_dict()] if extra is not None else []),
+                   states=states, seconds=time.perf_counter() - t0)
+        write_json(args.out, _json_safe(out))
+
+    y0 = problem.pm.flatten(state0)
+    print(f"jgran continue: {grid.nx} x {grid.nz} {grid.scheme}, {method} with {spp} steps/period; "
+          f"the periodic state at {name} = {args.start:g} from {origin} ({args.periods} periods, then Newton)", flush=True)
+    ps = start_periodic(problem, y0, args.start, spinup_periods=args.periods, tol=args.newton_tol)
+    head["mean_density"] = problem.rho_bar
+    head["start_state"] = ps.to_dict()
+    if not ps.converged:
+        head["stop_reason"] = (f"no periodic state at {name} = {args.start:g}: Newton did not converge (residuals "
+                               f"{', '.join(f'{r:.1e}' for r in ps.residuals)}); try more --periods or another --start")
+        save()
+        raise RuntimeError(head["stop_reason"] + f" (written to {args.out})")
+
+    shown = {}
+
+    def progress(br):
+        if br.points and shown.get(id(br)) != len(br.points):
+            shown[id(br)] = len(br.points)
+            pt = br.points[-1]
+            mm = max((float(np.max(m)) for m in pt.moduli.values() if len(m)), default=float("nan"))
+            print(f"  {name} = {pt.p:.6g}  max|psi| = {pt.info.get('amplitude', float('nan')):.4e}  max|mu| = {mm:.6f}"
+                  f"  {'stable' if pt.stable else 'unstable'}  ({len(pt.newton) - 1} Newton)", flush=True)
+        states["last"] = {"branch": br.label, "p": br.points[-1].p if br.points else None,
+                          "y": br.points[-1].x.tolist() if br.points else None}
+        save(br)
+
+    br = continue_branch(problem, ps.y, args.start, args.stop, settings=settings, on_point=progress,
+                         label="primary branch")
+    branches.append(br)
+    for sp in br.special:
+        states[f"{sp['kind']} at {name} = {sp['p']:.6g}"] = {"branch": br.label, "p": sp["p"], "y": np.asarray(sp["_x"]).tolist()}
+    save()
+    if args.switch:
+        for sp in list(br.special):
+            if sp["kind"] not in ("pitchfork", "period doubling"):
+                continue
+            print(f"jgran continue: switching at the {sp['kind']} at {name} = {sp['p']:.6g}", flush=True)
+            try:
+                nb = switch_branch(problem, sp, args.stop, settings=settings, on_point=progress)
+            except (ValueError, RuntimeError) as e:
+                warn(f"branch switching at the {sp['kind']} at {name} = {sp['p']:.6g} failed: {e}")
+                continue
+            branches.append(nb)
+            save()
+    for b in branches:
+        print(f"{b.label}: {len(b.points)} points, ended: {b.stop_reason}")
+        for sp in b.special:
+            mu = sp.get("multiplier")
+            print(f"  {sp['kind']} at {name} = {sp['p']:.6f} (bracket {sp['p_bracket'][0]:.6f}..{sp['p_bracket'][1]:.6f}), "
+                  f"{sp['symmetry_class']} class" + (f", multiplier {mu[0]:.6f}{mu[1]:+.6f}i" if mu else ""))
+    if plot_path:
+        try:
+            plot_branches(branches, name, plot_path, title=f"{grid.nx} x {grid.nz} {grid.scheme}, {method} {spp} steps")
+        except Exception as e:  # noqa: BLE001 - the data are written; a picture that fails is a warning
+            warn(f"the picture {plot_path} could not be drawn: {e}")
+            plot_path = None
+    print(f"wrote {args.out}" + (f", {plot_path}" if plot_path else ""))
+    return 0
+
+
+def _json_safe(o):
+    import numpy as np
+
+    if isinstance(o, dict):
+        return {str(k): _json_safe(v) for k, v in o.items() if not str(k).startswith("_")}
+    if isinstance(o, (list, tuple)):
+        return [_json_safe(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return _json_safe(o.tolist())
+    if isinstance(o, (np.floating, float)):
+        return float(o) if math.isfinite(float(o)) else None
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.bool_):
+        return bool(o)
+    return o
+
+
+_MARKERS = {"fold": ("s", "tab:red"), "pitchfork": ("^", "tab:purple"), "branch point": ("v", "tab:brown"),
+            "period doubling": ("D", "tab:orange"), "Neimark-Sacker": ("o", "tab:green")}
+
+
+def plot_branches(branches, name: str, path, title: str = "") -> None:
+    """The branch diagram: amplitude against the parameter, stable solid, unstable dashed, special
+    points marked and labelled; below, the largest |multiplier| per symmetry class."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from ..plots.plot import save_png
+
+    fig, (ax, bx) = plt.subplots(2, 1, figsize=(7, 7), sharex=True, gridspec_kw={"height_ratios": [3, 2]})
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, b in enumerate(branches):
+        if not b.points:
+            continue
+        c = colours[i % len(colours)]
+        p, a, st = b.p, b.amplitude, b.stable
+        for j in range(len(p) - 1):  # each segment in the style of its two ends (dashed if either is unstable)
+            ax.plot(p[j:j + 2], a[j:j + 2], "-" if st[j] and st[j + 1] else "--", color=c, lw=1.8,
+                    label=b.label if j == 0 else None)
+        ax.plot(p, a, ".", color=c, ms=4)
+        for cls in b.points[0].multipliers:
+            mm = [float(np.max(pt.moduli[cls])) for pt in b.points]
+            bx.plot(p, mm, marker=".", color=c, ls={"symmetric": "-", "antisymmetric": ":", "all": "-."}[cls], lw=1.2,
+                    label=f"{b.label}: {cls}")
+        for sp in b.special:
+            m, mc = _MARKERS.get(sp["kind"], ("x", "k"))
+            ax.plot([sp["p"]], [sp["amplitude"]], m, color=mc, ms=9, mfc="none", mew=2)
+            ax.annotate(f"{sp['kind']}\n{name} = {sp['p']:.4g}", (sp["p"], sp["amplitude"]), textcoords="offset points",
+                        xytext=(6, -22), fontsize=8, color=mc)
+            if "modulus" in sp:
+                bx.plot([sp["p"]], [sp["modulus"]], m, color=mc, ms=8, mfc="none", mew=2)
+    ax.set_ylabel("max |ψ| of the mean flow")
+    ax.set_title(f"branch of periodic states in {name}" + (f" ({title})" if title else "") +
+                 "\nsolid: stable, dashed: unstable", fontsize=10)
+    ax.legend(fontsize=8, loc="best")
+    bx.axhline(1.0, color="k", lw=0.8)
+    bx.set_xlabel(name)
+    bx.set_ylabel("largest |multiplier|")
+    bx.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    save_png(fig, path)
