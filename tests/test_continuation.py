@@ -65,7 +65,8 @@ Y_ORBIT = -0.5  # y(0) of the forced orbit y' = -y + sin t: (sin t - cos t)/2 at
 @pytest.fixture(scope="module")
 def fold_branch():
     pr = MapProblem(fold_step, 2)
-    return pr, continue_branch(pr, np.array([1.0, Y_ORBIT]), 1.0, -1.0, ds=0.2, max_steps=80, locate_tol=1e-4)
+    return pr, continue_branch(pr, np.array([1.0, Y_ORBIT]), 1.0, -1.0, ds=0.2, max_steps=80, locate_tol=1e-4,
+                               at=(0.5,))
 
 
 def test_goes_around_a_fold_and_locates_it(fold_branch):
@@ -81,6 +82,10 @@ def test_goes_around_a_fold_and_locates_it(fold_branch):
     assert abs(f["p"]) < 1e-8 and f["p_bracket"][1] < 1e-6  # p ~ s^2 at the fold: the arclength bracket 1e-4
     assert f["multiplier"][0] == pytest.approx(1.0, abs=1e-4)
     assert "confirmed_by" in f
+    req = [pt for pt in br.points if pt.requested]  # p = 0.5 asked for: passed twice, once on each side
+    assert [pt.p for pt in req] == [0.5, 0.5]
+    np.testing.assert_allclose(sorted(pt.x[0] for pt in req), [-math.sqrt(0.5), math.sqrt(0.5)], atol=1e-10)
+    assert np.all(np.diff([pt.s for pt in br.points]) > 0) and [pt.index for pt in br.points] == list(range(len(x)))
     # upper branch stable (multiplier exp(-0.8 pi sqrt(p)) in the RK4 map), lower unstable
     assert all(pt.stable for pt in br.points if pt.x[0] > 1e-3) and not any(pt.stable for pt in br.points if pt.x[0] < -1e-3)
 
@@ -235,3 +240,37 @@ def test_cli_refuses_bad_flags_before_compiling(tmp_path, capsys):
     assert "two different values" in capsys.readouterr().err
     assert main(base + ["--start", "1", "--stop", "2", "--method", "tsit5"]) == 2
     assert "fixed-step" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_period_two_problem_of_model_b(pde_branch):
+    """The period-2 problem (branch switching at a period doubling) on model B: a periodic state y
+    is a root of P^2(y) - y, and the multipliers of P^2 there are the squares of those of P."""
+    pr, br = pde_branch
+    pt = br.points[1]
+    pr2 = pr.variant(periods=2)
+    assert pr2.relative_residual(pt.x, pt.p) < 1e-10
+    m2 = pr2.multipliers(pt.x, pt.p)
+    for cls in ("symmetric", "antisymmetric"):
+        np.testing.assert_allclose(np.sort(np.abs(m2[cls].values))[::-1][:2],
+                                   (np.sort(np.abs(pt.multipliers[cls].values))[::-1] ** 2)[:2], rtol=1e-6)
+
+
+@pytest.mark.slow
+def test_neimark_sacker_of_model_b_equals_onset():
+    """mu = 0.5, smoothed cutoff, 32 x 32, 27 steps: the continuation locates the Neimark-Sacker
+    point that `floquet.onset` bisects (docs/floquet.md: 4.306, bracket 4.3057-4.3066), to 1e-3."""
+    from jgran.analysis.floquet import onset
+    from jgran.core.laws import CutoffLaw
+
+    grid = Grid(32, 32)
+    params = Params(gamma=4.0, mu=0.5, law=CutoffLaw(smoothing=0.01))
+    pr = PeriodicProblem(grid, params, "gamma", steps_per_period=27, k=4)
+    ps = start_periodic(pr, pr.pm.flatten(initial_state(grid, noise=0.0)), 4.0, spinup_periods=200, tol=1e-10)
+    br = continue_branch(pr, ps.y, 4.0, 4.6, ds=0.25, locate_tol=1e-3, tol=1e-10)
+    (sp,) = br.special
+    assert sp["kind"] == "Neimark-Sacker" and sp["symmetry_class"] == "antisymmetric"
+    assert sp["p_bracket"][1] - sp["p_bracket"][0] < 1.5e-3
+    rep = onset(grid, params, [4.0, 4.5], steps_per_period=27, k=4)
+    assert abs(sp["p"] - rep["gamma_c"]) < 1e-3
+    assert abs(sp["argument"]) == pytest.approx(abs(rep["critical_mode"]["argument"]), abs=1e-3)

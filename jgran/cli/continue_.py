@@ -56,6 +56,9 @@ def add_parser(subparsers):
     g.add_argument("--gmres-restart", type=positive_int, default=40,
                    help="Krylov space of the bordered GMRES solves, as the floquet Newton's (default %(default)s)")
     g.add_argument("--gmres-maxiter", type=positive_int, default=4, help="GMRES restarts (default %(default)s)")
+    g.add_argument("--at", type=_float_list, default=(), metavar="V1,V2,...",
+                   help="also solve for the periodic state at these parameter values as the branch passes them "
+                   "(to compare with a sweep or a run at the same values)")
     g.add_argument("--no-detect", action="store_true", help="record the stability but do not locate bifurcation points")
     g.add_argument("--asymmetric", action="store_true",
                    help="do not impose the mirror symmetry (multipliers of the whole zero-mass space)")
@@ -70,6 +73,18 @@ def add_parser(subparsers):
     g.add_argument("--no-plot", action="store_true", help="write no picture")
     p.set_defaults(_parser=p, _main=main)
     return p
+
+
+def _float_list(text):
+    import argparse
+
+    try:
+        vals = tuple(float(v) for v in str(text).split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give comma-separated numbers, e.g. 1,2,3") from None
+    if not vals or not all(math.isfinite(v) for v in vals):
+        raise argparse.ArgumentTypeError(f"{text!r}: give finite numbers")
+    return vals
 
 
 def main(args) -> int:
@@ -141,7 +156,7 @@ def _main(args) -> int:
     method = args.method or default_method(grid)
     settings = Settings(ds=args.ds, ds_min=args.ds_min, ds_max=args.ds_max if args.ds_max is not None else 4 * args.ds,
                         max_steps=args.max_steps, tol=args.newton_tol, detect=not args.no_detect,
-                        locate_tol=args.locate_tol)
+                        locate_tol=args.locate_tol, at=tuple(args.at))
     if args.steps_per_period is not None:
         spp = args.steps_per_period
     elif args.dt is not None:
@@ -271,6 +286,14 @@ def plot_branches(branches, name: str, path, title: str = "") -> None:
             ax.plot(p[j:j + 2], a[j:j + 2], "-" if st[j] and st[j + 1] else "--", color=c, lw=1.8,
                     label=b.label if j == 0 else None)
         ax.plot(p, a, ".", color=c, ms=4)
+        req = [j for j, pt in enumerate(b.points) if pt.requested]
+        if req:
+            ax.plot(p[req], a[req], "o", color=c, ms=6, mfc="white", label=f"{b.label}: points asked for (--at)")
+        if b.stop_reason and not b.stop_reason.startswith("reached the bound"):
+            ax.plot([p[-1]], [a[-1]], "x", color="k", ms=9, mew=2)
+            short = "leaves the model's range" if "model's range" in b.stop_reason else b.stop_reason.split(":")[0]
+            ax.annotate(f"ends: {short}", (p[-1], a[-1]), textcoords="offset points", xytext=(-8, 8), ha="right",
+                        fontsize=8)
         for cls in b.points[0].multipliers:
             mm = [float(np.max(pt.moduli[cls])) for pt in b.points]
             bx.plot(p, mm, marker=".", color=c, ls={"symmetric": "-", "antisymmetric": ":", "all": "-."}[cls], lw=1.2,

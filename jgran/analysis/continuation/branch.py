@@ -49,6 +49,7 @@ class Point:
     multipliers: dict  # class -> Multipliers
     info: dict  # Problem.describe (amplitude, ...)
     s: float = 0.0  # arclength from the start of the branch
+    requested: bool = False  # solved at a parameter value asked for (Settings.at), not a continuation step
 
     @property
     def moduli(self) -> dict:
@@ -65,7 +66,7 @@ class Point:
     def to_dict(self, n_report: int = 6) -> dict:
         mults = {c: [[float(v.real), float(v.imag)] for v in M.values[:n_report]] for c, M in self.multipliers.items()}
         return {
-            "index": self.index, "p": float(self.p), "s": float(self.s), "ds": float(self.ds), "tangent_p": float(self.tp),
+            "index": self.index, "p": float(self.p), "requested": self.requested, "s": float(self.s), "ds": float(self.ds), "tangent_p": float(self.tp),
             **{k: v for k, v in self.info.items()},
             "max_modulus": {c: float(np.max(m)) if len(m) else None for c, m in self.moduli.items()},
             "n_unstable": self.n_unstable, "stable": self.stable, "multipliers": mults,
@@ -124,6 +125,7 @@ class Settings:
     detect: bool = True
     locate_tol: float = 1e-3  # arclength bracket of a located point
     max_locate: int = 40
+    at: tuple = ()  # parameter values where a point is solved for too (as the branch passes them)
 
     def __post_init__(self):
         for name in ("ds", "ds_min", "tol", "grow", "locate_tol"):
@@ -134,6 +136,9 @@ class Settings:
             self.ds_max = 10 * self.ds
         if not (math.isfinite(self.ds_max) and self.ds_max >= self.ds >= self.ds_min):
             raise ValueError(f"need ds_min <= ds <= ds_max (got {self.ds_min}, {self.ds}, {self.ds_max})")
+        self.at = tuple(float(v) for v in self.at)
+        if not all(math.isfinite(v) for v in self.at):
+            raise ValueError(f"at = {self.at}: give finite parameter values")
         for name in ("max_steps", "max_iter"):
             v = getattr(self, name)
             if isinstance(v, bool) or int(v) != v or v < 1:
@@ -320,6 +325,20 @@ def continue_branch(problem: Problem, x0, p0: float, stop: float, *, settings: S
         if settings.detect and s_step > 0 and not (first_tangent is not None and A.index == 0):
             found = detect_and_locate(problem, A, B, s_step, settings)
             branch.special.extend(found)
+        for v in sorted((v for v in settings.at if min(A.p, B.p) < v < max(A.p, B.p)), reverse=B.p < A.p):
+            try:  # Newton at p = v from the secant's guess; its tangent bordered by A's
+                w = (v - A.p) / (B.p - A.p)
+                xv, pv, rv, lv = correct(problem, (1 - w) * A.x + w * B.x, v, A.tx, A.tp, 0.0, settings, p_fixed=v)
+                tvx, tvp, tvl = tangent(problem, xv, pv, A.tx, A.tp)
+            except CorrectorFailed as e:
+                branch.log.append(f"the point at {branch.name} = {v:g} was not found ({e})")
+                continue
+            pv_point = make_point(problem, len(branch.points), xv, pv, tvx, tvp, 0.0, rv, lv + [tvl],
+                                  A.s + w * s_step)
+            pv_point.requested = True
+            branch.points.append(pv_point)
+            emit()
+        B.index = len(branch.points)
         branch.points.append(B)
         emit()
         if at_bound is not None:
