@@ -234,7 +234,7 @@ def _main(args) -> int:
                   f"{sp['symmetry_class']} class" + (f", multiplier {mu[0]:.6f}{mu[1]:+.6f}i" if mu else ""))
     if plot_path:
         try:
-            plot_branches(branches, name, plot_path, title=f"{grid.nx} x {grid.nz} {grid.scheme}, {method} {spp} steps")
+            plot_branches([b.to_dict() for b in branches], name, plot_path, title=f"{grid.nx} x {grid.nz} {grid.scheme}, {method} {spp} steps")
         except Exception as e:  # noqa: BLE001 - the data are written; a picture that fails is a warning
             warn(f"the picture {plot_path} could not be drawn: {e}")
             plot_path = None
@@ -265,8 +265,9 @@ _MARKERS = {"fold": ("s", "tab:red"), "pitchfork": ("^", "tab:purple"), "branch 
 
 
 def plot_branches(branches, name: str, path, title: str = "") -> None:
-    """The branch diagram: amplitude against the parameter, stable solid, unstable dashed, special
-    points marked and labelled; below, the largest |multiplier| per symmetry class."""
+    """The branch diagram from branch dicts (`Branch.to_dict()`, or the "branches" of a branch
+    file): amplitude against the parameter, stable solid, unstable dashed, special points marked
+    and labelled, an early end marked; below, the largest |multiplier| per symmetry class."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -278,32 +279,36 @@ def plot_branches(branches, name: str, path, title: str = "") -> None:
     fig, (ax, bx) = plt.subplots(2, 1, figsize=(7, 7), sharex=True, gridspec_kw={"height_ratios": [3, 2]})
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for i, b in enumerate(branches):
-        if not b.points:
+        pts = b["points"]
+        if not pts:
             continue
         c = colours[i % len(colours)]
-        p, a, st = b.p, b.amplitude, b.stable
+        p = np.array([q["p"] for q in pts])
+        a = np.array([np.nan if q.get("amplitude") is None else q["amplitude"] for q in pts])
+        st = [q["stable"] for q in pts]
         for j in range(len(p) - 1):  # each segment in the style of its two ends (dashed if either is unstable)
             ax.plot(p[j:j + 2], a[j:j + 2], "-" if st[j] and st[j + 1] else "--", color=c, lw=1.8,
-                    label=b.label if j == 0 else None)
+                    label=b["label"] if j == 0 else None)
         ax.plot(p, a, ".", color=c, ms=4)
-        req = [j for j, pt in enumerate(b.points) if pt.requested]
+        req = [j for j, q in enumerate(pts) if q.get("requested")]
         if req:
-            ax.plot(p[req], a[req], "o", color=c, ms=6, mfc="white", label=f"{b.label}: points asked for (--at)")
-        if b.stop_reason and not b.stop_reason.startswith("reached the bound"):
+            ax.plot(p[req], a[req], "o", color=c, ms=6, mfc="white", label=f"{b['label']}: points asked for (--at)")
+        reason = b.get("stop_reason") or ""
+        if reason and not reason.startswith("reached the bound"):
             ax.plot([p[-1]], [a[-1]], "x", color="k", ms=9, mew=2)
-            short = "leaves the model's range" if "model's range" in b.stop_reason else b.stop_reason.split(":")[0]
-            ax.annotate(f"ends: {short}", (p[-1], a[-1]), textcoords="offset points", xytext=(-8, 8), ha="right",
+            short = "leaves the model's range" if "model's range" in reason else reason.split(":")[0]
+            ax.annotate(f"ends: {short}", (p[-1], a[-1]), textcoords="offset points", xytext=(-8, -16), ha="right",
                         fontsize=8)
-        for cls in b.points[0].multipliers:
-            mm = [float(np.max(pt.moduli[cls])) for pt in b.points]
-            bx.plot(p, mm, marker=".", color=c, ls={"symmetric": "-", "antisymmetric": ":", "all": "-."}[cls], lw=1.2,
-                    label=f"{b.label}: {cls}")
-        for sp in b.special:
+        for cls in pts[0]["max_modulus"]:
+            mm = np.array([np.nan if q["max_modulus"].get(cls) is None else q["max_modulus"][cls] for q in pts])
+            bx.plot(p, mm, marker=".", color=c, ls={"symmetric": "-", "antisymmetric": ":", "all": "-."}.get(cls, "-"),
+                    lw=1.2, label=f"{b['label']}: {cls}")
+        for sp in b.get("special_points", []):
             m, mc = _MARKERS.get(sp["kind"], ("x", "k"))
             ax.plot([sp["p"]], [sp["amplitude"]], m, color=mc, ms=9, mfc="none", mew=2)
             ax.annotate(f"{sp['kind']}\n{name} = {sp['p']:.4g}", (sp["p"], sp["amplitude"]), textcoords="offset points",
                         xytext=(6, -22), fontsize=8, color=mc)
-            if "modulus" in sp:
+            if sp.get("modulus") is not None:
                 bx.plot([sp["p"]], [sp["modulus"]], m, color=mc, ms=8, mfc="none", mew=2)
     ax.set_ylabel("max |ψ| of the mean flow")
     ax.set_title(f"branch of periodic states in {name}" + (f" ({title})" if title else "") +
