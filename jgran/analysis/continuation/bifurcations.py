@@ -130,12 +130,24 @@ def _clean(o):
     return o
 
 
+def _final(problem, A, s_star, settings, hi: Point):
+    """The point at the interpolated zero; where its corrector fails, the bracket end `hi` (with
+    a note: the located value is then that end's, within the bracket but not interpolated)."""
+    try:
+        return _on_branch(problem, A, s_star, settings, with_tangent=True, stability=True), {"interpolated": True}
+    except CorrectorFailed as e:
+        if not hi.multipliers:
+            hi = make_point(problem, -1, hi.x, hi.p, hi.tx, hi.tp, hi.ds, hi.newton, hi.linear, hi.s)
+        return hi, {"interpolated": False, "note": f"the point at the interpolated zero was not found ({e}); "
+                    "the bracket end past the crossing is reported"}
+
+
 def locate_fold(problem, A: Point, B: Point, ds: float, settings: Settings) -> dict:
     sA = np.sign(A.tp)
     lo, s_lo, hi, s_hi, hist = _bisect(problem, A, B, ds, settings, lambda pt: np.sign(pt.tp) == sA,
                                        lambda pt: pt.tp, with_tangent=True, stability=False)
     s_star = _interpolate(lo.tp, hi.tp, s_lo, s_hi)
-    pt = _on_branch(problem, A, s_star, settings, with_tangent=True, stability=True)
+    pt, note = _final(problem, A, s_star, settings, hi)
     cls = problem.classes[0]  # the class that carries the branch (symmetric, or all)
     k = min(A.n_unstable.get(cls, 0), B.n_unstable.get(cls, 0)) if A.multipliers else 0
     mu = vec = None
@@ -145,7 +157,7 @@ def locate_fold(problem, A: Point, B: Point, ds: float, settings: Settings) -> d
         j = int(np.argmin(np.abs(M.values - 1.0)))
         mu, vec = complex(M.values[j]), M.vectors[:, j]
     return _report(problem, "fold", cls, pt, lo, hi, s_lo, s_hi, hist, settings, mu, vec,
-                   extra={"tangent_p": float(pt.tp), "unstable_before": k})
+                   extra={"tangent_p": float(pt.tp), "unstable_before": k, **note})
 
 
 def locate_crossing(problem, A: Point, B: Point, ds: float, cls: str, settings: Settings, fold: bool) -> dict:
@@ -158,13 +170,13 @@ def locate_crossing(problem, A: Point, B: Point, ds: float, cls: str, settings: 
     lo, s_lo, hi, s_hi, hist = _bisect(problem, A, B, ds, settings, lambda pt: pt.n_unstable[cls] == nA, value,
                                        with_tangent=False, stability=True)
     s_star = _interpolate(value(lo), value(hi), s_lo, s_hi)
-    pt = _on_branch(problem, A, s_star, settings, with_tangent=True, stability=True)
+    pt, note = _final(problem, A, s_star, settings, hi)
     _, mu, vec = _nearest_unit(pt.multipliers[cls], k)
     _, mu_hi, _ = _nearest_unit(hi.multipliers[cls], k)
     kind = _kind(cls, crossing_kind(mu_hi), fold)
     return _report(problem, kind, cls, pt, lo, hi, s_lo, s_hi, hist, settings, mu, vec,
                    extra={"unstable_before": nA, "unstable_after": nB,
-                          "direction": "loses stability" if nB > nA else "gains stability"})
+                          "direction": "loses stability" if nB > nA else "gains stability", **note})
 
 
 def detect_and_locate(problem: Problem, A: Point, B: Point, ds: float, settings: Settings) -> list:

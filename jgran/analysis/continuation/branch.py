@@ -145,8 +145,8 @@ class Settings:
                 raise ValueError(f"{name} = {v!r}: must be a positive integer")
 
 
-class CorrectorFailed(Exception):
-    pass
+class CorrectorFailed(RuntimeError):
+    """A corrector (or tangent) solve that did not converge; the message says why."""
 
 
 def _norm(problem: Problem, tx, tp) -> float:
