@@ -44,8 +44,8 @@ def add_parser(subparsers):
                    "ends the branch (default %(default)s)")
     g.add_argument("--ds-max", type=finite_float, default=None, help="largest step (default 4 x --ds)")
     g.add_argument("--max-steps", type=positive_int, default=60, help="most continuation steps (default %(default)s)")
-    g.add_argument("--newton-tol", type=finite_float, default=1e-10,
-                   help="corrector tolerance on |P(y) - y| / |y| (default %(default)s)")
+    g.add_argument("--newton-tol", type=finite_float, default=None,
+                   help="corrector tolerance on |P(y) - y| / |y| (default 1e-10 in float64, 2e-5 in float32)")
     g.add_argument("--steps-per-period", type=positive_int, default=None,
                    help="fixed steps per forcing period along the whole branch (default: the stability estimate at "
                    "the more demanding end, or from --dt)")
@@ -65,6 +65,9 @@ def add_parser(subparsers):
     g.add_argument("--switch", action="store_true",
                    help="at each located pitchfork or period doubling, continue the bifurcating branch (asymmetric, "
                    "or period 2) towards --stop")
+    g.add_argument("--smoothing", type=finite_float, default=None, metavar="S",
+                   help="cutoff law: smooth the locking edge over S (CutoffLaw(smoothing=S), docs/floquet.md: makes "
+                   "|multiplier|(Gamma) smooth) (default: off, the paper's sharp law)")
     g.add_argument("--from-run", default=None, metavar="FILE.nc",
                    help="start from the last snapshot of this `jgran run` file (its grid, walls, law and parameters; "
                    "--start still sets the continued number) instead of spinning up from rest")
@@ -95,7 +98,7 @@ def _check_args(args) -> None:
     """Every continuation flag, before anything is compiled (one-line ValueError)."""
     if args.start == args.stop:
         raise ValueError(f"--start {args.start:g} --stop {args.stop:g}: give two different values")
-    for flag, v in (("--ds", args.ds), ("--ds-min", args.ds_min), ("--newton-tol", args.newton_tol),
+    for flag, v in (("--ds", args.ds), ("--ds-min", args.ds_min), ("--newton-tol", args.newton_tol or 1.0),
                     ("--locate-tol", args.locate_tol)):
         if v <= 0:
             raise ValueError(f"{flag} {v:g}: must be positive")
@@ -104,7 +107,7 @@ def _check_args(args) -> None:
         raise ValueError(f"--ds-min {args.ds_min:g} --ds {args.ds:g} --ds-max {ds_max:g}: need ds-min <= ds <= ds-max")
     if args.method == "tsit5":
         raise ValueError("--method tsit5: the period map needs a fixed-step method; give rk3, ssprk3 or euler")
-    if args.newton_tol >= 1e-2:
+    if args.newton_tol is not None and args.newton_tol >= 1e-2:
         raise ValueError(f"--newton-tol {args.newton_tol:g}: must be well below 1 (e.g. 1e-10)")
     if args.from_run is not None and not os.path.isfile(args.from_run):
         raise ValueError(f"--from-run {args.from_run}: no such file")
@@ -150,6 +153,12 @@ def _main(args) -> int:
     if plot_path:
         check_writable(plot_path, "--plot")
     grid, params, state0, origin = _model(args)
+    if args.newton_tol is None:  # what the precision can reach
+        args.newton_tol = 2e-5 if str(np.asarray(grid.dx).dtype) == "float32" else 1e-10
+    if args.smoothing is not None:
+        if type(params.law).__name__ != "CutoffLaw" or args.smoothing <= 0:
+            raise ValueError(f"--smoothing {args.smoothing:g}: a positive smoothing of the cutoff law (--law cutoff)")
+        params = with_number(params, "smoothing", args.smoothing)
     name = args.param.replace("-", "_")
     number_path(name, params)  # an unknown name: the list of names, before any compile
     params = with_number(params, name, args.start)
