@@ -295,9 +295,18 @@ def plot_branches(branches, name: str, path, title: str = "") -> None:
         p = np.array([q["p"] for q in pts])
         a = np.array([np.nan if q.get("amplitude") is None else q["amplitude"] for q in pts])
         st = [q["stable"] for q in pts]
-        for j in range(len(p) - 1):  # each segment in the style of its two ends (dashed if either is unstable)
-            ax.plot(p[j:j + 2], a[j:j + 2], "-" if st[j] and st[j + 1] else "--", color=c, lw=1.8,
-                    label=b["label"] if j == 0 else None)
+        marks = [(q["s_bracket"][0], q["p"], q["amplitude"]) for q in b.get("special_points", [])]
+        ss = [q["s"] for q in pts]
+        for j in range(len(p) - 1):
+            # a segment in the style of its ends; where the stability changes, split at the special point there
+            inner = [(mp, ma) for ms, mp, ma in marks if ss[j] <= ms <= ss[j + 1] and ma is not None]
+            if st[j] != st[j + 1] and inner:
+                xs, ys = [p[j], inner[0][0], p[j + 1]], [a[j], inner[0][1], a[j + 1]]
+                ax.plot(xs[:2], ys[:2], "-" if st[j] else "--", color=c, lw=1.8, label=b["label"] if j == 0 else None)
+                ax.plot(xs[1:], ys[1:], "-" if st[j + 1] else "--", color=c, lw=1.8)
+            else:
+                ax.plot(p[j:j + 2], a[j:j + 2], "-" if st[j] and st[j + 1] else "--", color=c, lw=1.8,
+                        label=b["label"] if j == 0 else None)
         ax.plot(p, a, ".", color=c, ms=4)
         req = [j for j, q in enumerate(pts) if q.get("requested")]
         if req:
