@@ -213,15 +213,20 @@ def _main(args) -> int:
             mm = max((float(np.max(m)) for m in pt.moduli.values() if len(m)), default=float("nan"))
             print(f"  {name} = {pt.p:.6g}  max|psi| = {pt.info.get('amplitude', float('nan')):.4e}  max|mu| = {mm:.6f}"
                   f"  {'stable' if pt.stable else 'unstable'}  ({len(pt.newton) - 1} Newton)", flush=True)
-        states["last"] = {"branch": br.label, "p": br.points[-1].p if br.points else None,
-                          "y": br.points[-1].x.tolist() if br.points else None}
+        if br.points:  # the last point of each branch (a branch can be continued from it)
+            states[f"last of {br.label}"] = {"branch": br.label, "p": br.points[-1].p, "periods": br_periods(br),
+                                             "y": br.points[-1].x.tolist()}
+        for sp in br.special:
+            states[f"{sp['kind']} at {name} = {sp['p']:.6g} on {br.label}"] = {
+                "branch": br.label, "p": sp["p"], "periods": br_periods(br), "y": np.asarray(sp["_x"]).tolist()}
         save(br)
+
+    def br_periods(br):
+        return getattr(getattr(br, "problem", None), "periods", None) or (2 if br.label.startswith("period 2") else 1)
 
     br = continue_branch(problem, ps.y, args.start, args.stop, settings=settings, on_point=progress,
                          label="primary branch")
     branches.append(br)
-    for sp in br.special:
-        states[f"{sp['kind']} at {name} = {sp['p']:.6g}"] = {"branch": br.label, "p": sp["p"], "y": np.asarray(sp["_x"]).tolist()}
     save()
     if args.switch:
         for sp in list(br.special):
@@ -271,6 +276,7 @@ def _json_safe(o):
 
 _MARKERS = {"fold": ("s", "tab:red"), "pitchfork": ("^", "tab:purple"), "branch point": ("v", "tab:brown"),
             "period doubling": ("D", "tab:orange"), "Neimark-Sacker": ("o", "tab:green")}
+_SHORT = {"fold": "F", "pitchfork": "PF", "branch point": "BP", "period doubling": "PD", "Neimark-Sacker": "NS"}
 
 
 def plot_branches(branches, name: str, path, title: str = "") -> None:
@@ -285,8 +291,9 @@ def plot_branches(branches, name: str, path, title: str = "") -> None:
 
     from ..plots.plot import save_png
 
-    fig, (ax, bx) = plt.subplots(2, 1, figsize=(7, 7), sharex=True, gridspec_kw={"height_ratios": [3, 2]})
+    fig, (ax, bx) = plt.subplots(2, 1, figsize=(8, 8), sharex=True, gridspec_kw={"height_ratios": [3, 2]})
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    seen_kinds, top, low = set(), 1.0, 1.0
     for i, b in enumerate(branches):
         pts = b["points"]
         if not pts:
@@ -319,20 +326,27 @@ def plot_branches(branches, name: str, path, title: str = "") -> None:
                         fontsize=8)
         for cls in pts[0]["max_modulus"]:
             mm = np.array([np.nan if q["max_modulus"].get(cls) is None else q["max_modulus"][cls] for q in pts])
+            if np.any(np.isfinite(mm)):
+                top, low = max(top, float(np.nanmax(mm))), min(low, float(np.nanmin(mm)))
             bx.plot(p, mm, marker=".", color=c, ls={"symmetric": "-", "antisymmetric": ":", "all": "-."}.get(cls, "-"),
                     lw=1.2, label=f"{b['label']}: {cls}")
-        for sp in b.get("special_points", []):
+        for n_sp, sp in enumerate(b.get("special_points", [])):
             m, mc = _MARKERS.get(sp["kind"], ("x", "k"))
-            ax.plot([sp["p"]], [sp["amplitude"]], m, color=mc, ms=9, mfc="none", mew=2)
-            ax.annotate(f"{sp['kind']}\n{name} = {sp['p']:.4g}", (sp["p"], sp["amplitude"]), textcoords="offset points",
-                        xytext=(6, -22), fontsize=8, color=mc)
+            ax.plot([sp["p"]], [sp["amplitude"]], m, color=mc, ms=9, mfc="none", mew=2,
+                    label=sp["kind"] if sp["kind"] not in seen_kinds else None)
+            seen_kinds.add(sp["kind"])
+            ax.annotate(f"{_SHORT.get(sp['kind'], sp['kind'])} {sp['p']:.4g}", (sp["p"], sp["amplitude"]),
+                        textcoords="offset points", xytext=(6, -12 if n_sp % 2 == 0 else 6), fontsize=7, color=mc)
             if sp.get("modulus") is not None:
                 bx.plot([sp["p"]], [sp["modulus"]], m, color=mc, ms=8, mfc="none", mew=2)
     ax.set_ylabel("max |ψ| of the mean flow")
     ax.set_title(f"branch of periodic states in {name}" + (f" ({title})" if title else "") +
                  "\nsolid: stable, dashed: unstable", fontsize=10)
-    ax.legend(fontsize=8, loc="best")
+    ax.legend(fontsize=7, loc="upper left")
     bx.axhline(1.0, color="k", lw=0.8)
+    if top > 1.5:  # a strongly unstable stretch would flatten the rest
+        bx.set_ylim(low - 0.05 * (1.5 - low), 1.5)
+        bx.text(0.01, 0.97, f"clipped at 1.5 (largest {top:.3g})", transform=bx.transAxes, fontsize=7, va="top")
     bx.set_xlabel(name)
     bx.set_ylabel("largest |multiplier|")
     bx.legend(fontsize=7, loc="best")

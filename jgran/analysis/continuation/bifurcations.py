@@ -31,6 +31,7 @@ from .branch import CorrectorFailed, Point, Settings, continue_branch, correct, 
 from .problems import Problem
 
 KINDS = ("fold", "pitchfork", "branch point", "period doubling", "Neimark-Sacker")
+_SHORT = {"fold": "F", "pitchfork": "PF", "branch point": "BP", "period doubling": "PD", "Neimark-Sacker": "NS"}
 
 
 def _kind(cls: str, crossing: str, fold: bool) -> str:
@@ -223,7 +224,7 @@ def switch_branch(problem: Problem, special: dict, stop: float, *, ds: float | N
     x0, p0 = np.asarray(special["_x"]), float(special["p"])
     br = continue_branch(new, x0, p0, stop, settings=settings, first_tangent=(v, 0.0),
                          p_bounds=p_bounds, on_point=on_point,
-                         label=label or f"{'period-2' if kind == 'period doubling' else 'asymmetric'} branch from the "
-                         f"{kind} at {special['parameter']} = {p0:.6g}")
+                         label=label or f"{'period 2' if kind == 'period doubling' else 'asymmetric'} from the "
+                         f"{_SHORT[kind]} at {p0:.5g}")
     br.problem = new
     return br

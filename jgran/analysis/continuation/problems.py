@@ -366,19 +366,30 @@ class PeriodicProblem(Problem):
         order = np.argsort(-np.abs(vals))
         return Multipliers(symmetry=cls, values=vals[order], vectors=vecs[:, order], matvecs=count[0])
 
+    def _rho_range(self, x, params) -> tuple[float, float]:
+        """min and max of rho over the whole orbit (every step of each of its `periods` periods)."""
+        y, lo, hi = jnp.asarray(x), np.inf, -np.inf
+        for k in range(self.periods):
+            traj = self.pm.trajectory(y, params)
+            lo, hi = min(lo, float(jnp.min(traj.rho))), max(hi, float(jnp.max(traj.rho)))
+            if k + 1 < self.periods:
+                y = self.pm.apply(y, params)
+        return lo, hi
+
     def describe(self, x, p) -> dict:
+        """The mean flow of the first period (for a period-2 orbit, of its first half: its lid
+        residual then says how far from divergence-free it is), and rho's range over the orbit."""
         params = self.params_at(p)
         flow = periodic_mean_flow(self.pm, params, x)
-        traj = self.pm.trajectory(jnp.asarray(x), params)
+        lo, hi = self._rho_range(x, params)
         return {"amplitude": flow["amplitude"], "n_rolls": flow["n_rolls"], "lid_residual": flow["lid_residual"],
-                "rho_min": float(jnp.min(traj.rho)), "rho_max": float(jnp.max(traj.rho))}
+                "rho_min": lo, "rho_max": hi}
 
     def check(self, x, p) -> str | None:
         reason = super().check(x, p)
         if reason:
             return reason
-        traj = self.pm.trajectory(jnp.asarray(x), self.params_at(p))
-        rho_min = float(jnp.min(traj.rho))
+        rho_min, _ = self._rho_range(x, self.params_at(p))
         if not np.isfinite(rho_min) or rho_min <= 0:
             return (f"the density reaches {rho_min:.3g} <= 0 during the period at {self.name} = {p:.6g}: the periodic "
                     "state leaves the model's range (T/rho is singular at rho = 0)")
