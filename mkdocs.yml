@@ -101,6 +101,7 @@ nav:
       - Reliability: reliability.md
   - Theory and the paper:
       - Exact onset (Floquet): floquet.md
+      - Branches and bifurcation points (continuation): continuation.md
       - Linear stability (section III): stability.md
       - Notes on the paper: paper-notes.md
       - Reproduction of the paper: reproduction.md
@@ -114,6 +115,7 @@ nav:
       - Solving: api/solving.md
       - Diagnostics: api/diagnostics.md
       - Floquet: api/floquet.md
+      - Continuation: api/continuation.md
       - Sweeps: api/sweeps.md
       - Fits: api/fits.md
       - Files: api/files.md
