@@ -21,6 +21,7 @@ LAYOUT = {
 }
 REAL = {m: f"{sub}.{m}" for sub, mods in LAYOUT.items() for m in mods}
 MODULES = {"diagnostics", "floquet", "io"}  # public names of jgran that are these modules themselves
+RENAMED = {("sweep", "continuation"): "sweep_continuation"}  # jgran.continuation is the new continuation package
 
 
 def public_names():
@@ -35,6 +36,9 @@ def rewrite(text: str, public: set, prose: bool) -> str:
 
     def from_import(m):
         mod, names = m.group(1), m.group(2)
+        for (rmod, old), new in RENAMED.items():
+            if mod == rmod:
+                names = re.sub(rf"\b{old}\b(?! as)", f"{new} as {old}", names)
         listed = [n.strip().split(" as ")[0].strip() for n in names.strip("()\n ").replace("\n", " ").split(",") if n.strip()]
         listed = [n for n in listed if n and not n.startswith("#")]
         if listed and all(n in public for n in listed) and "#" not in names:
@@ -65,6 +69,7 @@ def rewrite(text: str, public: set, prose: bool) -> str:
         mod, name = m.group(1), m.group(2)
         if name is None:
             return f"jgran.{REAL[mod]}"
+        name = RENAMED.get((mod, name), name)
         if prose and name in public:
             return f"jgran.{name}"
         return f"jgran.{REAL[mod]}.{name}"
