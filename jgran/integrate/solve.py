@@ -30,14 +30,16 @@ from ..core.params import Params, check_params
 from ..core.state import State, check_state
 from .health import BlowUpError, blowup_advice, check_blowup, check_solution, where_in_box  # noqa: F401  (jgran.solve's, as before)
 from .batch import batch_axes, batch_size, members_mesh, solve_members, split_over  # noqa: F401  (batch_axes: jgran.solve's)
-from ..integrate.stepper import LoopedBosh3, LoopedSSPRK3
+from ..integrate.stepper import IMEX_SOLVERS, IMEX_TABLEAUX, LoopedBosh3, LoopedSSPRK3
 from ..integrate.timestep import advective_limit, describe_limit, stability_limit
 
-METHODS = ("euler", "rk3", "ssprk3", "tsit5")
+METHODS = ("euler", "rk3", "ssprk3", "tsit5") + tuple(IMEX_TABLEAUX)
 # rk3 is Bogacki-Shampine with its stages in a loop (jgran.stepper): the same method as
 # diffrax.Bosh3 to rounding, about 1.5x faster on the CPU for fixed steps. ssprk3 is
 # Shu-Osher's strong-stability-preserving method (the upwind scheme's default: it keeps rho > 0).
-SOLVERS = {"euler": diffrax.Euler, "rk3": LoopedBosh3, "ssprk3": LoopedSSPRK3, "tsit5": diffrax.Tsit5}
+# imex-*: viscosity and drag implicit, exactly solved (jgran.core.implicit), the rest explicit
+# (jgran.integrate.stepper.IMEX_TABLEAUX; docs/imex.md): steps at the sound/advection limit.
+SOLVERS = {"euler": diffrax.Euler, "rk3": LoopedBosh3, "ssprk3": LoopedSSPRK3, "tsit5": diffrax.Tsit5, **IMEX_SOLVERS}
 SAFETY = 0.9
 # A run's planner also resolves the forcing: at least this many steps a period (the stability
 # limit alone gives 2 at omega = 15, which does not sample sin(wt)). `choose_steps_per_period`

@@ -184,3 +184,174 @@ class LoopedSSPRK3(diffrax.AbstractSolver):
 _SSP_BETA = np.array([1.0, 0.25, 2.0 / 3.0])  # weight of the Euler step in each Shu-Osher stage
 _SSP_ALPHA = 1 - _SSP_BETA  # weight of y0 (1/3 to one ulp: so that the two sum to 1 exactly)
 _SSP_C = np.array(TABLEAUX["ssprk3"].c)  # stage times
+
+
+# ----------------------------------------------------------------------------------------------
+# IMEX additive Runge-Kutta methods: mu lap v - vz/tau implicit (jgran.core.implicit), the rest explicit
+# ----------------------------------------------------------------------------------------------
+
+
+class IMEXTableau(NamedTuple):
+    """An additive Runge-Kutta method: explicit rows `a` (strictly lower, row i of length i),
+    weights `b`, stage times `c` (the explicit part carries the forcing's time dependence);
+    implicit rows `a_hat` (lower triangular, row i of length i + 1, a DIRK) and weights `b_hat`.
+    `order`: the order of the coupled method (checked by tests/test_imex.py's order conditions
+    and measured slopes); `ssp`: its explicit part is a convex combination of forward-Euler
+    steps of at most dt (the robust scheme's positivity argument carries over)."""
+
+    c: tuple
+    a: tuple
+    b: tuple
+    a_hat: tuple
+    b_hat: tuple
+    order: int
+    ssp: bool
+
+
+# Pareschi & Russo (2005) SSP3(4,3,3)'s implicit constants (their Table, to 14 digits).
+_PR_ALPHA, _PR_BETA, _PR_ETA = 0.24169426078821, 0.06042356519705, 0.12915286960590
+
+#: The IMEX methods of `jgran.solve`, by name (kept apart from `TABLEAUX`: Floquet's
+#: explicit period map does not take them).
+#:
+#: - "imex-ars443": Ascher, Ruuth & Spiteri (1997) ARS(4,4,3), order 3; the implicit part
+#:   L-stable and both parts stiffly accurate (y1 is the last stage); 4 explicit right-hand
+#:   sides and 4 solves a step. For the centred scheme.
+#: - "imex-ssp3": Pareschi & Russo SSP3(4,3,3), order 3; its explicit part is Shu-Osher's
+#:   SSP RK3 (stage 0 is implicit only, so 3 explicit right-hand sides and 4 solves a step);
+#:   implicit part L-stable. For the robust scheme: rho has no implicit part, so each rho
+#:   stage is ssprk3's convex combination of Euler steps of dt, which the positivity limiter
+#:   keeps > 0.
+#: - "imex-ssp2": Pareschi & Russo SSP2(3,3,2), order 2; explicit part SSP RK(3,2) (Euler
+#:   steps of dt/2), implicit part stiffly accurate; 3 right-hand sides and 3 solves.
+IMEX_TABLEAUX = {
+    "imex-ars443": IMEXTableau(
+        c=(0.0, 0.5, 2.0 / 3.0, 0.5, 1.0),
+        a=((), (0.5,), (11.0 / 18.0, 1.0 / 18.0), (5.0 / 6.0, -5.0 / 6.0, 0.5), (0.25, 1.75, 0.75, -1.75)),
+        b=(0.25, 1.75, 0.75, -1.75, 0.0),
+        a_hat=((0.0,), (0.0, 0.5), (0.0, 1.0 / 6.0, 0.5), (0.0, -0.5, 0.5, 0.5), (0.0, 1.5, -1.5, 0.5, 0.5)),
+        b_hat=(0.0, 1.5, -1.5, 0.5, 0.5),
+        order=3, ssp=False,
+    ),
+    "imex-ssp3": IMEXTableau(
+        c=(0.0, 0.0, 1.0, 0.5),
+        a=((), (0.0,), (0.0, 1.0), (0.0, 0.25, 0.25)),
+        b=(0.0, 1.0 / 6.0, 1.0 / 6.0, 2.0 / 3.0),
+        a_hat=((_PR_ALPHA,), (-_PR_ALPHA, _PR_ALPHA), (0.0, 1.0 - _PR_ALPHA, _PR_ALPHA),
+               (_PR_BETA, _PR_ETA, 0.5 - _PR_BETA - _PR_ETA - _PR_ALPHA, _PR_ALPHA)),
+        b_hat=(0.0, 1.0 / 6.0, 1.0 / 6.0, 2.0 / 3.0),
+        order=3, ssp=True,
+    ),
+    "imex-ssp2": IMEXTableau(
+        c=(0.0, 0.5, 1.0),
+        a=((), (0.5,), (0.5, 0.5)),
+        b=(1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0),
+        a_hat=((0.25,), (0.0, 0.25), (1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0)),
+        b_hat=(1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0),
+        order=2, ssp=True,
+    ),
+}
+
+
+def _needed(tab: IMEXTableau):
+    """Per stage: is its explicit part used, is its implicit part used (zero columns skipped)."""
+    s = len(tab.c)
+    expl = [tab.b[j] != 0.0 or any(tab.a[i][j] != 0.0 for i in range(j + 1, s)) for j in range(s)]
+    impl = [tab.b_hat[j] != 0.0 or any(tab.a_hat[i][j] != 0.0 for i in range(j + 1, s)) for j in range(s)]
+    return expl, impl
+
+
+def _stiffly_accurate(tab: IMEXTableau) -> bool:
+    """y1 is the last stage: both parts' weights are their last rows (no explicit use of that stage)."""
+    return tab.b[-1] == 0.0 and tuple(tab.a[-1]) == tuple(tab.b[:-1]) and tuple(tab.a_hat[-1]) == tuple(tab.b_hat)
+
+
+def imex_step(f, t, y, h, tableau, params, grid):
+    """One IMEX step of y' = f(t, y) = E + L, L the linear part of `jgran.core.implicit` acting on
+    the velocities of y (a State, or a tuple whose first item is the State: the integrals of
+    `jgran.solve` ride along, explicit). E = f - L (f: the full right-hand side every caller
+    already has). Stages unrolled at trace time (plain JAX: vmap, grad, jvp go through).
+    """
+    from ..core import implicit
+
+    tab = IMEX_TABLEAUX[tableau] if isinstance(tableau, str) else tableau
+    expl, impl = _needed(tab)
+    state_of = (lambda v: v) if not isinstance(y, tuple) else (lambda v: v[0])
+    with_state = (lambda v, s: s) if not isinstance(y, tuple) else (lambda v, s: (s,) + tuple(v[1:]))
+    tmap = jax.tree_util.tree_map
+    es, ls = [], []  # explicit parts (pytrees like y), implicit parts (lvx, lvz)
+    y_stage = y
+    for i in range(len(tab.c)):
+        r = _axpy(y, h, es, tab.a[i][:len(es)])
+        st = state_of(r)
+        vx, vz = st.vx, st.vz
+        for cj, lj in zip(tab.a_hat[i], ls):
+            if cj != 0.0 and lj is not None:
+                vx, vz = vx + (h * cj) * lj[0], vz + (h * cj) * lj[1]
+        if tab.a_hat[i][i] != 0.0:
+            vx, vz = implicit.solve(vx, vz, h * tab.a_hat[i][i], params, grid)
+        y_stage = with_state(r, type(st)(rho=st.rho, vx=vx, vz=vz))
+        if i == len(tab.c) - 1 and _stiffly_accurate(tab):
+            return y_stage
+        lv = implicit.apply(vx, vz, params, grid) if (impl[i] or expl[i]) else None
+        ls.append(lv if impl[i] else None)
+        if expl[i]:
+            fi = f(t + tab.c[i] * h, y_stage)
+            d = state_of(fi)
+            d = type(d)(rho=d.rho, vx=d.vx - lv[0], vz=d.vz - lv[1])
+            es.append(with_state(fi, d))
+        else:
+            es.append(tmap(jnp.zeros_like, y))  # never weighted (its coefficients are zero)
+    out = _axpy(y, h, es, tab.b)
+    st = state_of(out)
+    vx, vz = st.vx, st.vz
+    for bj, lj in zip(tab.b_hat, ls):
+        if bj != 0.0 and lj is not None:
+            vx, vz = vx + (h * bj) * lj[0], vz + (h * bj) * lj[1]
+    return with_state(out, type(st)(rho=st.rho, vx=vx, vz=vz))
+
+
+class IMEXSolver(diffrax.AbstractSolver):
+    """A fixed-step IMEX method of `IMEX_TABLEAUX` as a diffrax solver (subclasses name the tableau).
+
+    The term is the full vector field of `jgran.solve` (or any caller's), `args` =
+    (params, grid, ...): the implicit operator is built from them (`jgran.core.implicit`).
+    No solver state is carried (no first-same-as-last stage); dense output is linear.
+    """
+
+    term_structure: ClassVar = diffrax.AbstractTerm
+    interpolation_cls: ClassVar = diffrax.LocalLinearInterpolation
+    method: ClassVar[str] = ""
+
+    def order(self, terms):
+        return IMEX_TABLEAUX[self.method].order
+
+    def strong_order(self, terms):
+        return None
+
+    def init(self, terms, t0, t1, y0, args):
+        return None
+
+    def func(self, terms, t0, y0, args):
+        return terms.vf(t0, y0, args)
+
+    def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+        del solver_state, made_jump
+        params, grid = args[0], args[1]
+        y1 = imex_step(lambda t, y: terms.vf(t, y, args), t0, y0, t1 - t0, self.method, params, grid)
+        return y1, None, dict(y0=y0, y1=y1), None, diffrax.RESULTS.successful
+
+
+class IMEXARS443(IMEXSolver):
+    method: ClassVar[str] = "imex-ars443"
+
+
+class IMEXSSP3(IMEXSolver):
+    method: ClassVar[str] = "imex-ssp3"
+
+
+class IMEXSSP2(IMEXSolver):
+    method: ClassVar[str] = "imex-ssp2"
+
+
+IMEX_SOLVERS = {"imex-ars443": IMEXARS443, "imex-ssp3": IMEXSSP3, "imex-ssp2": IMEXSSP2}
