@@ -80,22 +80,46 @@ def _is_constant(f) -> bool:
     return isinstance(f, (int, float))
 
 
-def _axes(params, grid):
-    """Per field, the two directions: ("eig", lam, Q) for a constant matrix, ("tri", lo, hi) for slip walls."""
+def _direction(kind, m, lo=0.0, hi=0.0, spectral_x=False, dense=False):
+    """How one direction of one field is inverted: (tag, lam, Q or None), or ("tri", lo, hi).
+
+    tag "dst1" (Dirichlet nodes), "dst2" (no-slip ghosts on both ends), "dct2" (free-slip on
+    both), "rfft" (periodic): fast transforms through jnp.fft, lam their eigenvalues (unit
+    spacing, in the transforms' order); "eig": a dense constant eigenbasis (any other constant
+    wall pair, or every direction with `dense`); "tri": a tridiagonal solve (slip walls).
+    """
+    if kind == "ghost" and not (_is_constant(lo) and _is_constant(hi)):
+        return ("tri", lo, hi)
+    if dense:
+        return ("eig",) + eigenbasis(kind, m, float(lo), float(hi), spectral_x)
+    if kind == "dirichlet":
+        k = np.arange(1, m + 1)
+        return ("dst1", -4 * np.sin(np.pi * k / (2 * (m + 1))) ** 2, None)
+    if kind == "periodic":
+        k = np.arange(m // 2 + 1)
+        lam = -(2 * np.pi * k / m) ** 2 if spectral_x else -4 * np.sin(np.pi * k / m) ** 2
+        return ("rfft", lam, None)
+    if (lo, hi) == (-1.0, -1.0):
+        k = np.arange(1, m + 1)
+        return ("dst2", -4 * np.sin(np.pi * k / (2 * m)) ** 2, None)
+    if (lo, hi) == (1.0, 1.0):
+        k = np.arange(m)
+        return ("dct2", -4 * np.sin(np.pi * k / (2 * m)) ** 2, None)
+    return ("eig",) + eigenbasis(kind, m, float(lo), float(hi), spectral_x)
+
+
+def _axes(params, grid, dense=False):
+    """Per field (vx, vz), its two directions (x, z) as `_direction` gives them."""
     m_vx, m_vz = grid.shapes["vx"], grid.shapes["vz"]
     if grid.periodic:
-        px = ("eig",) + eigenbasis("periodic", grid.nx, spectral_x=grid.spectral_x)
-        vx_x, vz_x = px, px
+        vx_x = vz_x = _direction("periodic", grid.nx, spectral_x=grid.spectral_x, dense=dense)
     else:
-        vx_x = ("eig",) + eigenbasis("dirichlet", m_vx[0])
         s, _ = side_factors(grid, params)
-        vz_x = ("eig",) + eigenbasis("ghost", m_vz[0], float(s), float(s)) if _is_constant(s) else ("tri", s, s)
+        vx_x = _direction("dirichlet", m_vx[0], dense=dense)
+        vz_x = _direction("ghost", m_vz[0], s, s, dense=dense)
     lo, hi = plate_lid_factors(grid, params)
-    if _is_constant(lo) and _is_constant(hi):
-        vx_z = ("eig",) + eigenbasis("ghost", m_vx[1], float(lo), float(hi))
-    else:
-        vx_z = ("tri", lo, hi)
-    vz_z = ("eig",) + eigenbasis("dirichlet", m_vz[1])
+    vx_z = _direction("ghost", m_vx[1], lo, hi, dense=dense)
+    vz_z = _direction("dirichlet", m_vz[1], dense=dense)
     return (vx_x, vx_z), (vz_x, vz_z)
 
 
@@ -131,24 +155,76 @@ def _along(a, axis: int, ndim: int):
     return a.reshape(shape)
 
 
-def _transform(u, q, axis: int, inverse: bool):
+def _dense(u, q, axis: int, inverse: bool):
     """u -> Q^T u (or Q u) along `axis` (0 or 1) of an (x, z, batch...) field."""
     if axis == 0:
         return jnp.einsum("kj...,ik->ij...", u, q) if inverse else jnp.einsum("ij...,ik->kj...", u, q)
     return jnp.einsum("ik...,jk->ij...", u, q) if inverse else jnp.einsum("ij...,jk->ik...", u, q)
 
 
+def _flip(u, axis):
+    return jnp.flip(u, axis)
+
+
+def _slice(u, axis, start, stop):
+    return u[start:stop] if axis == 0 else u[:, start:stop]
+
+
+def _twiddle(m, axis, nd, sign, dtype):
+    """exp(sign i pi k / (2m)), k = 0..m, shaped along `axis`."""
+    k = np.arange(m + 1)
+    return _along(jnp.asarray(np.exp(sign * 1j * np.pi * k / (2 * m))), axis, nd).astype(jnp.result_type(dtype, 1j))
+
+
+def _fast(u, tag, axis: int, inverse: bool):
+    """The sine / cosine transforms of `_direction` through jnp.fft along `axis` (real in, real out).
+
+    dst1: U_k = sum_i u_i sin(pi k i/(m+1)), k = 1..m (inverse: the same times 2/(m+1));
+    dst2: S_k = sum_i u_i sin(pi k (i+1/2)/m), k = 1..m; dct2: C_k = sum_i u_i cos(pi k (i+1/2)/m),
+    k = 0..m-1; inverses DST-III, DCT-III. Symmetric extensions of length 2(m+1) or 2m.
+    """
+    nd, m = u.ndim, u.shape[axis]
+    zero = jnp.zeros_like(_slice(u, axis, 0, 1))
+    if tag == "dst1":
+        w = jnp.concatenate([zero, u, zero, -_flip(u, axis)], axis=axis)
+        out = -_slice(jnp.fft.rfft(w, axis=axis).imag, axis, 1, m + 1) / 2
+        return out * (2.0 / (m + 1)) if inverse else out
+    if not inverse:
+        sign = -1.0 if tag == "dst2" else 1.0
+        y = jnp.fft.rfft(jnp.concatenate([u, sign * _flip(u, axis)], axis=axis), axis=axis)
+        y = y * _twiddle(m, axis, nd, -1.0, u.dtype)
+        return -_slice(y.imag, axis, 1, m + 1) / 2 if tag == "dst2" else _slice(y.real, axis, 0, m) / 2
+    tw = _twiddle(m, axis, nd, 1.0, u.dtype)
+    if tag == "dst2":  # Z_0 = 0, Z_k = -i S_k e^{i pi k/2m}, k = 1..m
+        z = -1j * jnp.concatenate([zero, u], axis=axis) * tw
+    else:  # Z_k = C_k e^{i pi k/2m}, k = 0..m-1, Z_m = 0
+        z = jnp.concatenate([u, zero], axis=axis) * tw
+    return 2 * _slice(jnp.fft.irfft(z, n=2 * m, axis=axis), axis, 0, m)
+
+
 def _solve_field(r, c, mu, drag, axes, spacings):
-    """(I - c (mu (A_x/dx^2 + A_z/dz^2) - drag)) u = r for one field (drag 0 for vx, 1/tau for vz)."""
+    """(I - c (mu (A_x/dx^2 + A_z/dz^2) - drag)) u = r for one field (drag 0 for vx, 1/tau for vz).
+
+    Real transforms first, then a periodic direction's rfft (so that every transform but that
+    one sees real data), then the diagonal division or the tridiagonal solve, then back.
+    """
     dtype, nd = r.dtype, r.ndim
-    u, diag, tri = r, 1.0 + c * drag, None
+    u, diag, tri, rfft_axis = r, 1.0 + c * drag, None, None
     for axis, (ax, h) in enumerate(zip(axes, spacings)):
-        if ax[0] == "eig":
-            lam, q = jnp.asarray(ax[1], dtype), jnp.asarray(ax[2], dtype)
-            u = _transform(u, q, axis, inverse=False)
-            diag = diag - c * mu * _along(lam, axis, nd) / h**2
-        else:
+        tag = ax[0]
+        if tag == "tri":
             tri = (axis, ax[1], ax[2], h)
+            continue
+        diag = diag - c * mu * _along(jnp.asarray(ax[1], dtype), axis, nd) / h**2
+        if tag == "eig":
+            u = _dense(u, jnp.asarray(ax[2], dtype), axis, inverse=False)
+        elif tag == "rfft":
+            rfft_axis = axis
+        else:
+            u = _fast(u, tag, axis, inverse=False)
+    n_rfft = u.shape[rfft_axis] if rfft_axis is not None else None
+    if rfft_axis is not None:
+        u = jnp.fft.rfft(u, axis=rfft_axis)
     if tri is None:
         u = u / diag
     else:
@@ -156,22 +232,31 @@ def _solve_field(r, c, mu, drag, axes, spacings):
         m = u.shape[axis]
         first, last = (_along(jnp.asarray(np.eye(m)[i], dtype), axis, nd) for i in (0, -1))
         t_diag = -2.0 + lo * first + hi * last  # the ghost matrix's diagonal, along the slip direction
-        off = -c * mu / h**2
-        d = jnp.broadcast_to(diag - c * mu * t_diag / h**2, u.shape)
-        off = jnp.broadcast_to(off * jnp.ones_like(d), u.shape)
-        d, off, b = (jnp.moveaxis(a, axis, -1) for a in (d, off, u))
-        dl = off.at[..., 0].set(0.0)
-        du = off.at[..., -1].set(0.0)
-        u = jnp.moveaxis(tridiagonal_solve(dl, d, du, b[..., None])[..., 0], -1, axis)
+        shape = jnp.broadcast_shapes(u.shape, jnp.shape(diag), jnp.shape(t_diag))
+        d = jnp.broadcast_to(diag - c * mu * t_diag / h**2, shape)
+        off = jnp.broadcast_to(-c * mu / h**2 * jnp.ones_like(d), shape)
+        d, off, b = (jnp.moveaxis(jnp.broadcast_to(a, shape), axis, -1) for a in (d, off, u))
+        dl, du = off.at[..., 0].set(0.0), off.at[..., -1].set(0.0)
+        if jnp.iscomplexobj(b):  # after a periodic direction's rfft: real and imaginary parts as two columns
+            x = tridiagonal_solve(dl, d, du, jnp.stack([b.real, b.imag], axis=-1))
+            x = x[..., 0] + 1j * x[..., 1]
+        else:
+            x = tridiagonal_solve(dl, d, du, b[..., None])[..., 0]
+        u = jnp.moveaxis(x, -1, axis)
+    if rfft_axis is not None:
+        u = jnp.fft.irfft(u, n=n_rfft, axis=rfft_axis)
     for axis, ax in enumerate(axes):
         if ax[0] == "eig":
-            u = _transform(u, jnp.asarray(ax[2], dtype), axis, inverse=True)
+            u = _dense(u, jnp.asarray(ax[2], dtype), axis, inverse=True)
+        elif ax[0] in ("dst1", "dst2", "dct2"):
+            u = _fast(u, ax[0], axis, inverse=True)
     return u
 
 
-def solve(rx, rz, c, params, grid):
-    """(vx, vz) with (I - c L)(vx, vz) = (rx, rz), exact to rounding (module docstring)."""
-    (ax_vx, ax_vz), h = _axes(params, grid), (grid.dx, grid.dz)
+def solve(rx, rz, c, params, grid, dense=False):
+    """(vx, vz) with (I - c L)(vx, vz) = (rx, rz), exact to rounding (module docstring).
+    `dense`: every constant direction through its dense eigenbasis (for comparison)."""
+    (ax_vx, ax_vz), h = _axes(params, grid, dense), (grid.dx, grid.dz)
     vx = _solve_field(rx, c, params.mu, 0.0, ax_vx, h)
     vz = _solve_field(rz, c, params.mu, 1.0 / params.tau, ax_vz, h)
     return vx, vz

@@ -147,9 +147,10 @@ def blowup_advice(grid: Grid, law=None) -> str:
 # ------------------------------------------------------------------------------- locating a failure
 
 
-def _health(t, y, periodic):
-    # floats, not bools/ints: diffrax fills the unused save slots with inf
-    bad = bad_cells(y, periodic)
+def _health(t, y, args):
+    # floats, not bools/ints: diffrax fills the unused save slots with inf. args: (params, grid, dt),
+    # as the IMEX solvers need them (they build the implicit operator from them)
+    bad = bad_cells(y, is_periodic(args[1]))
     as_float = functools.partial(jnp.asarray, dtype=y.rho.dtype)
     return {"bad": as_float(jnp.any(bad)), "nonfinite": as_float(nonfinite(y)), "cell": as_float(jnp.argmax(bad.ravel()))}
 
@@ -177,7 +178,7 @@ def _health_run(state, params, t0, grid, config):
         ts = t0 + period * (np.arange(1, config.periods * 64 + 1) / 64)
         saveat, dt0, max_steps = diffrax.SaveAt(ts=ts, fn=_health), period / 64, config.max_steps
     sol = diffrax.diffeqsolve(
-        term, SOLVERS[config.method](), t0, t1, dt0, state, args=is_periodic(grid), saveat=saveat,
+        term, SOLVERS[config.method](), t0, t1, dt0, state, args=(params, grid, step), saveat=saveat,
         stepsize_controller=controller, max_steps=max_steps, throw=False,
     )
     return sol.ts, sol.ys, sol.result._value

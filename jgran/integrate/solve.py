@@ -607,7 +607,9 @@ def simulate(
     - `periods`: number of forcing periods 2 pi / w to integrate.
     - `method`: `"euler"` (explicit, 1st order), `"rk3"` (Bogacki-Shampine,
       3rd order; the paper's two methods), `"ssprk3"` (Shu-Osher SSP, 3rd
-      order) or `"tsit5"` (adaptive, 5th order). None: `default_method(grid)`,
+      order), `"tsit5"` (adaptive, 5th order), or an IMEX method (viscosity and drag
+      implicit, the step set by sound and advection only: `"imex-ssp3"`, 3rd order, SSP,
+      for either scheme; `"imex-ars443"`, 3rd order, centred; docs/imex.md). None: `default_method(grid)`,
       rk3 for the centred scheme, ssprk3 for the upwind one.
     - `dt`: fixed step; refused if unstable; rounded down to divide the period.
       Chosen from the stability estimate (`jgran.timestep`) when None.

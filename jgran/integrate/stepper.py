@@ -222,8 +222,6 @@ _PR_ALPHA, _PR_BETA, _PR_ETA = 0.24169426078821, 0.06042356519705, 0.12915286960
 #:   implicit part L-stable. For the robust scheme: rho has no implicit part, so each rho
 #:   stage is ssprk3's convex combination of Euler steps of dt, which the positivity limiter
 #:   keeps > 0.
-#: - "imex-ssp2": Pareschi & Russo SSP2(3,3,2), order 2; explicit part SSP RK(3,2) (Euler
-#:   steps of dt/2), implicit part stiffly accurate; 3 right-hand sides and 3 solves.
 IMEX_TABLEAUX = {
     "imex-ars443": IMEXTableau(
         c=(0.0, 0.5, 2.0 / 3.0, 0.5, 1.0),
@@ -241,14 +239,6 @@ IMEX_TABLEAUX = {
                (_PR_BETA, _PR_ETA, 0.5 - _PR_BETA - _PR_ETA - _PR_ALPHA, _PR_ALPHA)),
         b_hat=(0.0, 1.0 / 6.0, 1.0 / 6.0, 2.0 / 3.0),
         order=3, ssp=True,
-    ),
-    "imex-ssp2": IMEXTableau(
-        c=(0.0, 0.5, 1.0),
-        a=((), (0.5,), (0.5, 0.5)),
-        b=(1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0),
-        a_hat=((0.25,), (0.0, 0.25), (1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0)),
-        b_hat=(1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0),
-        order=2, ssp=True,
     ),
 }
 
@@ -350,8 +340,4 @@ class IMEXSSP3(IMEXSolver):
     method: ClassVar[str] = "imex-ssp3"
 
 
-class IMEXSSP2(IMEXSolver):
-    method: ClassVar[str] = "imex-ssp2"
-
-
-IMEX_SOLVERS = {"imex-ars443": IMEXARS443, "imex-ssp3": IMEXSSP3, "imex-ssp2": IMEXSSP2}
+IMEX_SOLVERS = {"imex-ars443": IMEXARS443, "imex-ssp3": IMEXSSP3}

@@ -11,6 +11,17 @@ the shear (divergence-free) modes decay at lambda = -B, and centred advection
 by a speed up to v_max shifts each by i v_max (sin th_x/dx + sin th_z/dz). The step is
 stable when |R(dt lambda)| <= 1 for every such lambda, R being the method's
 stability polynomial (Euler 1 + z, any 3-stage 3rd-order RK 1 + z + z^2/2 + z^3/6).
+
+IMEX methods (`jgran.integrate.stepper.IMEX_TABLEAUX`) treat B (viscosity and drag)
+implicitly and the sound coupling and advection explicitly, so no polynomial describes
+them: each mode's 2x2 system (rho scaled by sqrt(T)/rho0, and v along k)
+
+    d/dt (r, v) = i [[a, c], [c, a]] (r, v) + diag(0, -B) (r, v),    c = sqrt(T) |k|, a the advection,
+
+(the shear mode: the same with c = 0 and both diagonals -B) is stepped through the additive
+method's stages exactly, and the step is stable when the 2x2 amplification matrix has
+spectral radius <= 1 for every mode (`_imex_stable`). The viscous limit is gone; what is left
+is the explicit part's (sound, advection).
 """
 
 from __future__ import annotations
@@ -46,18 +57,19 @@ def _eigenvalues(dx, dz, mu, tau, te, v_max, n=48, spectral_x=False):
     return np.concatenate([lam + 1j * adv, lam - 1j * adv])
 
 
-def _largest_stable(poly, lam) -> float:
-    def stable(dt):
-        return np.all(np.abs(poly(dt * lam)) <= 1 + 1e-12)
+def _largest_stable(poly, lam, stable=None, scale=None, iterations=60) -> float:
+    if stable is None:
+        def stable(dt):
+            return np.all(np.abs(poly(dt * lam)) <= 1 + 1e-12)
 
-    scale = np.max(np.abs(lam))
+        scale = np.max(np.abs(lam))
     if scale == 0:
         return math.inf
     hi = 10.0 / scale
     if stable(hi):  # purely decaying far beyond the spectrum: not expected, guard anyway
         return hi
     lo = 0.0
-    for _ in range(60):
+    for _ in range(iterations):
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if stable(mid) else (lo, mid)
     return lo
@@ -69,8 +81,75 @@ def stability_limit(method, dx, dz, mu, tau, te, v_max, spectral_x=False) -> dic
                                  bool(spectral_x)))
 
 
+def _imex_modes(dx, dz, mu, tau, te, v_max, n=24, spectral_x=False):
+    """(c, a, B, B_r) of every mode of the IMEX stability analysis (module docstring)."""
+    th = np.linspace(0.0, np.pi, n)
+    tx, tz = np.meshgrid(th, th, indexing="ij")
+    if spectral_x:
+        k2x, advx = (tx / dx) ** 2, tx / dx
+    else:
+        k2x, advx = 4 * np.sin(tx / 2) ** 2 / dx**2, np.sin(tx) / dx
+    k2 = (k2x + 4 * np.sin(tz / 2) ** 2 / dz**2).ravel()
+    adv = (v_max * (advx + np.sin(tz) / dz)).ravel()
+    b = mu * k2 + (1.0 / tau if tau > 0 else 0.0)
+    c = np.sqrt(te * k2)
+    zero = np.zeros_like(c)
+    # compressional (r undamped, coupled) and shear (uncoupled, damped) modes, advected both ways
+    c_all = np.concatenate([c, c, zero, zero])
+    a_all = np.concatenate([adv, -adv, adv, -adv])
+    b_all = np.concatenate([b, b, b, b])
+    br_all = np.concatenate([zero, zero, b, b])
+    return c_all, a_all, b_all, br_all
+
+
+def _imex_radius(tab, h, c, a, b, br):
+    """Spectral radius of the 2x2 amplification matrix of one IMEX step h, per mode.
+
+    The stages are lower triangular, so they are solved in order (the implicit part is
+    diagonal); each stage is a 2x2 matrix (its response to the two unit y0), kept as its
+    four entries (elementwise arithmetic: fast for thousands of modes)."""
+    ia, ic = 1j * a, 1j * c
+    one, zero = np.ones_like(ia), np.zeros_like(ia)
+    ys, es, ims = [], [], []
+    for i in range(len(tab.c)):
+        r = [one, zero, zero, one]  # entries 00, 01, 10, 11
+        for j in range(i):
+            wa, wh = h * tab.a[i][j], h * tab.a_hat[i][j]
+            r = [r[k] + wa * es[j][k] + wh * ims[j][k] for k in range(4)]
+        d0, d1 = 1 + h * tab.a_hat[i][i] * br, 1 + h * tab.a_hat[i][i] * b
+        y = [r[0] / d0, r[1] / d0, r[2] / d1, r[3] / d1]
+        es.append([ia * y[0] + ic * y[2], ia * y[1] + ic * y[3], ic * y[0] + ia * y[2], ic * y[1] + ia * y[3]])
+        ims.append([-br * y[0], -br * y[1], -b * y[2], -b * y[3]])
+    g = [one, zero, zero, one]
+    for j in range(len(tab.c)):
+        wb, wh = h * tab.b[j], h * tab.b_hat[j]
+        g = [g[k] + wb * es[j][k] + wh * ims[j][k] for k in range(4)]
+    tr, det = g[0] + g[3], g[0] * g[3] - g[1] * g[2]
+    disc = np.sqrt(tr**2 / 4 - det)
+    return np.maximum(np.abs(tr / 2 + disc), np.abs(tr / 2 - disc))
+
+
+def _imex_limit(method, dx, dz, mu, tau, te, v_max, spectral_x) -> float:
+    from .stepper import IMEX_TABLEAUX
+
+    tab = IMEX_TABLEAUX[method]
+    modes = _imex_modes(dx, dz, mu, tau, te, v_max, spectral_x=spectral_x)
+    scale = float(np.max(modes[0] + np.abs(modes[1])))  # the explicit part's largest rate
+
+    def stable(dt):
+        return np.all(_imex_radius(tab, dt, *modes) <= 1 + 1e-10)
+
+    return _largest_stable(None, None, stable=stable, scale=scale, iterations=32)  # to 1e-9 of 10 / scale
+
+
+def is_imex(method) -> bool:
+    return isinstance(method, str) and method.startswith("imex-")
+
+
 @functools.lru_cache(maxsize=4096)
 def _mechanism_limit(method, dx, dz, mu, tau, te, v_max, spectral_x) -> float:
+    if is_imex(method):
+        return _imex_limit(method, dx, dz, mu, tau, te, v_max, spectral_x)
     return _largest_stable(STABILITY_POLYNOMIALS[method], _eigenvalues(dx, dz, mu, tau, te, v_max, spectral_x=spectral_x))
 
 

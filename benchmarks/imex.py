@@ -1,0 +1,132 @@
+"""IMEX time stepping (issue 22) measured: the implicit solve against one explicit right-hand
+side, and the default run explicit (rk3) against the IMEX methods, side by side.
+
+    python benchmarks/imex.py --sections solve            # solve cost at 32^2, 128^2, 256^2 (~1 min)
+    python benchmarks/imex.py --sections runs --grids 32:200,64:50,128:10   # n:periods (~6 min)
+    python benchmarks/imex.py --json benchmarks/imex.json ...
+
+`solve`: median-of-5 time of one `jgran.model.rhs` (centred, default walls), of the exact
+implicit solve `jgran.core.implicit.solve` with its fast sine/cosine transforms, with dense
+eigenbases instead, and with a Navier slip plate and lid (tridiagonal line solves), and of
+`implicit.apply`. `runs`: the default case (Gamma = 2.25, box 32 x 32 at dx = 32/n), the
+planner's steps per period, the wall time of the run (compile excluded: the second call of the
+same compiled solve), its compile time, and the convection amplitude max|psi| of the last 4
+periods' mean flow, for rk3 and each IMEX method; the relative amplitude difference is against
+rk3 on the same grid.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+
+def _bench(f, *args, n=20, repeats=5):
+    import jax
+
+    jax.block_until_ready(f(*args))
+    best = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            out = f(*args)
+        jax.block_until_ready(out)
+        best.append((time.perf_counter() - t0) / n)
+    return sorted(best)[len(best) // 2]
+
+
+def solve_section(sizes=(32, 128, 256)) -> list[dict]:
+    import jax
+
+    from jgran.core import implicit
+    from jgran.core.grid import Grid
+    from jgran.core.model import rhs
+    from jgran.core.params import Params
+    from jgran.core.state import initial_state
+
+    rows = []
+    for n in sizes:
+        g, p = Grid(n, n, dx=32 / n), Params()
+        gs, ps = Grid(n, n, dx=32 / n, z_boundary="slip"), Params(plate_slip=1.0, lid_slip=1.0)
+        s = initial_state(g, noise=0.01)
+        c = 0.5 * 0.1  # a stage weight times a step: the numbers do not change the cost
+        t_rhs = _bench(jax.jit(lambda s: rhs(0.3, s, p, g)), s)
+        t_fast = _bench(jax.jit(lambda a, b: implicit.solve(a, b, c, p, g)), s.vx, s.vz)
+        t_dense = _bench(jax.jit(lambda a, b: implicit.solve(a, b, c, p, g, dense=True)), s.vx, s.vz)
+        t_slip = _bench(jax.jit(lambda a, b: implicit.solve(a, b, c, ps, gs)), s.vx, s.vz)
+        t_apply = _bench(jax.jit(lambda a, b: implicit.apply(a, b, p, g)), s.vx, s.vz)
+        row = dict(n=n, rhs_ms=t_rhs * 1e3, fast_ms=t_fast * 1e3, dense_ms=t_dense * 1e3, slip_ms=t_slip * 1e3,
+                   apply_ms=t_apply * 1e3)
+        rows.append(row)
+        print(f"{n:4d}^2: rhs {row['rhs_ms']:.3f} ms | solve fast {row['fast_ms']:.3f} ms ({t_fast / t_rhs:.2f} rhs), "
+              f"dense {row['dense_ms']:.3f} ms ({t_dense / t_rhs:.2f}), slip walls {row['slip_ms']:.3f} ms "
+              f"({t_slip / t_rhs:.2f}) | apply {row['apply_ms']:.3f} ms ({t_apply / t_rhs:.2f})", flush=True)
+    return rows
+
+
+def runs_section(grids, methods=("rk3", "imex-ssp3", "imex-ars443"), scheme="centred") -> list[dict]:
+    import jax
+    import numpy as np
+
+    from jgran.analysis.diagnostics import convection_amplitude, mean_fields, streamfunction
+    from jgran.core.grid import Grid
+    from jgran.core.params import Params
+    from jgran.core.state import initial_state
+    from jgran.integrate.solve import Run, plan, solve_jit
+
+    rows = []
+    for n, periods in grids:
+        g, p = Grid(n, n, dx=32 / n, scheme=scheme), Params()
+        s0 = initial_state(g, 0.35)
+        ref = None
+        for m in methods:
+            config, dt, _ = plan(s0, p, g, periods=periods, method=m, save_every=periods, average_periods=min(4, periods),
+                              progress=False)
+            t0 = time.perf_counter()
+            jax.block_until_ready(solve_jit(s0, p, g, config))
+            first = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            sol = jax.block_until_ready(solve_jit(s0, p, g, config))
+            wall = time.perf_counter() - t0
+            run = Run(solution=sol, grid=g, params=p, config=config, dt=dt)
+            amp = float(convection_amplitude(streamfunction(mean_fields(run, min(4, periods)).jx, g)))
+            rho = np.asarray(sol.state.rho)
+            drift = float(abs(rho[-1].sum() - rho[0].sum()) / rho[0].sum())
+            ref = amp if ref is None else ref
+            row = dict(n=n, periods=periods, method=m, scheme=scheme, steps_per_period=config.steps_per_period, dt=dt,
+                       wall_s=wall, compile_s=first - wall, s_per_period=wall / periods, amplitude=amp,
+                       amplitude_rel_diff=(amp - ref) / ref, mass_drift=drift)
+            rows.append(row)
+            print(f"{n:4d}^2 {periods:4d} periods {m:12s}: {config.steps_per_period:4d} steps/period, {wall:7.2f} s "
+                  f"({wall / periods * 1e3:7.1f} ms/period; compile {first - wall:5.1f} s), max|psi| {amp:.6g} "
+                  f"({row['amplitude_rel_diff']:+.2e} vs {methods[0]}), mass drift {drift:.1e}", flush=True)
+    return rows
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--sections", default="solve,runs")
+    ap.add_argument("--sizes", default="32,128,256", help="solve section: grid sizes")
+    ap.add_argument("--grids", default="32:200,64:50,128:10", help="runs section: n:periods,...")
+    ap.add_argument("--methods", default="rk3,imex-ssp3,imex-ars443")
+    ap.add_argument("--scheme", default="centred")
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args(argv)
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    out = {}
+    sections = a.sections.split(",")
+    if "solve" in sections:
+        out["solve"] = solve_section(tuple(int(v) for v in a.sizes.split(",")))
+    if "runs" in sections:
+        grids = [tuple(int(x) for x in item.split(":")) for item in a.grids.split(",")]
+        out["runs"] = runs_section(grids, tuple(a.methods.split(",")), a.scheme)
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(out, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
