@@ -91,10 +91,14 @@ CELL_STEPS_PER_S = {"centred": 18.4e6, "upwind": 8.9e6}
 
 
 def estimate_seconds(config: SolverConfig, grid: Grid) -> float | None:
-    """Rough wall time of a fixed-step run on a 2-core CPU (None for adaptive steps)."""
+    """Rough wall time of a fixed-step run on a 2-core CPU (None for adaptive steps); an IMEX
+    step costs `IMEX_STEP_COST` explicit steps (its solves; docs/imex.md)."""
     if config.steps_per_period <= 0:
         return None
-    return grid.nx * grid.nz * config.steps_per_period * config.periods / CELL_STEPS_PER_S[grid.scheme]
+    from .stepper import IMEX_STEP_COST
+
+    cost = IMEX_STEP_COST.get(config.method, 1.0)
+    return grid.nx * grid.nz * config.steps_per_period * config.periods * cost / CELL_STEPS_PER_S[grid.scheme]
 
 
 def describe_duration(seconds: float) -> str:
