@@ -2,15 +2,15 @@
 side, and the default run explicit (rk3) against the IMEX methods, side by side.
 
     python benchmarks/imex.py --sections solve            # solve cost at 32^2, 128^2, 256^2 (~1 min)
-    python benchmarks/imex.py --sections runs --grids 32:200,64:50,128:10   # n:periods (~6 min)
+    python benchmarks/imex.py --sections runs --grids 32:50,64:20,128:4,256:1   # n:periods (~6 min)
     python benchmarks/imex.py --json benchmarks/imex.json ...
 
 `solve`: median-of-5 time of one `jgran.model.rhs` (centred, default walls), of the exact
 implicit solve `jgran.core.implicit.solve` with its fast sine/cosine transforms, with dense
 eigenbases instead, and with a Navier slip plate and lid (tridiagonal line solves), and of
 `implicit.apply`. `runs`: the default case (Gamma = 2.25, box 32 x 32 at dx = 32/n), the
-planner's steps per period, the wall time of the run (compile excluded: the second call of the
-same compiled solve), its compile time, and the convection amplitude max|psi| of the last 4
+planner's steps per period, the wall time of the run (compile excluded: the fastest of
+`--repeats` calls of the compiled solve, interleaved across the methods), its compile time, and the convection amplitude max|psi| of the last 4
 periods' mean flow, for rk3 and each IMEX method; the relative amplitude difference is against
 rk3 on the same grid.
 """
@@ -65,7 +65,10 @@ def solve_section(sizes=(32, 128, 256)) -> list[dict]:
     return rows
 
 
-def runs_section(grids, methods=("rk3", "imex-ssp3", "imex-ars443"), scheme="centred") -> list[dict]:
+def runs_section(grids, methods=("rk3", "imex-ssp3", "imex-ars443"), scheme="centred", repeats=3) -> list[dict]:
+    """Per grid: every method compiled first, then `repeats` timed calls interleaved across the
+    methods (this machine is shared: interleaving spreads the load over all of them); the
+    minimum is reported."""
     import jax
     import numpy as np
 
@@ -79,28 +82,36 @@ def runs_section(grids, methods=("rk3", "imex-ssp3", "imex-ars443"), scheme="cen
     for n, periods in grids:
         g, p = Grid(n, n, dx=32 / n, scheme=scheme), Params()
         s0 = initial_state(g, 0.35)
-        ref = None
+        plans, sols, compile_s, walls = {}, {}, {}, {m: [] for m in methods}
         for m in methods:
             config, dt, _ = plan(s0, p, g, periods=periods, method=m, save_every=periods, average_periods=min(4, periods),
-                              progress=False)
+                                 progress=False)
+            plans[m] = (config, dt)
             t0 = time.perf_counter()
-            jax.block_until_ready(solve_jit(s0, p, g, config))
-            first = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            sol = jax.block_until_ready(solve_jit(s0, p, g, config))
-            wall = time.perf_counter() - t0
+            sols[m] = jax.block_until_ready(solve_jit(s0, p, g, config))
+            compile_s[m] = time.perf_counter() - t0
+        for _ in range(repeats):
+            for m in methods:
+                t0 = time.perf_counter()
+                jax.block_until_ready(solve_jit(s0, p, g, plans[m][0]))
+                walls[m].append(time.perf_counter() - t0)
+        ref = None
+        for m in methods:
+            (config, dt), sol, wall = plans[m], sols[m], min(walls[m])
             run = Run(solution=sol, grid=g, params=p, config=config, dt=dt)
             amp = float(convection_amplitude(streamfunction(mean_fields(run, min(4, periods)).jx, g)))
             rho = np.asarray(sol.state.rho)
             drift = float(abs(rho[-1].sum() - rho[0].sum()) / rho[0].sum())
-            ref = amp if ref is None else ref
+            ref = (amp, wall) if ref is None else ref
             row = dict(n=n, periods=periods, method=m, scheme=scheme, steps_per_period=config.steps_per_period, dt=dt,
-                       wall_s=wall, compile_s=first - wall, s_per_period=wall / periods, amplitude=amp,
-                       amplitude_rel_diff=(amp - ref) / ref, mass_drift=drift)
+                       wall_s=wall, walls_s=walls[m], compile_s=compile_s[m] - wall, s_per_period=wall / periods,
+                       ms_per_step=wall / (periods * config.steps_per_period) * 1e3, amplitude=amp,
+                       amplitude_rel_diff=(amp - ref[0]) / ref[0], speedup=ref[1] / wall, mass_drift=drift)
             rows.append(row)
             print(f"{n:4d}^2 {periods:4d} periods {m:12s}: {config.steps_per_period:4d} steps/period, {wall:7.2f} s "
-                  f"({wall / periods * 1e3:7.1f} ms/period; compile {first - wall:5.1f} s), max|psi| {amp:.6g} "
-                  f"({row['amplitude_rel_diff']:+.2e} vs {methods[0]}), mass drift {drift:.1e}", flush=True)
+                  f"({wall / periods * 1e3:8.1f} ms/period, {row['ms_per_step']:6.2f} ms/step; x{row['speedup']:.2f} vs "
+                  f"{methods[0]}; compile {row['compile_s']:5.1f} s), max|psi| {amp:.6g} "
+                  f"({row['amplitude_rel_diff']:+.2e}), mass drift {drift:.1e}", flush=True)
     return rows
 
 
@@ -111,6 +122,7 @@ def main(argv=None):
     ap.add_argument("--grids", default="32:200,64:50,128:10", help="runs section: n:periods,...")
     ap.add_argument("--methods", default="rk3,imex-ssp3,imex-ars443")
     ap.add_argument("--scheme", default="centred")
+    ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
     import jax
@@ -122,7 +134,7 @@ def main(argv=None):
         out["solve"] = solve_section(tuple(int(v) for v in a.sizes.split(",")))
     if "runs" in sections:
         grids = [tuple(int(x) for x in item.split(":")) for item in a.grids.split(",")]
-        out["runs"] = runs_section(grids, tuple(a.methods.split(",")), a.scheme)
+        out["runs"] = runs_section(grids, tuple(a.methods.split(",")), a.scheme, a.repeats)
     if a.json:
         with open(a.json, "w") as f:
             json.dump(out, f, indent=1)
