@@ -13,8 +13,9 @@ stays explicit. L is separable: on each field it is mu (A_x / dx^2 (x) I + I (x)
 
 `solve` inverts (I - c L) u = r (c = a dt, a stage's diagonal weight). A 1-D matrix that
 holds no traced number (walls no-slip / free-slip, Dirichlet, periodic) is diagonalised
-once in NumPy at trace time (A = Q diag(lam) Q^T, Q orthogonal), so its direction costs
-two dense products with constant matrices; a direction with a Navier slip wall, whose
+once in NumPy at trace time (A = Q diag(lam) Q^T, Q orthogonal): up to `DENSE_MAX` points its
+direction costs two dense products with constant matrices, beyond that the sine / cosine /
+Fourier transforms through jnp.fft that diagonalise the standard walls; a direction with a Navier slip wall, whose
 ghost factor s is an array leaf (swept, fitted, different per member), is solved as a
 tridiagonal system per mode of the other direction (`jax.lax.linalg.tridiagonal_solve`,
 diagonally dominant, so no pivoting is needed). Both are exact to rounding and go
@@ -80,7 +81,13 @@ def _is_constant(f) -> bool:
     return isinstance(f, (int, float))
 
 
-def _direction(kind, m, lo=0.0, hi=0.0, spectral_x=False, dense=False):
+#: Up to this many points a constant direction is inverted by its dense eigenbasis, beyond it by
+#: the fast transforms (measured, interleaved, min of 7 x 10 calls of the whole solve: fast / dense
+#: 0.40 / 0.15 ms at 64^2, 1.22 / 0.85 at 128^2, 2.88 / 2.73 at 192^2, 3.67 / 5.80 at 256^2).
+DENSE_MAX = 192
+
+
+def _direction(kind, m, lo=0.0, hi=0.0, spectral_x=False, dense=None):
     """How one direction of one field is inverted: (tag, lam, Q or None), or ("tri", lo, hi).
 
     tag "dst1" (Dirichlet nodes), "dst2" (no-slip ghosts on both ends), "dct2" (free-slip on
@@ -90,6 +97,8 @@ def _direction(kind, m, lo=0.0, hi=0.0, spectral_x=False, dense=False):
     """
     if kind == "ghost" and not (_is_constant(lo) and _is_constant(hi)):
         return ("tri", lo, hi)
+    if dense is None:
+        dense = m <= DENSE_MAX
     if dense:
         return ("eig",) + eigenbasis(kind, m, float(lo), float(hi), spectral_x)
     if kind == "dirichlet":
@@ -108,7 +117,7 @@ def _direction(kind, m, lo=0.0, hi=0.0, spectral_x=False, dense=False):
     return ("eig",) + eigenbasis(kind, m, float(lo), float(hi), spectral_x)
 
 
-def _axes(params, grid, dense=False):
+def _axes(params, grid, dense=None):
     """Per field (vx, vz), its two directions (x, z) as `_direction` gives them."""
     m_vx, m_vz = grid.shapes["vx"], grid.shapes["vz"]
     if grid.periodic:
@@ -253,9 +262,10 @@ def _solve_field(r, c, mu, drag, axes, spacings):
     return u
 
 
-def solve(rx, rz, c, params, grid, dense=False):
+def solve(rx, rz, c, params, grid, dense=None):
     """(vx, vz) with (I - c L)(vx, vz) = (rx, rz), exact to rounding (module docstring).
-    `dense`: every constant direction through its dense eigenbasis (for comparison)."""
+    `dense`: True / False: every constant direction by its dense eigenbasis / its fast
+    transform; None: dense up to `DENSE_MAX` points, fast beyond (the faster one, measured)."""
     (ax_vx, ax_vz), h = _axes(params, grid, dense), (grid.dx, grid.dz)
     vx = _solve_field(rx, c, params.mu, 0.0, ax_vx, h)
     vz = _solve_field(rz, c, params.mu, 1.0 / params.tau, ax_vz, h)
