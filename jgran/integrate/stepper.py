@@ -345,4 +345,4 @@ IMEX_SOLVERS = {"imex-ars443": IMEXARS443, "imex-ssp3": IMEXSSP3}
 #: Wall time of one IMEX step over one explicit step of the scheme's default method (rk3 / ssprk3)
 #: on the same grid, measured at 128^2 by benchmarks/imex.py (docs/imex.md; ssp3 9.2 at 256^2): the planner's
 #: `--dry-run` time estimate (jgran.integrate.checkpoint.estimate_seconds) scales by it.
-IMEX_STEP_COST = {"imex-ssp3": 4.6, "imex-ars443": 16.0}
+IMEX_STEP_COST = {"imex-ssp3": 4.6, "imex-ars443": 5.3}
