@@ -1,0 +1,272 @@
+"""The stiff linear part of model B, applied and inverted exactly (for IMEX time stepping).
+
+    L(vx) = mu lap vx,        L(vz) = mu lap vz - vz / tau,
+
+the 5-point Laplacian with each wall's ghost condition (`jgran.core.boundaries`), exactly
+as both schemes' right-hand sides build it (periodic in x: the centred scheme's Fourier
+d^2/dx^2, the upwind scheme's periodic 3-point stencil). V(rho, t)/tau and everything else
+stays explicit. L is separable: on each field it is mu (A_x / dx^2 (x) I + I (x) A_z / dz^2)
+(minus 1/tau for vz), with A_x, A_z symmetric 1-D matrices:
+
+    vx: x  Dirichlet at the wall faces (or periodic);   z  cell-centred, ghost factors (plate, lid)
+    vz: x  cell-centred, ghost factors (side, side) (or periodic);   z  Dirichlet at plate and lid faces
+
+`solve` inverts (I - c L) u = r (c = a dt, a stage's diagonal weight). A 1-D matrix that
+holds no traced number (walls no-slip / free-slip, Dirichlet, periodic) is diagonalised
+once in NumPy at trace time (A = Q diag(lam) Q^T, Q orthogonal): up to `DENSE_MAX` points its
+direction costs two dense products with constant matrices, beyond that the sine / cosine /
+Fourier transforms through jnp.fft that diagonalise the standard walls; a direction with a Navier slip wall, whose
+ghost factor s is an array leaf (swept, fitted, different per member), is solved as a
+tridiagonal system per mode of the other direction (`jax.lax.linalg.tridiagonal_solve`,
+diagonally dominant, so no pivoting is needed). Both are exact to rounding and go
+through vmap, jax.grad and jax.jvp; mu, tau and dt only scale the diagonal, so members
+that differ in them share every matrix. Trailing batch axes (the "lanes" layout) are
+carried along, parameters broadcasting against them from the right as in `jgran.model`.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax.numpy as jnp
+import numpy as np
+from jax.lax.linalg import tridiagonal_solve
+
+from ..core import spectral
+from ..core.boundaries import plate_lid_factors, side_factors, with_ghosts, with_wall_faces
+from ..core.model import second_difference
+
+
+# ------------------------------------------------------------------------- the 1-D matrices (unit spacing)
+
+
+def dirichlet_matrix(m: int) -> np.ndarray:
+    """(u[k+1] - 2u[k] + u[k-1]) on m interior nodes, zero at both wall nodes."""
+    return np.diag(-2.0 * np.ones(m)) + np.diag(np.ones(m - 1), 1) + np.diag(np.ones(m - 1), -1)
+
+
+def ghost_matrix(m: int, lo: float, hi: float) -> np.ndarray:
+    """The same on m cell centres, the ghost beyond each wall = factor x the first interior value."""
+    a = dirichlet_matrix(m)
+    a[0, 0] += lo
+    a[-1, -1] += hi
+    return a
+
+
+def periodic_matrix(m: int, spectral_x: bool) -> np.ndarray:
+    """Periodic d^2/dx^2 on m points: the Fourier one (`jgran.core.spectral.d2dx2`) or the 3-point one."""
+    if not spectral_x:
+        a = dirichlet_matrix(m)
+        a[0, -1] += 1.0
+        a[-1, 0] += 1.0
+        return a
+    k = 2 * np.pi * np.fft.rfftfreq(m)
+    return np.fft.irfft(-(k**2)[:, None] * np.fft.rfft(np.eye(m), axis=0), n=m, axis=0)
+
+
+@functools.lru_cache(maxsize=64)
+def eigenbasis(kind: str, m: int, lo: float = 0.0, hi: float = 0.0, spectral_x: bool = False):
+    """(lam, Q) of a constant 1-D matrix, A = Q diag(lam) Q^T (NumPy, float64, cached)."""
+    if kind == "dirichlet":
+        a = dirichlet_matrix(m)
+    elif kind == "ghost":
+        a = ghost_matrix(m, lo, hi)
+    else:
+        a = periodic_matrix(m, spectral_x)
+    lam, q = np.linalg.eigh(0.5 * (a + a.T))
+    return lam, q
+
+
+def _is_constant(f) -> bool:
+    return isinstance(f, (int, float))
+
+
+#: Up to this many points a constant direction is inverted by its dense eigenbasis, beyond it by
+#: the fast transforms (measured, interleaved, min of 7 x 10 calls of the whole solve: fast / dense
+#: 0.40 / 0.15 ms at 64^2, 1.22 / 0.85 at 128^2, 2.88 / 2.73 at 192^2, 3.67 / 5.80 at 256^2).
+DENSE_MAX = 192
+
+
+def _direction(kind, m, lo=0.0, hi=0.0, spectral_x=False, dense=None):
+    """How one direction of one field is inverted: (tag, lam, Q or None), or ("tri", lo, hi).
+
+    tag "dst1" (Dirichlet nodes), "dst2" (no-slip ghosts on both ends), "dct2" (free-slip on
+    both), "rfft" (periodic): fast transforms through jnp.fft, lam their eigenvalues (unit
+    spacing, in the transforms' order); "eig": a dense constant eigenbasis (any other constant
+    wall pair, or every direction with `dense`); "tri": a tridiagonal solve (slip walls).
+    """
+    if kind == "ghost" and not (_is_constant(lo) and _is_constant(hi)):
+        return ("tri", lo, hi)
+    if dense is None:
+        dense = m <= DENSE_MAX
+    if dense:
+        return ("eig",) + eigenbasis(kind, m, float(lo), float(hi), spectral_x)
+    if kind == "dirichlet":
+        k = np.arange(1, m + 1)
+        return ("dst1", -4 * np.sin(np.pi * k / (2 * (m + 1))) ** 2, None)
+    if kind == "periodic":
+        k = np.arange(m // 2 + 1)
+        lam = -(2 * np.pi * k / m) ** 2 if spectral_x else -4 * np.sin(np.pi * k / m) ** 2
+        return ("rfft", lam, None)
+    if (lo, hi) == (-1.0, -1.0):
+        k = np.arange(1, m + 1)
+        return ("dst2", -4 * np.sin(np.pi * k / (2 * m)) ** 2, None)
+    if (lo, hi) == (1.0, 1.0):
+        k = np.arange(m)
+        return ("dct2", -4 * np.sin(np.pi * k / (2 * m)) ** 2, None)
+    return ("eig",) + eigenbasis(kind, m, float(lo), float(hi), spectral_x)
+
+
+def _axes(params, grid, dense=None):
+    """Per field (vx, vz), its two directions (x, z) as `_direction` gives them."""
+    m_vx, m_vz = grid.shapes["vx"], grid.shapes["vz"]
+    if grid.periodic:
+        vx_x = vz_x = _direction("periodic", grid.nx, spectral_x=grid.spectral_x, dense=dense)
+    else:
+        s, _ = side_factors(grid, params)
+        vx_x = _direction("dirichlet", m_vx[0], dense=dense)
+        vz_x = _direction("ghost", m_vz[0], s, s, dense=dense)
+    lo, hi = plate_lid_factors(grid, params)
+    vx_z = _direction("ghost", m_vx[1], lo, hi, dense=dense)
+    vz_z = _direction("dirichlet", m_vz[1], dense=dense)
+    return (vx_x, vx_z), (vz_x, vz_z)
+
+
+# ------------------------------------------------------------------------- applying L
+
+
+def _d2x(v, grid, factors=None):
+    """d^2 v / dx^2 of a field on x-faces (factors None) or cell centres in x (ghost factors)."""
+    if grid.periodic:
+        if grid.spectral_x:
+            return spectral.d2dx2(v, grid.dx)
+        return (jnp.roll(v, -1, 0) - 2 * v + jnp.roll(v, 1, 0)) / grid.dx**2
+    padded = with_wall_faces(v, 0) if factors is None else with_ghosts(v, 0, factors)
+    return second_difference(padded, grid.dx, 0)
+
+
+def apply(vx, vz, params, grid):
+    """(L vx, L vz): the viscous and drag terms of the right-hand side, as `jgran.model.rhs` and
+    `jgran.core.upwind.rhs` compute them (before the periodic scheme's dealiasing, which leaves
+    a field in its band unchanged)."""
+    lvx = params.mu * (_d2x(vx, grid) + second_difference(with_ghosts(vx, 1, plate_lid_factors(grid, params)), grid.dz, 1))
+    lvz = params.mu * (_d2x(vz, grid, side_factors(grid, params)) + second_difference(with_wall_faces(vz, 1), grid.dz, 1))
+    return lvx, lvz - vz / params.tau
+
+
+# ------------------------------------------------------------------------- inverting I - c L
+
+
+def _along(a, axis: int, ndim: int):
+    """A 1-D array shaped to broadcast along `axis` of a field with `ndim` axes (x, z, batch...)."""
+    shape = [1] * ndim
+    shape[axis] = a.shape[0]
+    return a.reshape(shape)
+
+
+def _dense(u, q, axis: int, inverse: bool):
+    """u -> Q^T u (or Q u) along `axis` (0 or 1) of an (x, z, batch...) field."""
+    if axis == 0:
+        return jnp.einsum("kj...,ik->ij...", u, q) if inverse else jnp.einsum("ij...,ik->kj...", u, q)
+    return jnp.einsum("ik...,jk->ij...", u, q) if inverse else jnp.einsum("ij...,jk->ik...", u, q)
+
+
+def _flip(u, axis):
+    return jnp.flip(u, axis)
+
+
+def _slice(u, axis, start, stop):
+    return u[start:stop] if axis == 0 else u[:, start:stop]
+
+
+def _twiddle(m, axis, nd, sign, dtype):
+    """exp(sign i pi k / (2m)), k = 0..m, shaped along `axis`."""
+    k = np.arange(m + 1)
+    return _along(jnp.asarray(np.exp(sign * 1j * np.pi * k / (2 * m))), axis, nd).astype(jnp.result_type(dtype, 1j))
+
+
+def _fast(u, tag, axis: int, inverse: bool):
+    """The sine / cosine transforms of `_direction` through jnp.fft along `axis` (real in, real out).
+
+    dst1: U_k = sum_i u_i sin(pi k i/(m+1)), k = 1..m (inverse: the same times 2/(m+1));
+    dst2: S_k = sum_i u_i sin(pi k (i+1/2)/m), k = 1..m; dct2: C_k = sum_i u_i cos(pi k (i+1/2)/m),
+    k = 0..m-1; inverses DST-III, DCT-III. Symmetric extensions of length 2(m+1) or 2m.
+    """
+    nd, m = u.ndim, u.shape[axis]
+    zero = jnp.zeros_like(_slice(u, axis, 0, 1))
+    if tag == "dst1":
+        w = jnp.concatenate([zero, u, zero, -_flip(u, axis)], axis=axis)
+        out = -_slice(jnp.fft.rfft(w, axis=axis).imag, axis, 1, m + 1) / 2
+        return out * (2.0 / (m + 1)) if inverse else out
+    if not inverse:
+        sign = -1.0 if tag == "dst2" else 1.0
+        y = jnp.fft.rfft(jnp.concatenate([u, sign * _flip(u, axis)], axis=axis), axis=axis)
+        y = y * _twiddle(m, axis, nd, -1.0, u.dtype)
+        return -_slice(y.imag, axis, 1, m + 1) / 2 if tag == "dst2" else _slice(y.real, axis, 0, m) / 2
+    tw = _twiddle(m, axis, nd, 1.0, u.dtype)
+    if tag == "dst2":  # Z_0 = 0, Z_k = -i S_k e^{i pi k/2m}, k = 1..m
+        z = -1j * jnp.concatenate([zero, u], axis=axis) * tw
+    else:  # Z_k = C_k e^{i pi k/2m}, k = 0..m-1, Z_m = 0
+        z = jnp.concatenate([u, zero], axis=axis) * tw
+    return 2 * _slice(jnp.fft.irfft(z, n=2 * m, axis=axis), axis, 0, m)
+
+
+def _solve_field(r, c, mu, drag, axes, spacings):
+    """(I - c (mu (A_x/dx^2 + A_z/dz^2) - drag)) u = r for one field (drag 0 for vx, 1/tau for vz).
+
+    Real transforms first, then a periodic direction's rfft (so that every transform but that
+    one sees real data), then the diagonal division or the tridiagonal solve, then back.
+    """
+    dtype, nd = r.dtype, r.ndim
+    u, diag, tri, rfft_axis = r, 1.0 + c * drag, None, None
+    for axis, (ax, h) in enumerate(zip(axes, spacings)):
+        tag = ax[0]
+        if tag == "tri":
+            tri = (axis, ax[1], ax[2], h)
+            continue
+        diag = diag - c * mu * _along(jnp.asarray(ax[1], dtype), axis, nd) / h**2
+        if tag == "eig":
+            u = _dense(u, jnp.asarray(ax[2], dtype), axis, inverse=False)
+        elif tag == "rfft":
+            rfft_axis = axis
+        else:
+            u = _fast(u, tag, axis, inverse=False)
+    n_rfft = u.shape[rfft_axis] if rfft_axis is not None else None
+    if rfft_axis is not None:
+        u = jnp.fft.rfft(u, axis=rfft_axis)
+    if tri is None:
+        u = u / diag
+    else:
+        axis, lo, hi, h = tri
+        m = u.shape[axis]
+        first, last = (_along(jnp.asarray(np.eye(m)[i], dtype), axis, nd) for i in (0, -1))
+        t_diag = -2.0 + lo * first + hi * last  # the ghost matrix's diagonal, along the slip direction
+        shape = jnp.broadcast_shapes(u.shape, jnp.shape(diag), jnp.shape(t_diag))
+        d = jnp.broadcast_to(diag - c * mu * t_diag / h**2, shape)
+        off = jnp.broadcast_to(-c * mu / h**2 * jnp.ones_like(d), shape)
+        d, off, b = (jnp.moveaxis(jnp.broadcast_to(a, shape), axis, -1) for a in (d, off, u))
+        dl, du = off.at[..., 0].set(0.0), off.at[..., -1].set(0.0)
+        if jnp.iscomplexobj(b):  # after a periodic direction's rfft: real and imaginary parts as two columns
+            x = tridiagonal_solve(dl, d, du, jnp.stack([b.real, b.imag], axis=-1))
+            x = x[..., 0] + 1j * x[..., 1]
+        else:
+            x = tridiagonal_solve(dl, d, du, b[..., None])[..., 0]
+        u = jnp.moveaxis(x, -1, axis)
+    if rfft_axis is not None:
+        u = jnp.fft.irfft(u, n=n_rfft, axis=rfft_axis)
+    for axis, ax in enumerate(axes):
+        if ax[0] == "eig":
+            u = _dense(u, jnp.asarray(ax[2], dtype), axis, inverse=True)
+        elif ax[0] in ("dst1", "dst2", "dct2"):
+            u = _fast(u, ax[0], axis, inverse=True)
+    return u
+
+
+def solve(rx, rz, c, params, grid, dense=None):
+    """(vx, vz) with (I - c L)(vx, vz) = (rx, rz), exact to rounding (module docstring).
+    `dense`: True / False: every constant direction by its dense eigenbasis / its fast
+    transform; None: dense up to `DENSE_MAX` points, fast beyond (the faster one, measured)."""
+    (ax_vx, ax_vz), h = _axes(params, grid, dense), (grid.dx, grid.dz)
+    vx = _solve_field(rx, c, params.mu, 0.0, ax_vx, h)
+    vz = _solve_field(rz, c, params.mu, 1.0 / params.tau, ax_vz, h)
+    return vx, vz
