@@ -2,7 +2,7 @@
 
 A *member* is one set of parameter values (and its own initial state, if the state is
 batched). Members sit on a leading axis of every batched leaf (`batch_axes` says which).
-`solve_members` integrates them all with `jgran.solve.solve` in one of two layouts (vmap, or
+`jgran.integrate.solve.solve_members` integrates them all in one of two layouts (vmap, or
 the batch as the fastest array axis, "lanes"); `split_over` runs any such function with the
 members split over a one-axis device `Mesh` (`members_mesh`), each device integrating its
 own members with no collectives, so the numbers are bitwise those of one device.
@@ -81,41 +81,6 @@ def split_over(mesh: Mesh | None, fn, args: tuple, axes: tuple):
 
     in_specs = tuple(jax.tree_util.tree_map(spec, ax, **_NONE_LEAF) if ax is not None else PartitionSpec() for ax in axes)
     return jax.shard_map(fn, mesh=mesh, in_specs=in_specs, out_specs=PartitionSpec(AXIS), check_vma=False)(*args)
-
-
-def solve_members(state0: State, params, grid, config, t0=0.0, lanes: bool | None = None):
-    """`solve` of every member, on this device: vmap, or the members as the fastest array axis (lanes).
-
-    `t0` may be one time or one per member (vmap only). lanes=None: lanes where they apply
-    (a shared omega, fixed steps, a shared t0), about 1.3x faster on the CPU, the same
-    numbers to rounding.
-    """
-    from .solve import Solution, solve
-
-    p_axes, s_axes = batch_axes(params), batch_axes(state0)
-    t_axis = 0 if jnp.ndim(t0) > 0 else None
-    if lanes is None:
-        lanes = np.ndim(params.omega) == 0 and config.steps_per_period > 0 and t_axis is None
-    if not lanes:
-        fn = eqx.filter_vmap(lambda s, p, t: solve(s, p, grid, config, t), in_axes=(s_axes, p_axes, t_axis))
-        return fn(state0, params, t0)
-    n = batch_size(params, state0)
-    s_in = jax.tree_util.tree_map(
-        lambda a, ax: jnp.moveaxis(a, 0, -1) if ax == 0 else jnp.broadcast_to(a[..., None], a.shape + (n,)), state0, s_axes
-    )
-    sol = solve(s_in, params, grid, config, t0)
-    # fields: (saves, nx, nz, n) -> (n, saves, nx, nz); per-save scalars -> (n, saves)
-    move = lambda a: jnp.moveaxis(a, -1, 0) if jnp.ndim(a) else jnp.broadcast_to(a, (n,))  # noqa: E731
-    return Solution(
-        t=jnp.broadcast_to(sol.t, (n,) + sol.t.shape),
-        period_index=jnp.broadcast_to(sol.period_index, (n,) + sol.period_index.shape),
-        state=jax.tree_util.tree_map(move, sol.state),
-        integrals=jax.tree_util.tree_map(move, sol.integrals),
-        probe_t=jnp.broadcast_to(sol.probe_t, (n,) + sol.probe_t.shape),
-        probe=jax.tree_util.tree_map(move, sol.probe),
-        result=jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (n,) + jnp.shape(a)), sol.result),
-        carry=jax.tree_util.tree_map(move, sol.carry),
-    )
 
 
 def place(tree, mesh: Mesh | None, spec: PartitionSpec, device=None):

@@ -26,6 +26,7 @@ import numpy as np
 from ..core.grid import Grid
 from ..core.model import rhs
 from ..core.state import State
+from .stepper import SOLVERS
 
 VACUUM = "vacuum: the density reached zero or below"
 NONFINITE = "non-finite state (NaN or inf)"
@@ -159,7 +160,6 @@ def _health(t, y, args):
 def _health_run(state, params, t0, grid, config):
     """Re-run one member over one segment, keeping only its health at every step (fixed step)
     or 64 times a period (adaptive): the same solver and step times as `jgran.solve.solve`."""
-    from .solve import SOLVERS  # the method registry sits above this module (solve checks with it)
 
     period = params.period
     t1 = t0 + config.periods * period

@@ -29,17 +29,10 @@ from ..core.model import face_fluxes, rhs
 from ..core.params import Params, check_params
 from ..core.state import State, check_state
 from .health import BlowUpError, blowup_advice, check_blowup, check_solution, where_in_box  # noqa: F401  (jgran.solve's, as before)
-from .batch import batch_axes, batch_size, members_mesh, solve_members, split_over  # noqa: F401  (batch_axes: jgran.solve's)
-from ..integrate.stepper import IMEX_SOLVERS, IMEX_TABLEAUX, LoopedBosh3, LoopedSSPRK3
+from .batch import batch_axes, batch_size, members_mesh, split_over  # noqa: F401  (batch_axes: jgran.solve's)
+from ..integrate.stepper import METHODS, SOLVERS  # noqa: F401  (the method registry; jgran.integrate.solve's, as before)
 from ..integrate.timestep import advective_limit, describe_limit, stability_limit
 
-METHODS = ("euler", "rk3", "ssprk3", "tsit5") + tuple(IMEX_TABLEAUX)
-# rk3 is Bogacki-Shampine with its stages in a loop (jgran.stepper): the same method as
-# diffrax.Bosh3 to rounding, about 1.5x faster on the CPU for fixed steps. ssprk3 is
-# Shu-Osher's strong-stability-preserving method (the upwind scheme's default: it keeps rho > 0).
-# imex-*: viscosity and drag implicit, exactly solved (jgran.core.implicit), the rest explicit
-# (jgran.integrate.stepper.IMEX_TABLEAUX; docs/imex.md): steps at the sound/advection limit.
-SOLVERS = {"euler": diffrax.Euler, "rk3": LoopedBosh3, "ssprk3": LoopedSSPRK3, "tsit5": diffrax.Tsit5, **IMEX_SOLVERS}
 SAFETY = 0.9
 # A run's planner also resolves the forcing: at least this many steps a period (the stability
 # limit alone gives 2 at omega = 15, which does not sample sin(wt)). `choose_steps_per_period`
@@ -316,6 +309,39 @@ def _solve_segments(y0, solver_state, params: Params, grid: Grid, config: Solver
 solve_jit = eqx.filter_jit(solve)
 
 
+def solve_members(state0: State, params, grid, config, t0=0.0, lanes: bool | None = None):
+    """`solve` of every member, on this device: vmap, or the members as the fastest array axis (lanes).
+
+    `t0` may be one time or one per member (vmap only). lanes=None: lanes where they apply
+    (a shared omega, fixed steps, a shared t0), about 1.3x faster on the CPU, the same
+    numbers to rounding.
+    """
+    p_axes, s_axes = batch_axes(params), batch_axes(state0)
+    t_axis = 0 if jnp.ndim(t0) > 0 else None
+    if lanes is None:
+        lanes = np.ndim(params.omega) == 0 and config.steps_per_period > 0 and t_axis is None
+    if not lanes:
+        fn = eqx.filter_vmap(lambda s, p, t: solve(s, p, grid, config, t), in_axes=(s_axes, p_axes, t_axis))
+        return fn(state0, params, t0)
+    n = batch_size(params, state0)
+    s_in = jax.tree_util.tree_map(
+        lambda a, ax: jnp.moveaxis(a, 0, -1) if ax == 0 else jnp.broadcast_to(a[..., None], a.shape + (n,)), state0, s_axes
+    )
+    sol = solve(s_in, params, grid, config, t0)
+    # fields: (saves, nx, nz, n) -> (n, saves, nx, nz); per-save scalars -> (n, saves)
+    move = lambda a: jnp.moveaxis(a, -1, 0) if jnp.ndim(a) else jnp.broadcast_to(a, (n,))  # noqa: E731
+    return Solution(
+        t=jnp.broadcast_to(sol.t, (n,) + sol.t.shape),
+        period_index=jnp.broadcast_to(sol.period_index, (n,) + sol.period_index.shape),
+        state=jax.tree_util.tree_map(move, sol.state),
+        integrals=jax.tree_util.tree_map(move, sol.integrals),
+        probe_t=jnp.broadcast_to(sol.probe_t, (n,) + sol.probe_t.shape),
+        probe=jax.tree_util.tree_map(move, sol.probe),
+        result=jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (n,) + jnp.shape(a)), sol.result),
+        carry=jax.tree_util.tree_map(move, sol.carry),
+    )
+
+
 def solve_batch(state0: State, params: Params, grid: Grid, config: SolverConfig, t0=0.0, lanes: bool | None = None,
                 devices: Sequence | None = None) -> Solution:
     """`solve` over every batched leaf of `params` (and of `state0`, if batched), in one compiled call.
@@ -328,7 +354,7 @@ def solve_batch(state0: State, params: Params, grid: Grid, config: SolverConfig,
     as the innermost (fastest) array axis and lets the right-hand side
     broadcast over it (about 1.3x faster on the CPU); it needs one clock for
     all members, so it is used when w is shared. Otherwise `jax.vmap`
-    (`jgran.integrate.batch.solve_members`).
+    (`solve_members`).
 
     `devices` (e.g. `jax.local_devices()`; default None: the default device
     only): the members are split over as many of them as divide the batch

@@ -342,6 +342,15 @@ class IMEXSSP3(IMEXSolver):
 
 IMEX_SOLVERS = {"imex-ars443": IMEXARS443, "imex-ssp3": IMEXSSP3}
 
+#: The methods of `jgran.integrate.solve`, each name with its diffrax solver (one registry, here below
+#: `solve` and `health`, which both step with it). rk3 is Bogacki-Shampine with its stages in a loop:
+#: the same method as diffrax.Bosh3 to rounding, about 1.5x faster on the CPU for fixed steps. ssprk3 is
+#: Shu-Osher's strong-stability-preserving method (the upwind scheme's default: it keeps rho > 0).
+#: imex-*: viscosity and drag implicit, exactly solved (jgran.core.implicit), the rest explicit
+#: (`IMEX_TABLEAUX`; docs/imex.md): steps at the sound/advection limit.
+SOLVERS = {"euler": diffrax.Euler, "rk3": LoopedBosh3, "ssprk3": LoopedSSPRK3, "tsit5": diffrax.Tsit5, **IMEX_SOLVERS}
+METHODS = tuple(SOLVERS)
+
 #: Wall time of one IMEX step over one explicit step of the scheme's default method (rk3 / ssprk3)
 #: on the same grid, measured at 128^2 by benchmarks/imex.py (docs/imex.md; ssp3 9.2 at 256^2): the planner's
 #: `--dry-run` time estimate (jgran.integrate.checkpoint.estimate_seconds) scales by it.

@@ -110,7 +110,7 @@ def _imex_radius(tab, h, c, a, b, br):
     four entries (elementwise arithmetic: fast for thousands of modes)."""
     ia, ic = 1j * a, 1j * c
     one, zero = np.ones_like(ia), np.zeros_like(ia)
-    ys, es, ims = [], [], []
+    es, ims = [], []
     for i in range(len(tab.c)):
         r = [one, zero, zero, one]  # entries 00, 01, 10, 11
         for j in range(i):

@@ -16,8 +16,9 @@ maps), with Floquet stability, bifurcation points located and branches switched.
 docs/continuation.md describes the method and the measured examples.
 """
 
-from .bifurcations import KINDS, detect_and_locate, switch_branch
-from .branch import Branch, CorrectorFailed, Point, Settings, continue_branch, correct, tangent
+from .bifurcations import KINDS, detect_and_locate
+from .branch import Branch, CorrectorFailed, Point, Settings, correct, tangent
+from .follow import continue_branch, switch_branch
 from .periodic import default_steps_per_period, start_periodic
 from .problems import MapProblem, PeriodicProblem, PeriodResidual, Problem
 

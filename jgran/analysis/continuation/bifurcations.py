@@ -27,7 +27,7 @@ import math
 import numpy as np
 
 from ..floquet import crossing_kind
-from .branch import CorrectorFailed, Point, Settings, continue_branch, correct, make_point, tangent
+from .branch import CorrectorFailed, Point, Settings, correct, make_point, tangent
 from .problems import Problem
 
 KINDS = ("fold", "pitchfork", "branch point", "period doubling", "Neimark-Sacker")
@@ -196,35 +196,3 @@ def detect_and_locate(problem: Problem, A: Point, B: Point, ds: float, settings:
         found.append(sp)
     found.sort(key=lambda sp: sp["s_bracket"][0])
     return found
-
-
-def switch_branch(problem: Problem, special: dict, stop: float, *, ds: float | None = None,
-                  settings: Settings | None = None, label: str | None = None, p_bounds: tuple | None = None,
-                  on_point=None, **kw):
-    """Continue the branch that bifurcates at a located pitchfork (the asymmetric branch, without
-    the mirror symmetry) or period doubling (the period-2 branch: shooting over two periods),
-    starting from the point along its critical mode.
-
-    The new branch starts at the bifurcation point and its first step goes along the mode
-    (tangent (v, 0)); `p_bounds` default to [min(p, stop), max(p, stop)] (give wider ones for a
-    subcritical branch, which turns back). Returns the new `Branch`; its problem is
-    `branch.problem`.
-    """
-    kind = special["kind"]
-    if kind not in ("pitchfork", "period doubling", "branch point"):
-        raise ValueError(f"cannot switch branches at a {kind}: only at a pitchfork, a period doubling or a +1 branch point")
-    if "_vector" not in special:
-        raise ValueError("the special point has no critical mode (multipliers were not computed)")
-    cls = special["symmetry_class"]
-    keep_symmetry = problem.symmetric and cls == "symmetric"
-    new = problem.variant(symmetric=keep_symmetry, periods=problem.periods * (2 if kind == "period doubling" else 1))
-    v = np.real(np.asarray(special["_vector"]))
-    v = v / math.sqrt(new.weight * float(np.dot(v, v)))
-    settings = settings or Settings(**({"ds": ds} if ds is not None else {}), **kw)
-    x0, p0 = np.asarray(special["_x"]), float(special["p"])
-    br = continue_branch(new, x0, p0, stop, settings=settings, first_tangent=(v, 0.0),
-                         p_bounds=p_bounds, on_point=on_point,
-                         label=label or f"{'period 2' if kind == 'period doubling' else 'asymmetric'} from the "
-                         f"{_SHORT[kind]} at {p0:.5g}")
-    br.problem = new
-    return br

@@ -30,7 +30,6 @@ from ...integrate.batch import (
     AXIS,
     members_mesh,
     place,
-    solve_members,
     split_over,
     to_host,
 )
@@ -49,6 +48,7 @@ from ...integrate.solve import (
     check_fill,
     planned_steps,
     save_schedule,
+    solve_members,
 )
 from .members import (
     STATE_NAMES,
