@@ -37,9 +37,9 @@ import jax
 import jax.numpy as jnp
 
 import jgran
-from jgran.laws import CutoffLaw, FunctionLaw, LongTailLaw, with_optional_leaves
-from jgran.model import rhs
-from jgran.solve import SolverConfig, batch_axes, solve_batch
+from jgran.core.laws import CutoffLaw, FunctionLaw, LongTailLaw, with_optional_leaves
+from jgran.core.model import rhs
+from jgran.integrate.solve import SolverConfig, batch_axes, solve_batch
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
@@ -450,7 +450,7 @@ def main(argv=None):
     per_step("Bosh3 step, diffrax, vmap around diffeqsolve, SaveAt(t1)",
              make_diffrax(grid, periods, spp, batch_inside=False), state_b, params)
     try:
-        from jgran.stepper import LoopedBosh3
+        from jgran.integrate.stepper import LoopedBosh3
     except ImportError:
         LoopedBosh3 = None
     if LoopedBosh3 is not None:

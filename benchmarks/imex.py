@@ -5,7 +5,7 @@ side, and the default run explicit (rk3) against the IMEX methods, side by side.
     python benchmarks/imex.py --sections runs --grids 32:50,64:20,128:4,256:1   # n:periods (~6 min)
     python benchmarks/imex.py --json benchmarks/imex.json ...
 
-`solve`: median-of-5 time of one `jgran.model.rhs` (centred, default walls), of the exact
+`solve`: median-of-5 time of one `jgran.core.model.rhs` (centred, default walls), of the exact
 implicit solve `jgran.core.implicit.solve` with its fast sine/cosine transforms, with dense
 eigenbases instead, and with a Navier slip plate and lid (tridiagonal line solves), and of
 `implicit.apply`. `runs`: the default case (Gamma = 2.25, box 32 x 32 at dx = 32/n), the

@@ -16,7 +16,7 @@ import numpy as np
 
 import jgran
 from jgran import Grid, Params
-from jgran.sweep import sweep
+from jgran import sweep
 
 jgran.use_cpu_cores()
 nx = int(sys.argv[1]) if len(sys.argv) > 1 else 16

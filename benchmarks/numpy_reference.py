@@ -1,7 +1,7 @@
 """An independent NumPy implementation of jgran's model-B scheme, batched over Gamma.
 
 This is "what a user writes first": plain vectorised NumPy, no JAX. It
-implements exactly the discretisation of `jgran.model.rhs` (MAC grid, centred
+implements exactly the discretisation of `jgran.core.model.rhs` (MAC grid, centred
 2nd-order differences, flux-form continuity with zero wall fluxes, ghost
 tangential velocities -u (no-slip) or +u (free-slip), face densities as
 arithmetic means, V0 at the face density) and the fixed-step Bogacki-Shampine
@@ -13,7 +13,7 @@ RK3 of `diffrax.Bosh3` (first same as last: three new right-hand sides per step)
     y1 = y + dt (2/9 k1 + 1/3 k2 + 4/9 k3)
     k4 = f(t + dt, y1)           (the next step's k1)
 
-Like `jgran.solve.solve` it can also carry the time integrals of rho and of the
+Like `jgran.integrate.solve.solve` it can also carry the time integrals of rho and of the
 face mass fluxes (the integrand of the period averages) as extra state, so both
 do the same work per step (`integrals=True`, the default).
 
@@ -202,7 +202,7 @@ def check_against_jgran(periods=3, nx=32, nz=32, batch=4, layout="trailing", ver
     import jax.numpy as jnp
 
     import jgran
-    from jgran.solve import SolverConfig, choose_steps_per_period, solve_batch
+    from jgran import SolverConfig, choose_steps_per_period, solve_batch
 
     grid = jgran.Grid(nx, nz)
     state0 = jgran.initial_state(grid, mean_density=0.35, noise=1e-2, seed=1)

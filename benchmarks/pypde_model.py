@@ -248,7 +248,7 @@ def check(periods=3, n=32):
     import jax.numpy as jnp
 
     import jgran
-    from jgran.solve import SolverConfig, solve_batch
+    from jgran import SolverConfig, solve_batch
 
     grid = jgran.Grid(n, n)
     state0 = jgran.initial_state(grid, noise=1e-2, seed=1)

@@ -2,7 +2,7 @@
 
 The main workload (issue 7): 64 values of Gamma in 0.25-3.5 on the 32 x 32 box,
 rk3 (Bogacki-Shampine, fixed step, the step jgran chooses:
-`jgran.solve.choose_steps_per_period`), float64, 200 forcing periods. Every
+`jgran.integrate.solve.choose_steps_per_period`), float64, 200 forcing periods. Every
 configuration runs in its own subprocess (so that `ru_maxrss` is its own peak
 memory and float32 can be switched on by environment); in each, the first call
 (trace + compile + one run) is timed apart, then `--repeats` runs of
@@ -105,7 +105,7 @@ def _jgran_setup(n, batch):
     import jax.numpy as jnp
 
     import jgran
-    from jgran.solve import choose_steps_per_period
+    from jgran import choose_steps_per_period
 
     grid = jgran.Grid(n, n)
     state0 = jgran.initial_state(grid, mean_density=0.35, noise=1e-3, seed=0)
@@ -125,7 +125,7 @@ def work_jgran(cfg):
     import jax
 
     import jgran
-    from jgran.solve import SolverConfig, solve_batch
+    from jgran import SolverConfig, solve_batch
 
     if cfg.get("cpu_devices"):  # before anything runs: JAX fixes its devices when it starts
         jgran.use_cpu_cores(None if cfg["cpu_devices"] == "cores" else int(cfg["cpu_devices"]))
@@ -149,7 +149,7 @@ def work_jgran(cfg):
         jax.block_until_ready(solve_batch(state0, params, grid, cfg200, devices=devices))
         out["real_sweep_first_s"] = time.perf_counter() - t
     try:  # which stepper solve uses for rk3 (it changes as the library is optimised)
-        import jgran.solve as js
+        import jgran.integrate.solve as js
 
         out["rk3_solver"] = js.SOLVERS["rk3"].__name__
     except Exception:  # noqa: BLE001
@@ -218,7 +218,7 @@ def work_grad(cfg):
     import jax.numpy as jnp
 
     import jgran
-    from jgran.solve import SolverConfig, solve_batch
+    from jgran import SolverConfig, solve_batch
 
     grid, state0, params, spp = _jgran_setup(cfg["n"], cfg["batch"])
     periods = cfg["periods"]

@@ -1,6 +1,6 @@
-"""A hand-written fixed-step Bosh3 stepper over `jgran.model.rhs`, to measure diffrax's overhead.
+"""A hand-written fixed-step Bosh3 stepper over `jgran.core.model.rhs`, to measure diffrax's overhead.
 
-Same scheme, same step grid and same carried work as `jgran.solve.solve` with
+Same scheme, same step grid and same carried work as `jgran.integrate.solve.solve` with
 `method="rk3"` and a fixed `steps_per_period`: Bogacki-Shampine RK3 with first
 same as last (three right-hand sides per step), the state plus the time
 integrals of rho and of the face mass fluxes (`integrals=True`), stage times
@@ -16,7 +16,7 @@ Two ways to write the step (both `lax.scan` over steps):
   side call in its body, stages kept in a stacked (4, ...) buffer; this is how
   diffrax's explicit Runge-Kutta solvers run their stages;
 - `"registers"`: a `lax.fori_loop` over the stages writing two running
-  registers (the structure of `jgran.stepper.LoopedBosh3`).
+  registers (the structure of `jgran.integrate.stepper.LoopedBosh3`).
 
 The batch: `jax.vmap` over whole solves (batch axis outermost), or with
 `lanes=True` the batch as the innermost array axis, as `solve_batch` does.
@@ -29,11 +29,11 @@ import numpy as np
 import jax
 import jax.numpy as jnp
 
-from jgran.model import rhs, x_mean, z_mean
-from jgran.state import State
+from jgran.core.model import rhs, x_mean, z_mean
+from jgran import State
 
-try:  # the flux integrand exactly as jgran.solve computes it (periodic boxes included)
-    from jgran.model import face_fluxes
+try:  # the flux integrand exactly as jgran.integrate.solve computes it (periodic boxes included)
+    from jgran.core.model import face_fluxes
 except ImportError:  # older jgran: walls only
     def face_fluxes(state, grid):
         return x_mean(state.rho) * state.vx, z_mean(state.rho) * state.vz
@@ -44,7 +44,7 @@ C = np.array([0.5, 0.75, 1.0])
 
 
 def vector_field(t, y, params, grid, integrals=True):
-    """d/dt of (state, integrals) -- the same vector field as jgran.solve's."""
+    """d/dt of (state, integrals) -- the same vector field as jgran.integrate.solve's."""
     state = y[0]
     d = rhs(t, state, params, grid)
     if not integrals:
@@ -115,7 +115,7 @@ def make_solve(grid, periods, steps_per_period, variant="stage_loop", integrals=
                 k4 = jax.tree_util.tree_map(lambda K: K[3], ks)
                 return (y1, k4), None
         elif variant == "registers":
-            # jgran.stepper.LoopedBosh3's structure: two running registers written by each stage
+            # jgran.integrate.stepper.LoopedBosh3's structure: two running registers written by each stage
             w = jnp.asarray([1.0 / 3.0, 4.0 / 9.0, 0.0], dtype=state0.rho.dtype)
             a_next = jnp.asarray([0.75, 0.0, 0.0], dtype=state0.rho.dtype)
             c = jnp.asarray(C, dtype=state0.rho.dtype)
@@ -152,7 +152,7 @@ def make_solve_batch(grid, periods, steps_per_period, variant="stage_loop", inte
     `lanes=True`: the batch as the innermost array axis instead (as `solve_batch`
     does when omega is shared), final state returned batch first.
     """
-    from jgran.solve import batch_axes
+    from jgran.integrate.solve import batch_axes
 
     fn = make_solve(grid, periods, steps_per_period, variant, integrals)
 
@@ -171,7 +171,7 @@ def make_solve_batch(grid, periods, steps_per_period, variant="stage_loop", inte
 def check_against_jgran(periods=2, n=32, batch=4):
     """Final states of both variants against `solve_batch` (max relative difference)."""
     import jgran
-    from jgran.solve import SolverConfig, solve_batch
+    from jgran import SolverConfig, solve_batch
 
     grid = jgran.Grid(n, n)
     state0 = jgran.initial_state(grid, noise=1e-2, seed=1)

@@ -29,7 +29,7 @@ def measure(scheme: str, periods: int, repeats: int) -> dict:
     import numpy as np
 
     from jgran import Grid, Params, initial_state
-    from jgran.solve import plan, solve_batch
+    from jgran import plan, solve_batch
 
     g = Grid(32, 32, scheme=scheme)
     gammas = jnp.linspace(0.25, 3.5, 64)

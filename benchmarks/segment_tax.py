@@ -1,4 +1,4 @@
-"""The per-segment tax of jgran.sweep: a sweep (cut into segments for health checks, progress and
+"""The per-segment tax of jgran.apps.sweep: a sweep (cut into segments for health checks, progress and
 failure location) against one solve_batch call of the same members, side by side.
 
     python benchmarks/segment_tax.py [MEMBERS] [PERIODS]     # default 16 members, 100 periods, 32^2
@@ -15,8 +15,8 @@ import numpy as np
 
 import jgran
 from jgran import Grid, Params, initial_state
-from jgran.solve import SolverConfig, planned_steps, solve_batch
-from jgran.sweep import batched_params, batched_state, member_table, sweep
+from jgran.integrate.solve import SolverConfig, planned_steps, solve_batch
+from jgran.apps.sweep import batched_params, batched_state, member_table, sweep
 
 jgran.use_cpu_cores()
 members = int(sys.argv[1]) if len(sys.argv) > 1 else 16

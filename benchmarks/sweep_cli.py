@@ -33,8 +33,8 @@ BATCH = f"""
 import sys, numpy as np, jax, jgran
 jgran.use_cpu_cores()
 from jgran import Grid, Params
-from jgran.solve import SolverConfig, planned_steps, solve_batch
-from jgran.sweep import batched_params, batched_state, member_table
+from jgran.integrate.solve import SolverConfig, planned_steps, solve_batch
+from jgran.apps.sweep import batched_params, batched_state, member_table
 grid = Grid(32, 32)
 _, _, per = member_table({{"gamma": np.linspace(0.5, 4.0, {members})}})
 bp = batched_params(Params(), per, {members}); bs = batched_state(grid, None, per, {members}, 0.35, 1e-3, 0)

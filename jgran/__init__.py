@@ -1,22 +1,32 @@
 """jgran: the traffic equations (model B) of a vibrated granular bed, in JAX.
 
-float64 is switched on at import (`JGRAN_FLOAT32=1` in the environment keeps
-JAX's float32 default instead).
+The public API is this module's names (`jgran.__all__`): the model (`Grid`, `Params`, the laws,
+`initial_state`), the solvers (`simulate`, `solve`, `solve_batch`), sweeps, fits, the diagnostics,
+Floquet analysis, files and pictures. The subpackages are the layers they come from:
+
+    core/       the model: grid, state, params, laws, boundaries, the right-hand sides
+    integrate/  time stepping: step choice, steppers, solve/simulate, checkpointed runs
+    analysis/   diagnostics of a solution, exact Floquet analysis of the period map
+    theory/     the paper's analytic results: the fixed-bed ODE, section III, Appendix B
+    files/      the run and sweep file formats (writer and reader side by side)
+    plots/      pictures and movies
+    apps/       sweeps, fits, the paper's reproduction, studies
+    cli/        the command line: parse, call one of the above, write
+
+Each layer imports only from those above it in this list (`tests/test_layers.py` checks it).
+float64 is switched on at import (`JGRAN_FLOAT32=1` in the environment keeps JAX's float32
+default instead). Names other than the model's load on first use, so `import jgran` stays quick.
 """
 
 import importlib as _importlib
-import importlib.abc as _importlib_abc
-import importlib.util as _importlib_util
 import os as _os
-import sys as _sys
 
 import jax as _jax
 
-from ._version import __version__  # noqa: F401
+from ._version import __version__
 
 if _os.environ.get("JGRAN_FLOAT32", "0") != "1":
     _jax.config.update("jax_enable_x64", True)
-
 
 
 PRECISIONS = ("float64", "float32")
@@ -42,7 +52,7 @@ def precision() -> str:
 def use_cpu_cores(n: int | None = None) -> int:
     """Give JAX `n` CPU devices (default: one per core this process may use).
 
-    Batched solves (`jgran.sweep.sweep`, and `jgran.solve.solve_batch` given
+    Batched solves (`jgran.sweep`, and `jgran.solve_batch` given
     `devices=jax.local_devices()`) then split their members over the cores,
     one device each: on 2 cores about 1.5x the
     throughput of one device with XLA's own threading, with bitwise the same
@@ -63,70 +73,77 @@ def use_cpu_cores(n: int | None = None) -> int:
     return int(n)
 
 
-# The package's layers, bottom to top (each imports only from those above it in this list,
-# except where a docstring says why):
-#   core/       the model: grid, state, params, laws, boundaries, the right-hand sides
-#   integrate/  time stepping: step choice, steppers, solve/simulate, checkpointed runs
-#   analysis/   diagnostics of a solution, exact Floquet analysis of the period map
-#   theory/     the paper's analytic results: the fixed-bed ODE, section III, Appendix B
-#   files/      the run and sweep file formats (writer and reader side by side)
-#   plots/      pictures and movies
-#   apps/       sweeps, fits, the paper's reproduction, studies
-#   cli/        the command line: parse, call one of the above, write
-# The modules were flat (jgran.solve, jgran.sweep, ...) before; those names stay importable
-# as aliases of the moved modules (the same module objects, so monkeypatching works too).
-LAYOUT = {
-    "core": ("grid", "state", "params", "laws", "boundaries", "model", "upwind", "spectral"),
-    "integrate": ("stepper", "timestep", "solve", "checkpoint"),
-    "analysis": ("diagnostics", "floquet"),
-    "theory": ("stability", "appendix_b", "fixed_bed"),
-    "files": ("io",),
-    "plots": ("plot", "movie", "regime_map"),
-    "apps": ("sweep", "fit", "reproduce", "studies"),
-}
-_MOVED = {f"{__name__}.{m}": f"{__name__}.{sub}.{m}" for sub, mods in LAYOUT.items() for m in mods}
-
-
-class _Alias(_importlib_abc.MetaPathFinder, _importlib_abc.Loader):
-    """`import jgran.solve` gives the module jgran.integrate.solve itself (not a copy)."""
-
-    def find_spec(self, fullname, path=None, target=None):
-        if fullname in _MOVED:
-            return _importlib_util.spec_from_loader(fullname, self)
-        return None
-
-    def create_module(self, spec):
-        module = _importlib.import_module(_MOVED[spec.name])
-        self._spec = module.__spec__
-        return module
-
-    def exec_module(self, module):
-        module.__spec__ = self._spec  # the import system set the alias's spec on it: give it its own back
-
-
-_sys.meta_path.insert(0, _Alias())
-
-
-def __getattr__(name):  # `jgran.solve` as an attribute, before anything imported it
-    if f"{__name__}.{name}" in _MOVED:
-        return _importlib.import_module(f"{__name__}.{name}")
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
 from .core.grid import Grid  # noqa: E402
-from .core.laws import CutoffLaw, EnskogLaw, FunctionLaw, LongTailLaw  # noqa: E402
+from .core.laws import LAWS, CutoffLaw, EnskogLaw, FunctionLaw, LongTailLaw, register_law  # noqa: E402
 from .core.params import Params  # noqa: E402
 from .core.state import State, initial_state, uniform_fixed_bed  # noqa: E402
 
+#: name -> (module, attribute; None: the module itself), loaded on first use (PEP 562)
+_LAZY = {
+    # time stepping
+    "SolverConfig": ("integrate.solve", "SolverConfig"),
+    "simulate": ("integrate.solve", "simulate"),
+    "solve": ("integrate.solve", "solve"),
+    "solve_batch": ("integrate.solve", "solve_batch"),
+    "plan": ("integrate.solve", "plan"),
+    "choose_steps_per_period": ("integrate.solve", "choose_steps_per_period"),
+    "run_in_pieces": ("integrate.checkpoint", "run_in_pieces"),
+    # diagnostics of a solution
+    "diagnostics": ("analysis.diagnostics", None),
+    "MeanFields": ("analysis.diagnostics", "MeanFields"),
+    "mean_fields": ("analysis.diagnostics", "mean_fields"),
+    "streamfunction": ("analysis.diagnostics", "streamfunction"),
+    "convection_amplitude": ("analysis.diagnostics", "convection_amplitude"),
+    "find_rolls": ("analysis.diagnostics", "find_rolls"),
+    "count_rolls": ("analysis.diagnostics", "count_rolls"),
+    "summary": ("analysis.diagnostics", "summary"),
+    "floquet": ("analysis.floquet", None),
+    "continuation": ("analysis.continuation", None),
+    "fixed_bed_profile": ("theory.fixed_bed", "fixed_bed_profile"),
+    # files
+    "io": ("files.io", None),
+    "open_run": ("files.io", "open_run"),
+    "run_dataset": ("files.io", "run_dataset"),
+    "sweep_dataset": ("files.io", "sweep_dataset"),
+    "member_model": ("files.io", "member_model"),
+    "write_dataset": ("files.io", "write_dataset"),
+    # pictures
+    "plot_run": ("plots.plot", "plot_run"),
+    "plot_bifurcation": ("plots.bifurcation", "plot_bifurcation"),
+    "plot_regime_map": ("plots.regime_map", "plot_regime_map"),
+    "regime_summary": ("plots.regime_map", "regime_summary"),
+    "write_movie": ("plots.movie", "write_movie"),
+    # applications
+    "sweep": ("apps.sweep", "sweep"),
+    "SweepResult": ("apps.sweep", "SweepResult"),
+    "sweep_continuation": ("apps.sweep", "continuation"),
+    "onset_analysis": ("apps.sweep", "onset_analysis"),
+    "fit": ("apps.fit", "fit"),
+    "FitResult": ("apps.fit", "FitResult"),
+    "load_conditions": ("apps.fit", "load_conditions"),
+    "plot_fit": ("apps.fit", "plot_fit"),
+    "reproduce": ("apps.reproduce", "reproduce"),
+}
+
+
+def __getattr__(name):
+    try:
+        module, attr = _LAZY[name]
+    except KeyError:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
+    mod = _importlib.import_module(f"{__name__}.{module}")
+    value = mod if attr is None else getattr(mod, attr)
+    globals()[name] = value  # loaded once
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))
+
+
 __all__ = [
-    "Grid",
-    "State",
-    "Params",
-    "CutoffLaw",
-    "LongTailLaw",
-    "EnskogLaw",
-    "FunctionLaw",
-    "initial_state",
-    "uniform_fixed_bed",
-    "use_cpu_cores",
+    "__version__", "PRECISIONS", "set_precision", "precision", "use_cpu_cores",
+    "Grid", "State", "Params", "CutoffLaw", "LongTailLaw", "EnskogLaw", "FunctionLaw", "LAWS", "register_law",
+    "initial_state", "uniform_fixed_bed",
+    *_LAZY,
 ]

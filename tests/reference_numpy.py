@@ -2,7 +2,7 @@
 
 Written deliberately with explicit Python loops over cells and faces (scalar
 arithmetic only), so that it shares no indexing code with the vectorised JAX
-implementation in ``jgran.model``.  It is slow and meant for tiny grids in tests.
+implementation in ``jgran.core.model``.  It is slow and meant for tiny grids in tests.
 
 MAC staggered grid, arrays indexed ``[i, j]`` (i along x, j along z, j = 0 at the
 plate):

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 
 from jgran import CutoffLaw, Grid, LongTailLaw, Params, State, initial_state
-from jgran.fixed_bed import fixed_bed_profile
-from jgran.model import rhs
-from jgran.solve import simulate
-from jgran import spectral
+from jgran import fixed_bed_profile
+from jgran.core.model import rhs
+from jgran import simulate
+from jgran.core import spectral
 
 L = 6.0
 PAR = Params(gamma=2.0, omega=1.3, tau=0.8, mu=0.7, te=2.0, law=LongTailLaw(0.5, 0.5))

@@ -10,7 +10,7 @@ import xarray as xr
 
 from jgran import CutoffLaw, Grid, Params, State, initial_state
 from jgran.cli import main
-from jgran.solve import simulate
+from jgran import simulate
 
 SMALL = ["--nx", "8", "--nz", "8", "--periods", "6", "--average-periods", "2", "--probe", "3,3"]
 

@@ -14,10 +14,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from jgran import CutoffLaw, Grid, Params, initial_state
-from jgran.laws import optional_numbers, with_optional_leaves
-from jgran.model import rhs
-from jgran.stepper import LoopedBosh3
-from jgran.sweep import batched_params, parameter_path
+from jgran.core.laws import optional_numbers, with_optional_leaves
+from jgran.core.model import rhs
+from jgran.integrate.stepper import LoopedBosh3
+from jgran.apps.sweep import batched_params, parameter_path
 
 GRID = Grid(8, 8)
 
@@ -96,7 +96,7 @@ def test_segments_are_bitwise_one_long_step_saving_solve():
     bitwise the same as the default."""
     import dataclasses
 
-    from jgran.solve import Integrals, SolverConfig, solve_jit, vector_field, period_times
+    from jgran.integrate.solve import Integrals, SolverConfig, solve_jit, vector_field, period_times
 
     state = initial_state(GRID, noise=2e-2, seed=5)
     params = Params(gamma=2.25)

@@ -17,8 +17,8 @@ import pytest
 
 import jgran  # noqa: F401  (float64 on)
 from jgran.cli import main as cli_main
-from jgran.fit import FitProblem, add_noise, fit, fittable, load_conditions
-from jgran.laws import LongTailLaw
+from jgran.apps.fit import FitProblem, add_noise, fit, fittable, load_conditions
+from jgran import LongTailLaw
 from cli_helpers import assert_picture
 
 TRUTH = {"beta": 2.0 / 3.0, "rho_c": 0.501}

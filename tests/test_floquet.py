@@ -1,4 +1,4 @@
-"""The exact Floquet onset machinery (jgran.floquet) and Appendix B (jgran.appendix_b).
+"""The exact Floquet onset machinery (jgran.analysis.floquet) and Appendix B (jgran.theory.appendix_b).
 
 Fast tests use tiny boxes (8 x 8 cells of size 4 in the paper's 32 x 32 box;
 one 3 x 32 column); the long checks are marked slow.
@@ -11,10 +11,10 @@ import pytest
 
 import jgran  # noqa: F401  (float64)
 from jgran import Grid, Params, initial_state
-from jgran.appendix_b import compare_with_pde, solve_appendix_b
-from jgran.floquet import PeriodMap, find_periodic_state, floquet_multipliers, mirror, mode_info, onset
-from jgran.laws import CutoffLaw
-from jgran.solve import SolverConfig, solve
+from jgran.theory.appendix_b import compare_with_pde, solve_appendix_b
+from jgran.analysis.floquet import PeriodMap, find_periodic_state, floquet_multipliers, mirror, mode_info, onset
+from jgran import CutoffLaw
+from jgran import SolverConfig, solve
 
 GRID = Grid(8, 8, dx=4.0)
 SPP = 8
@@ -35,7 +35,7 @@ def periodic(pm):
 
 @pytest.fixture(scope="module")
 def direct(periodic, pm):
-    """A direct simulation (jgran.solve, diffrax Bosh3) from the periodic state plus a small
+    """A direct simulation (jgran.integrate.solve, diffrax Bosh3) from the periodic state plus a small
     zero-mass perturbation, every period saved: shared by two tests (one compile)."""
     params, ps = periodic
     v = jax.random.normal(jax.random.PRNGKey(7), ps.y.shape)
@@ -60,7 +60,7 @@ def test_flattening_is_ravel_pytree(pm):
 
 @pytest.mark.parametrize("method", ["rk3", "ssprk3"])
 def test_period_map_is_jgran_solve(method, pm, periodic, request):
-    """The fori_loop of stepper.rk_step in the period map is jgran.solve's run (LoopedBosh3 for rk3,
+    """The fori_loop of stepper.rk_step in the period map is jgran.integrate.solve's run (LoopedBosh3 for rk3,
     LoopedSSPRK3 in Shu-Osher form for ssprk3: equal to rounding), step for step."""
     params, _ = periodic
     if method == "rk3":
@@ -118,7 +118,7 @@ def test_one_tableau_per_method():
 
 def test_flat_name_is_the_package():
     import jgran.analysis.floquet as pkg
-    import jgran.floquet as flat
+    import jgran.analysis.floquet as flat
 
     assert flat is pkg
     for name in pkg.__all__:
@@ -152,7 +152,7 @@ def test_newton_shooting_converges(periodic, pm):
 
 
 def test_multipliers_match_decay_in_direct_simulation(periodic, pm, direct):
-    """A small zero-mass perturbation of the periodic state, simulated with jgran.solve (diffrax),
+    """A small zero-mass perturbation of the periodic state, simulated with jgran.integrate.solve (diffrax),
     decays as the leading Floquet multiplier says.
 
     The leading multipliers here are a complex pair (a weakly damped lateral sound mode), so the

@@ -19,10 +19,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import jgran.checkpoint as ckm
-import jgran.solve as solve_mod
+import jgran.integrate.checkpoint as ckm
+import jgran.integrate.solve as solve_mod
 from cli_helpers import run_cli
-from jgran.solve import Integrals
+from jgran.integrate.solve import Integrals
 
 FAST = settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 SMALL = ["--nx", "8", "--nz", "8", "--periods", "4", "--average-periods", "2", "--probe", "3,3"]

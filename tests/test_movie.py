@@ -1,4 +1,4 @@
-"""Movies of a bouncing bed: `jgran.movie`, `jgran run --movie` and `jgran movie` (a sweep member).
+"""Movies of a bouncing bed: `jgran.plots.movie`, `jgran run --movie` and `jgran movie` (a sweep member).
 
 One 8 x 8 run and one two-member sweep of the same box and step; every movie shows
 2 periods of 4 frames, so that one compiled integration serves them all.
@@ -15,8 +15,8 @@ from PIL import Image
 from jgran import Grid, Params, State
 from jgran.cli import build_parser
 from jgran.cli.movie import pick_member
-from jgran.io import member_model
-from jgran.movie import check_movie, movie_frames, plate_position
+from jgran import member_model
+from jgran.plots.movie import check_movie, movie_frames, plate_position
 
 BOX = ["--nx", "8", "--nz", "8", "--periods", "4", "--average-periods", "2"]
 RUN = [*BOX, "--gamma", "2.0", "--probe", "none", "--no-plot"]
@@ -89,7 +89,7 @@ def test_reintegration_reproduces_the_run(run_movie):
 
 def test_resumed_run_makes_its_movie(tmp_path, monkeypatch):
     """A run killed after its first checkpoint, resumed with --movie: the movie comes from the pieces' snapshots."""
-    from jgran import checkpoint as ckm
+    from jgran.integrate import checkpoint as ckm
 
     monkeypatch.chdir(tmp_path)
     write = ckm.write_checkpoint
@@ -186,7 +186,7 @@ def test_save_every_refusal_says_what_to_change(tmp_path, monkeypatch):
 
 def test_mp4_without_ffmpeg_is_refused(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr("jgran.movie.shutil.which", lambda name: None)
+    monkeypatch.setattr("jgran.plots.movie.shutil.which", lambda name: None)
     code, _, err = run_cli(["run", *RUN, "--movie", "m.mp4", "--out", "r.nc"])
     one_line_error(code, err)
     assert "needs ffmpeg on PATH" in err and "use .gif" in err and list(tmp_path.iterdir()) == []
@@ -195,7 +195,7 @@ def test_mp4_without_ffmpeg_is_refused(tmp_path, monkeypatch):
 @pytest.mark.skipif(shutil.which("ffmpeg") is None, reason="no ffmpeg on PATH")
 def test_mp4_with_ffmpeg(tmp_path):
     from jgran import initial_state
-    from jgran.movie import write_movie
+    from jgran import write_movie
 
     g = Grid(8, 8)
     assert write_movie(tmp_path / "m.mp4", initial_state(g, 0.35), Params(gamma=2.0), g, 0.0, 2, FPP, steps_per_period=26) == 8

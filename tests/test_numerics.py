@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from jgran import CutoffLaw, Grid, LongTailLaw, Params, State, initial_state, uniform_fixed_bed
-from jgran.fixed_bed import fixed_bed_profile
-from jgran.model import rhs
-from jgran.solve import SolverConfig, solve_jit, simulate, solve_batch
+from jgran import fixed_bed_profile
+from jgran.core.model import rhs
+from jgran.integrate.solve import SolverConfig, solve_jit, simulate, solve_batch
 
 
 def slope(h, err):

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from jgran import Grid, Params, initial_state
-from jgran.model import face_density, rhs
-from jgran.solve import BlowUpError, simulate
+from jgran.core.model import face_density, rhs
+from jgran.integrate.solve import BlowUpError, simulate
 
 
 def test_face_density_bounds_the_outflow_of_a_nearly_empty_cell():

@@ -1,4 +1,4 @@
-"""Compare jgran.model.rhs with the independent loop-based NumPy reference.
+"""Compare jgran.core.model.rhs with the independent loop-based NumPy reference.
 
 ``tests/reference_numpy.py`` implements the MAC-grid discretisation with explicit
 loops over cells (scalar arithmetic, explicit wall / ghost handling); here it is
@@ -94,7 +94,7 @@ def test_reference_laws():
 
 
 # --------------------------------------------------------------------------
-# comparison with jgran.model.rhs
+# comparison with jgran.core.model.rhs
 # --------------------------------------------------------------------------
 
 @pytest.mark.parametrize("law", sorted(LAWS))
@@ -107,7 +107,7 @@ def test_rhs_matches_reference(grid, xb, zb, law):
     import jax.numpy as jnp
 
     from jgran import CutoffLaw, Grid, LongTailLaw, Params, State
-    from jgran.model import rhs
+    from jgran.core.model import rhs
 
     nx, nz, dx, dz = grid
     jgrid = Grid(nx=nx, nz=nz, dx=dx, dz=dz, x_boundary=xb, z_boundary=zb)

@@ -15,7 +15,7 @@ import pytest
 import xarray as xr
 from PIL import Image
 
-from jgran.regime_map import (
+from jgran.plots.regime_map import (
     FAILED_COLOUR,
     NO_FLOW_COLOUR,
     amplitude_floor,
@@ -178,7 +178,7 @@ CLI_SWEEP = ["sweep", "--gamma", "1,2.5", "--vary", "te=1.5,2", "--nx", "8", "--
 
 
 def test_cli_product_sweep_writes_the_map(tmp_path, monkeypatch):
-    import jgran.regime_map
+    import jgran.plots.regime_map
     from cli_helpers import run_cli
 
     out, png, js = tmp_path / "m.nc", tmp_path / "m.png", tmp_path / "m.json"
@@ -205,7 +205,7 @@ def test_cli_product_sweep_writes_the_map(tmp_path, monkeypatch):
     def broken(*a, **k):
         raise RuntimeError("no drawing today")
 
-    monkeypatch.setattr(jgran.regime_map, "plot_regime_map", broken)
+    monkeypatch.setattr(jgran.plots.regime_map, "plot_regime_map", broken)
     out2, png2 = tmp_path / "n.nc", tmp_path / "n.png"
     code, stdout, stderr = run_cli(CLI_SWEEP + ["--out", str(out2), "--plot", str(png2)])
     assert code == 0 and "regime map" in stderr and "no drawing today" in stderr

@@ -9,11 +9,11 @@ import pytest
 import xarray as xr
 
 from jgran import Grid, Params
-from jgran.fit import fit, load_conditions
-from jgran.io import law_from_attrs
-from jgran.laws import LAWS, register_law
-from jgran.params import number_path, numbers, with_number
-from jgran.sweep import sweep
+from jgran import fit, load_conditions
+from jgran.files.io import law_from_attrs
+from jgran import LAWS, register_law
+from jgran.core.params import number_path, numbers, with_number
+from jgran import sweep
 from cli_helpers import run_cli
 
 

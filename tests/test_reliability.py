@@ -17,9 +17,9 @@ import pytest
 import xarray as xr
 
 from jgran import Grid, Params, initial_state
-from jgran import checkpoint as ckm
+from jgran.integrate import checkpoint as ckm
 from cli_helpers import run_cli
-from jgran.solve import BlowUpError, Integrals, SolverConfig, solve_jit, check_blowup, save_schedule
+from jgran.integrate.solve import BlowUpError, Integrals, SolverConfig, solve_jit, check_blowup, save_schedule
 
 # 300 periods of 8 x 8: a second or two of integration in pieces of 10, after the compile
 FLAGS = ["--nx", "8", "--nz", "8", "--periods", "300", "--average-periods", "2", "--save-every", "3",
@@ -190,7 +190,7 @@ def test_rk3_integrator_state_survives_the_file(tmp_path):
 
 def test_plan_run_is_what_simulate_plans():
     """The pieces rely on plan_run choosing the very config simulate does (checked without compiling)."""
-    from jgran.solve import choose_steps_per_period, save_schedule
+    from jgran.integrate.solve import choose_steps_per_period, save_schedule
 
     g = Grid(8, 8)
     s0 = initial_state(g, 0.3)
@@ -214,7 +214,7 @@ _cli = run_cli  # the command line in this process, output captured
 
 def test_blowup_names_time_and_cell_in_one_cli_line(tmp_path, monkeypatch):
     """A step far beyond the stability limit (forced past the planner): the report names time, period and cell."""
-    import jgran.solve as solve_mod
+    import jgran.integrate.solve as solve_mod
 
     g = Grid(8, 8)
     s0 = initial_state(g, 0.35)
@@ -227,7 +227,7 @@ def test_blowup_names_time_and_cell_in_one_cli_line(tmp_path, monkeypatch):
 
     # the same through the command line: one line on stderr, exit 1, no output file
     fake = lambda method, params, grid, state0, dt=None: (np.array([3]), np.array([1.0]))  # noqa: E731
-    monkeypatch.setattr(solve_mod, "member_steps", fake)  # the one planner's step rule (jgran.solve.plan)
+    monkeypatch.setattr(solve_mod, "member_steps", fake)  # the one planner's step rule (jgran.integrate.solve.plan)
     out = tmp_path / "u.nc"
     code, _, err = _cli(["run", "--nx", "8", "--nz", "8", "--periods", "4", "--average-periods", "1", "--method", "euler",
                          "--probe", "none", "--no-plot", "--out", str(out)])
@@ -240,10 +240,10 @@ def test_blowup_names_time_and_cell_in_one_cli_line(tmp_path, monkeypatch):
 
 def test_blowup_in_pieces_keeps_the_last_good_checkpoint(tmp_path, monkeypatch):
     """With --checkpoint-every the blow-up message also says which checkpoint is kept."""
-    import jgran.solve as solve_mod
+    import jgran.integrate.solve as solve_mod
 
     fake = lambda method, params, grid, state0, dt=None: (np.array([3]), np.array([1.0]))  # noqa: E731
-    monkeypatch.setattr(solve_mod, "member_steps", fake)  # the one planner's step rule (jgran.solve.plan)
+    monkeypatch.setattr(solve_mod, "member_steps", fake)  # the one planner's step rule (jgran.integrate.solve.plan)
     out = tmp_path / "u.nc"
     code, _, err = _cli(["run", "--nx", "8", "--nz", "8", "--periods", "4", "--average-periods", "1", "--method", "euler",
                          "--probe", "none", "--no-plot", "--out", str(out), "--checkpoint-every", "2"])

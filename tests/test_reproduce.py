@@ -12,8 +12,8 @@ import pytest
 
 import jgran  # noqa: F401  (float64)
 from jgran import diagnostics
-from jgran import reproduce as R
-from jgran.grid import Grid
+from jgran.apps import reproduce as R
+from jgran import Grid
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 FIGURES = (
@@ -62,7 +62,7 @@ def test_roll_table_positions_and_senses():
 
 def test_rolls_of_one_sense_joined_by_a_band_are_counted_apart():
     """Two positive peaks in one connected positive region: two rolls (sign regions would give one),
-    by the one definition of jgran.diagnostics.find_rolls that roll_table lists."""
+    by the one definition of jgran.analysis.diagnostics.find_rolls that roll_table lists."""
     grid = Grid(32, 16, dx=1.0)
     x = np.linspace(0, 1, 33)[:, None]
     z = np.linspace(0, 1, 17)[None, :]

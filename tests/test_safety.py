@@ -12,8 +12,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import jgran.cli.stability as cli_stability
-import jgran.stability as stability_mod
-import jgran.sweep as sweep_mod
+import jgran.theory.stability as stability_mod
+import jgran.apps.sweep as sweep_mod
 import jgran.apps.sweep.run as sweep_run
 import jgran.plots.stability as stability_figures  # where sweep() calls its compiled segment
 from cli_helpers import run_cli
@@ -121,7 +121,7 @@ def test_onset_analysis_of_a_flat_sweep_says_so():
 
 
 def test_files_follow_the_umask(tmp_path):
-    from jgran.io import write_json
+    from jgran.files.io import write_json
 
     old = os.umask(0o022)
     try:
@@ -169,7 +169,7 @@ def two_laws(tmp_path_factory):
     (["--params", "beta", "--data", "{l}"], "different laws"),
 ], ids=["noise", "out", "twice", "laws"])
 def test_fit_refuses_before_computing(extra, words, two_laws, monkeypatch):
-    import jgran.fit as fit_mod
+    import jgran.apps.fit as fit_mod
 
     def tripwire(*a, **k):
         raise AssertionError("fitted before the input was checked")
@@ -182,7 +182,7 @@ def test_fit_refuses_before_computing(extra, words, two_laws, monkeypatch):
 
 
 def test_fit_takes_every_data_flag(two_laws, monkeypatch):
-    import jgran.fit as fit_mod
+    import jgran.apps.fit as fit_mod
 
     seen = {}
 

@@ -17,7 +17,7 @@ SCRIPT = textwrap.dedent(
     import jax
     import numpy as np
     from jgran import Grid, Params
-    from jgran.sweep import FAILED, sweep
+    from jgran.apps.sweep import FAILED, sweep
 
     assert len(jax.devices()) == 4, jax.devices()
     grid = Grid(12, 12)
@@ -56,7 +56,7 @@ BATCH_SCRIPT = textwrap.dedent(
     import jax.numpy as jnp
     import numpy as np
     from jgran import Grid, Params, initial_state
-    from jgran.solve import SolverConfig, solve_batch
+    from jgran import SolverConfig, solve_batch
 
     assert len(jax.devices()) == 2, jax.devices()
     grid = Grid(10, 10)

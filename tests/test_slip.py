@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 
 from jgran import Grid, Params, initial_state
-from jgran.boundaries import ghost_factor, side_factors, with_ghosts
-from jgran.model import rhs, second_difference
-from jgran.params import check_params, negative_slip_limit
-from jgran.solve import SolverConfig, solve_jit
-from jgran.state import State
-from jgran.sweep import sweep
+from jgran.core.boundaries import ghost_factor, side_factors, with_ghosts
+from jgran.core.model import rhs, second_difference
+from jgran.core.params import check_params, negative_slip_limit
+from jgran.integrate.solve import SolverConfig, solve_jit
+from jgran import State
+from jgran import sweep
 
 KINDS = {"x": "x_boundary", "z": "z_boundary", "lid": "lid_boundary"}
 LENGTHS = {"x": ("side_slip",), "z": ("plate_slip", "lid_slip"), "lid": ("lid_slip",)}  # z_boundary: plate and lid

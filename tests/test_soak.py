@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 
 from jgran import Grid, Params, initial_state
-from jgran import checkpoint as ckm
-from jgran.solve import BlowUpError, check_blowup, simulate, solve_batch
+from jgran.integrate import checkpoint as ckm
+from jgran.integrate.solve import BlowUpError, check_blowup, simulate, solve_batch
 
 pytestmark = pytest.mark.slow
 
@@ -62,7 +62,7 @@ def test_soak_2000_periods(gamma, tmp_path):
 GAMMAS, TES, MEANS = (2.25, 3.5, 5.0), (0.5, 2.0), (0.1, 0.35, 0.49)
 COMBOS = list(itertools.product(GAMMAS, TES, MEANS))
 
-# Regression pin, found with the centred (arithmetic-mean) face density of jgran.model (`pytest -m slow
+# Regression pin, found with the centred (arithmetic-mean) face density of jgran.core.model (`pytest -m slow
 # tests/test_soak.py -k omega_1 -s` prints the table), rk3 at the chosen step, omega = 1,
 # 20 periods (the same at a quarter of the step: a property of the space discretisation, not of dt).
 CENTRED_FAILS_OMEGA_1 = {(2.25, 0.5, 0.1), (2.25, 0.5, 0.35), (3.5, 0.5, 0.1), (3.5, 0.5, 0.35), (3.5, 0.5, 0.49),

@@ -1,4 +1,4 @@
-"""Analytic linear stability (paper section III): jgran.stability and its CLI."""
+"""Analytic linear stability (paper section III): jgran.theory.stability and its CLI."""
 
 import argparse
 import json
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from jgran import stability as st
+from jgran.theory import stability as st
 from cli_helpers import assert_picture
 
 P = st.FIG11

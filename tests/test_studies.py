@@ -1,11 +1,11 @@
-"""jgran.studies: Richardson extrapolation on sequences with known limits, roll centres to better
+"""jgran.apps.studies: Richardson extrapolation on sequences with known limits, roll centres to better
 than a cell on a closed-form streamfunction, the bed height of a known profile, the lid study."""
 
 import numpy as np
 import pytest
 
 from jgran import Grid
-from jgran.studies import bed_height, lid_study, main_rolls, richardson
+from jgran.apps.studies import bed_height, lid_study, main_rolls, richardson
 
 
 def test_richardson_recovers_order_and_limit():

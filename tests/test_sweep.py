@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 from jgran import CutoffLaw, Grid, Params, State, initial_state
-from jgran.diagnostics import convection_amplitude, mean_fields, streamfunction
-from jgran.solve import simulate
+from jgran import convection_amplitude, mean_fields, streamfunction
+from jgran import simulate
 from cli_helpers import assert_picture
-from jgran.sweep import FAILED, FINISHED, continuation, member_table, onset_analysis, subset, sweep
+from jgran.apps.sweep import FAILED, FINISHED, continuation, member_table, onset_analysis, subset, sweep
 
 GRID = Grid(12, 12)
 SPP = 26  # stable for every member below except the deliberately unstable one
@@ -194,8 +194,8 @@ def test_cli_rejects_bad_ranges(bad, capsys):
 def test_members_far_apart_in_their_step_run_in_groups_of_their_own():
     """A map over omega: each member runs at its own planned step (the steps a single run of it
     would take), in groups a factor <= 2 apart; the finest group is bitwise the common-step sweep."""
-    from jgran.solve import plan
-    from jgran.sweep import step_groups
+    from jgran import plan
+    from jgran.apps.sweep import step_groups
 
     assert [list(g) for g in step_groups([17, 51, 113, 17, 30])] == [[0, 3, 4], [1], [2]]
     assert [list(g) for g in step_groups([26, 30, 40])] == [[0, 1, 2]]  # within the ratio: one group, in order

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from jgran import CutoffLaw, Grid, LongTailLaw, Params, State, initial_state
-from jgran.fixed_bed import discrete_profile, fixed_bed_profile
-from jgran.model import face_fluxes, rhs
-from jgran.solve import Carry, Integrals, SolverConfig, solve_jit, vector_field, simulate, solve_batch
-from jgran.stepper import LoopedSSPRK3
+from jgran.theory.fixed_bed import discrete_profile, fixed_bed_profile
+from jgran.core.model import face_fluxes, rhs
+from jgran.integrate.solve import Carry, Integrals, SolverConfig, solve_jit, vector_field, simulate, solve_batch
+from jgran.integrate.stepper import LoopedSSPRK3
 from test_numerics import L, PAR, manufactured, slope
 
 LONG_TAIL = LongTailLaw(alpha=5.1, beta=0.5)  # Fig. 8: the profile falls by a factor ~13 per cell
@@ -197,8 +197,8 @@ def test_gradient_matches_finite_differences():
 
 # --- the applications run it -----------------------------------------------------------------------
 def test_floquet_period_map_is_the_solve():
-    """Floquet's period map with the upwind scheme and ssprk3 is jgran.solve's run, step for step."""
-    from jgran.floquet import PeriodMap
+    """Floquet's period map with the upwind scheme and ssprk3 is jgran.integrate.solve's run, step for step."""
+    from jgran.analysis.floquet import PeriodMap
 
     pm = PeriodMap(G8, 24, "ssprk3")
     p = Params(gamma=2.0)
@@ -214,7 +214,7 @@ def test_floquet_period_map_is_the_solve():
 def test_sweep_and_file_record_the_scheme(tmp_path):
     from cli_helpers import run_cli
 
-    from jgran.sweep import sweep
+    from jgran import sweep
 
     res = sweep(Grid(8, 8, scheme="robust"), Params(), {"gamma": np.array([1.0, 9.0])}, periods=4, average_periods=2,
                 segments=1)
@@ -250,7 +250,7 @@ def test_the_18_stress_cases_run_200_periods():
     G, T, M = (a.ravel() for a in np.meshgrid((2.25, 3.5, 5.0), (0.5, 2.0), (0.1, 0.35, 0.49), indexing="ij"))
     params = Params(gamma=jnp.asarray(G), te=jnp.asarray(T))
     states = jax.vmap(lambda m: initial_state(g, m))(jnp.asarray(M))
-    from jgran.solve import plan
+    from jgran import plan
 
     config, _, _ = plan(jax.tree_util.tree_map(lambda a: a[0], states), params, g, periods=200)
     rho = np.asarray(solve_batch(states, params, g, config).state.rho)
@@ -282,7 +282,7 @@ def test_ssprk3_weights_sum_to_one_exactly_so_mass_does_not_drift():
         assert np.all(alpha + beta == dt(1)) and np.all(alpha.astype(np.float64) + beta.astype(np.float64) == 1.0)
     code = (
         "import numpy as np, jgran\njgran.set_precision('float32')\n"
-        "from jgran import Grid, Params, initial_state\nfrom jgran.solve import simulate\n"
+        "from jgran import Grid, Params, initial_state\nfrom jgran.integrate.solve import simulate\n"
         "g = Grid(16, 16, scheme='upwind')\n"
         "run = simulate(initial_state(g, 0.35, noise=1e-3), Params(), g, periods=20, average_periods=1, save_every=20)\n"
         "m = np.asarray(run.solution.state.rho, dtype=np.float64).sum(axis=(-2, -1))\n"

@@ -21,6 +21,7 @@ LAYOUT = {
 }
 REAL = {m: f"{sub}.{m}" for sub, mods in LAYOUT.items() for m in mods}
 MODULES = {"diagnostics", "floquet", "io"}  # public names of jgran that are these modules themselves
+RENAMED = {("sweep", "continuation"): "sweep_continuation"}  # jgran.continuation is the new continuation package
 
 
 def public_names():
@@ -37,7 +38,11 @@ def rewrite(text: str, public: set, prose: bool) -> str:
         mod, names = m.group(1), m.group(2)
         listed = [n.strip().split(" as ")[0].strip() for n in names.strip("()\n ").replace("\n", " ").split(",") if n.strip()]
         listed = [n for n in listed if n and not n.startswith("#")]
-        if listed and all(n in public for n in listed) and "#" not in names:
+        public_listed = [RENAMED.get((mod, n), n) for n in listed]
+        if listed and all(n in public for n in public_listed) and "#" not in names:
+            for (rmod, old), new in RENAMED.items():
+                if mod == rmod:
+                    names = re.sub(rf"\b{old}\b(?! as)", f"{new} as {old}", names)
             return f"from jgran import {names}"
         return f"from jgran.{REAL[mod]} import {names}"
 
@@ -65,6 +70,7 @@ def rewrite(text: str, public: set, prose: bool) -> str:
         mod, name = m.group(1), m.group(2)
         if name is None:
             return f"jgran.{REAL[mod]}"
+        name = RENAMED.get((mod, name), name)
         if prose and name in public:
             return f"jgran.{name}"
         return f"jgran.{REAL[mod]}.{name}"
@@ -80,6 +86,8 @@ def main():
     for path in files:
         if not path.endswith((".py", ".md", ".ipynb")) or path in ("docs/scripts/api_switch.py", "CHANGELOG.md"):
             continue
+        if path.startswith("docs/api/") or path in ("docs/index.md", "docs/getting-started.md"):
+            continue  # the site's own pages, written for the public API already
         if path == "jgran/__init__.py":
             continue
         old = open(path, encoding="utf-8").read()

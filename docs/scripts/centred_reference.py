@@ -5,11 +5,11 @@
 """
 import sys, numpy as np, jax
 jax.config.update("jax_enable_x64", True)
-from jgran.grid import Grid
-from jgran.params import Params
-from jgran.state import initial_state
-from jgran.solve import simulate
-from jgran.laws import LongTailLaw
+from jgran import Grid
+from jgran import Params
+from jgran import initial_state
+from jgran import simulate
+from jgran import LongTailLaw
 out = {}
 for xb in ("no-slip", "free-slip", "periodic"):
     g = Grid(12, 10, x_boundary=xb)

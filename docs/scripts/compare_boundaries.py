@@ -15,8 +15,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from jgran import Grid, Params, initial_state
-from jgran.diagnostics import convection_amplitude, find_rolls, streamfunction, window_mean
-from jgran.solve import SolverConfig, choose_steps_per_period, solve_batch
+from jgran.analysis.diagnostics import convection_amplitude, find_rolls, streamfunction, window_mean
+from jgran import SolverConfig, choose_steps_per_period, solve_batch
 
 PERIODS, AVG = 200, 4
 GAMMAS = np.array([0.5, 1.0, 1.5, 2.0, 2.25, 2.5, 3.0, 3.5])

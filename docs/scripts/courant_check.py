@@ -4,11 +4,11 @@
 """
 import jax, time, numpy as np, sys
 jax.config.update("jax_enable_x64", True)
-import jgran.timestep as ts
+import jgran.integrate.timestep as ts
 ts.UPWIND_COURANT = float(sys.argv[1])
 from jgran import Grid, Params, initial_state, LongTailLaw
-from jgran.solve import simulate
-from jgran.diagnostics import mean_fields, streamfunction, convection_amplitude
+from jgran import simulate
+from jgran import mean_fields, streamfunction, convection_amplitude
 cases = {"default": (Params(gamma=2.25), 0.35, 200), "gamma10": (Params(gamma=10.0), 0.35, 200),
          "fig8": (Params(gamma=2.0, law=LongTailLaw(alpha=5.1, beta=0.5)), 0.35, 200),
          "stress": (Params(gamma=5.0, te=0.5), 0.1, 200)}

@@ -101,7 +101,7 @@ def record(out_dir):
     code = (
         "import json, numpy as np, jgran\n"
         "from jgran import Grid, Params, initial_state\n"
-        "from jgran.floquet import PeriodMap, find_periodic_state, floquet_multipliers\n"
+        "from jgran.analysis.floquet import PeriodMap, find_periodic_state, floquet_multipliers\n"
         "g = Grid(8, 8, dx=4.0); pm = PeriodMap(g, 8); out = {}\n"
         "for G in (1.0, 1.5):\n"
         "    p = Params(gamma=G); y0 = pm.flatten(initial_state(g, noise=0.0))\n"

@@ -2,8 +2,8 @@
 import jax, numpy as np, time
 jax.config.update("jax_enable_x64", True)
 from jgran import Grid, Params, initial_state, LongTailLaw
-from jgran.solve import simulate
-from jgran.diagnostics import mean_fields, streamfunction, convection_amplitude, find_rolls
+from jgran import simulate
+from jgran import mean_fields, streamfunction, convection_amplitude, find_rolls
 g = Grid(32, 32, scheme="upwind")
 for alpha in (0.1, 0.5, 5.1):
     p = Params(gamma=2.0, omega=15.0, law=LongTailLaw(alpha=alpha, beta=0.5))

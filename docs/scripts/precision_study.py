@@ -33,8 +33,8 @@ def child(precision: str, path: str) -> None:
     import numpy as np
 
     from jgran import Grid, LongTailLaw, Params, initial_state
-    from jgran.diagnostics import convection_amplitude, find_rolls, mean_fields, streamfunction
-    from jgran.solve import simulate
+    from jgran import convection_amplitude, find_rolls, mean_fields, streamfunction
+    from jgran import simulate
 
     g = Grid(32, 32)
     out = {}
@@ -63,7 +63,7 @@ def fit_gradient():
     import jax.numpy as jnp
 
     from jgran import CutoffLaw, Grid, Params, initial_state
-    from jgran.solve import SolverConfig, solve_jit
+    from jgran.integrate.solve import SolverConfig, solve_jit
 
     g = Grid(16, 16, dx=2.0)
     s0 = initial_state(g, 0.35)

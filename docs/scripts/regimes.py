@@ -64,8 +64,8 @@ def alpha_omega():
     """(alpha, omega): two law/forcing numbers, neither Gamma: the library sweep (the CLI's second axis is Gamma)."""
     import jgran
     from jgran import Grid, LongTailLaw, Params
-    from jgran.regime_map import plot_regime_map
-    from jgran.sweep import sweep, sweep_dataset
+    from jgran import plot_regime_map
+    from jgran import sweep, sweep_dataset
 
     jgran.use_cpu_cores()
     alphas = [float(a) for a in ALPHAS.split(",")]
@@ -76,7 +76,7 @@ def alpha_omega():
                 periods=200, progress=False)
     wall = time.perf_counter() - start
     ds = sweep_dataset(res)
-    from jgran.io import write_dataset
+    from jgran import write_dataset
 
     write_dataset(ds, os.path.join(TMP, "alpha_omega.nc"))
     summary = plot_regime_map(ds, os.path.join(OUT, "alpha_omega.png"))
@@ -88,8 +88,8 @@ def alpha_omega():
 
 def aspect():
     import jgran
-    from jgran.regime_map import plot_regime_map
-    from jgran.studies import aspect_map
+    from jgran import plot_regime_map
+    from jgran.apps.studies import aspect_map
 
     jgran.use_cpu_cores()
     widths = [8, 16, 24, 32, 48, 64, 96, 128]
@@ -107,7 +107,7 @@ def aspect():
 
 def lid():
     import jgran
-    from jgran.studies import lid_study
+    from jgran.apps.studies import lid_study
 
     jgran.use_cpu_cores()
     start = time.perf_counter()
@@ -118,7 +118,7 @@ def lid():
 
 def grids():
     from jgran import LongTailLaw, Params
-    from jgran.studies import grid_study
+    from jgran.apps.studies import grid_study
 
     out = {}
     for name, params in (("default", Params()), ("longtail", Params(gamma=2.0, law=LongTailLaw(alpha=0.5, beta=0.5)))):
@@ -133,7 +133,7 @@ def grids():
 def grids_fine():
     """The long-tail case on 64^2, 128^2, 256^2 (its 32^2 flow is another one: grids() shows it)."""
     from jgran import LongTailLaw, Params
-    from jgran.studies import grid_study
+    from jgran.apps.studies import grid_study
 
     st = grid_study(Params(gamma=2.0, law=LongTailLaw(alpha=0.5, beta=0.5)), cells=(64, 128, 256), log=print)
     out = st.to_dict()
@@ -144,12 +144,12 @@ def grids_fine():
 
 def replot():
     """Redraw the maps kept as netCDF in TMP with the current roll definition (no re-run): the roll
-    counts are recomputed from each member's psi (`jgran.diagnostics.find_rolls`)."""
+    counts are recomputed from each member's psi (`jgran.analysis.diagnostics.find_rolls`)."""
     import xarray as xr
 
-    from jgran.diagnostics import MAIN_FRACTION, count_rolls
-    from jgran.io import grid_from_attrs, write_dataset
-    from jgran.regime_map import plot_regime_map
+    from jgran.analysis.diagnostics import MAIN_FRACTION, count_rolls
+    from jgran.files.io import grid_from_attrs, write_dataset
+    from jgran import plot_regime_map
 
     for name in ("gamma_omega", "gamma_slip", "alpha_omega"):
         path = os.path.join(TMP, f"{name}.nc")
@@ -177,8 +177,8 @@ def periodicity():
     the spread of the one-period amplitudes over the last 50 periods, and the lid residual."""
     import jgran
     from jgran import Grid, Params, initial_state
-    from jgran.diagnostics import period_amplitudes, summary
-    from jgran.solve import simulate
+    from jgran.analysis.diagnostics import period_amplitudes, summary
+    from jgran import simulate
 
     jgran.use_cpu_cores()
     rows = []
@@ -197,9 +197,9 @@ def periodicity():
 
 def slip():
     """Negative side-wall slip lengths around the bound |b| = max(sqrt(mu tau) coth(Lx / 2 sqrt(mu tau)),
-    sqrt(mu tau + dx^2/4)) (= 1.118 here), run past the check (jgran.solve.solve directly) to see which grow."""
+    sqrt(mu tau + dx^2/4)) (= 1.118 here), run past the check (jgran.integrate.solve.solve directly) to see which grow."""
     from jgran import Grid, Params, initial_state
-    from jgran.solve import SolverConfig, solve
+    from jgran import SolverConfig, solve
 
     grid = Grid(32, 32, x_boundary="slip")
     rows = []

@@ -19,8 +19,8 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from jgran import EnskogLaw, Grid, LongTailLaw, Params, initial_state  # noqa: E402
-from jgran.diagnostics import convection_amplitude, find_rolls, mean_fields, streamfunction  # noqa: E402
-from jgran.solve import plan, simulate, solve_batch  # noqa: E402
+from jgran.analysis.diagnostics import convection_amplitude, find_rolls, mean_fields, streamfunction  # noqa: E402
+from jgran.integrate.solve import plan, simulate, solve_batch  # noqa: E402
 
 
 def summary(run, grid, t0):

@@ -1,8 +1,8 @@
 """Studies made of several runs: grid convergence (with Richardson extrapolation), the lid at
 fixed mass, and maps over a grid property (the aspect ratio) that a vmapped sweep cannot vary.
 
-Every run goes through `jgran.solve.simulate` or `jgran.sweep.sweep`; this module only
-chooses the cases and reads the results with `jgran.diagnostics`.
+Every run goes through `jgran.integrate.solve.simulate` or `jgran.apps.sweep.sweep`; this module only
+chooses the cases and reads the results with `jgran.analysis.diagnostics`.
 """
 
 from __future__ import annotations
@@ -219,7 +219,7 @@ def aspect_map(widths: Sequence[int], gamma: Sequence[float], *, nz: int = 32, d
     width `widths` (cells along x; nz cells high), joined on an `aspect_ratio` axis.
 
     Returns an xarray Dataset with dims (gamma, aspect_ratio) holding `amplitude`, `n_rolls`,
-    `n_main_rolls`, `status`, `failure_reason` (what `jgran.regime_map.plot_regime_map` draws) and the wall
+    `n_main_rolls`, `status`, `failure_reason` (what `jgran.plots.regime_map.plot_regime_map` draws) and the wall
     time per width in the attributes.
     """
     import xarray as xr

@@ -4,7 +4,7 @@ The sweep file (`jgran sweep`) holds each member's state at the end of its run,
 t = periods * T (`rho_final`, `vx_final`, `vz_final`), and everything needed to
 rebuild the member's grid and parameters: the shared ones as attributes, the
 swept ones as coordinates. The movie integrates the next `--periods` periods
-with the sweep's method and steps (`jgran.movie`). For a single run, use
+with the sweep's method and steps (`jgran.plots.movie`). For a single run, use
 `jgran run ... --movie FILE.gif` instead.
 """
 

@@ -7,7 +7,7 @@ same outputs as an uninterrupted run (bitwise in the fields for euler and rk3).
 `--dry-run` checks the flags, the config file and the checkpoint, prints the
 plan, and exits without compiling anything. `--movie FILE.gif` (or .mp4) draws
 the last `--movie-periods` periods, re-integrated from the snapshot at their
-start (`jgran.movie`), after the output file and the picture are written.
+start (`jgran.plots.movie`), after the output file and the picture are written.
 """
 
 from __future__ import annotations
@@ -222,7 +222,7 @@ def _main(args) -> int:
 
         run = simulate(state0, params, grid, **run_options)
         if run.config != config:  # plan_run mirrors simulate; a run in pieces relies on it
-            raise RuntimeError("jgran.checkpoint.plan_run no longer plans what simulate runs (a bug in jgran)")
+            raise RuntimeError("jgran.integrate.checkpoint.plan_run no longer plans what simulate runs (a bug in jgran)")
         elapsed = time.perf_counter() - start
     else:
         run = _run_in_pieces(args, state0, params, grid, config, dt, every, ck, ck_path)
@@ -407,7 +407,7 @@ PACKING_TOLERANCE = 2.0  # warn beyond twice the packing bound (the default case
 
 
 def _packing_warning(run, params) -> str | None:
-    """A sentence if the density went beyond what a granular bed can be (`jgran.laws.density_bound`), else None."""
+    """A sentence if the density went beyond what a granular bed can be (`jgran.core.laws.density_bound`), else None."""
     import numpy as np
 
     from ..core.laws import density_bound

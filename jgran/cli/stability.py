@@ -127,7 +127,7 @@ def _clean(o):
 
 def build_report(p, *, gammas=(2.2, 2.27, 2.32), methods=("printed", "rederived"),
                  criteria=("eq28", "exact", "growth"), gamma_max=6.0, dgamma=0.01, q_max=4.0):
-    """The stability.json content for parameters p (a jgran.stability.Fig11Params).
+    """The stability.json content for parameters p (a jgran.theory.stability.Fig11Params).
 
     report["methods"][method] holds the headline Γ_c / q_c (criterion eq28, as
     printed; or the first of `criteria`), report["methods"][method]["criteria"][c]
@@ -286,12 +286,12 @@ def _main(args) -> int:
     return 0
 
 
-# --- the exact onset of the discretised PDE (jgran.floquet), behind --floquet -------------------------
+# --- the exact onset of the discretised PDE (jgran.analysis.floquet), behind --floquet -------------------------
 def _floquet_flags(p):
     from .common import add_precision_flag, scheme_choice
 
     g = p.add_argument_group("exact Floquet onset of the discretised PDE (--floquet; slow)")
-    g.add_argument("--floquet", action="store_true", help="also compute the exact onset of the PDE (jgran.floquet)")
+    g.add_argument("--floquet", action="store_true", help="also compute the exact onset of the PDE (jgran.analysis.floquet)")
     g.add_argument("--floquet-gamma", type=_float_list, default=[0.5, 2.0, 3.5], help="Γ values scanned for a crossing (default 0.5,2,3.5)")
     g.add_argument("--floquet-nx", type=int, default=16, help="cells along x and z of the PDE box of side 32 (default %(default)s)")
     g.add_argument("--floquet-mu", type=float, default=1.0, help="viscosity of the PDE model (default %(default)s)")

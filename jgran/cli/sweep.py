@@ -500,7 +500,7 @@ def _write_files(args, grid, result, onset, cont, floor, md):
 
 
 def _is_map(result):
-    """A product of exactly two names: drawn as a regime map (`jgran.regime_map`)."""
+    """A product of exactly two names: drawn as a regime map (`jgran.plots.regime_map`)."""
     return result.product and len(result.names) == 2
 
 

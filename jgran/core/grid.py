@@ -24,7 +24,7 @@ import numpy as np
 # "slip": Navier partial slip, its length b the Params leaf side_slip / plate_slip / lid_slip
 WALLS = ("no-slip", "free-slip", "slip")
 X_BOUNDARIES = WALLS + ("periodic",)
-# Spatial schemes (jgran.model for "centred", jgran.upwind for "upwind"); "robust" names the upwind one.
+# Spatial schemes (jgran.core.model for "centred", jgran.core.upwind for "upwind"); "robust" names the upwind one.
 SCHEMES = ("centred", "upwind")
 SCHEME_ALIASES = {"robust": "upwind", "centered": "centred"}
 
@@ -54,11 +54,11 @@ class Grid(eqx.Module):
     - `flux_limit`: None (default: the centred mass flux of the paper's scheme) or a
       number kappa >= 1: the face density of the mass flux becomes
       min(mean of the two cells, kappa * upwind cell), so a nearly empty cell cannot
-      be emptied below zero; mass stays exact (see `jgran.model.face_density`).
+      be emptied below zero; mass stays exact (see `jgran.core.model.face_density`).
       Only for the centred scheme (the upwind scheme keeps rho > 0 by itself).
-    - `scheme`: `"centred"` (default: the paper's centred differences, `jgran.model`)
+    - `scheme`: `"centred"` (default: the paper's centred differences, `jgran.core.model`)
       or `"upwind"` (alias `"robust"`: well-balanced, positivity-preserving,
-      `jgran.upwind`).
+      `jgran.core.upwind`).
     """
 
     nx: int = eqx.field(static=True)

@@ -21,7 +21,7 @@ tridiagonal system per mode of the other direction (`jax.lax.linalg.tridiagonal_
 diagonally dominant, so no pivoting is needed). Both are exact to rounding and go
 through vmap, jax.grad and jax.jvp; mu, tau and dt only scale the diagonal, so members
 that differ in them share every matrix. Trailing batch axes (the "lanes" layout) are
-carried along, parameters broadcasting against them from the right as in `jgran.model`.
+carried along, parameters broadcasting against them from the right as in `jgran.core.model`.
 """
 
 from __future__ import annotations
@@ -146,7 +146,7 @@ def _d2x(v, grid, factors=None):
 
 
 def apply(vx, vz, params, grid):
-    """(L vx, L vz): the viscous and drag terms of the right-hand side, as `jgran.model.rhs` and
+    """(L vx, L vz): the viscous and drag terms of the right-hand side, as `jgran.core.model.rhs` and
     `jgran.core.upwind.rhs` compute them (before the periodic scheme's dealiasing, which leaves
     a field in its band unchanged)."""
     lvx = params.mu * (_d2x(vx, grid) + second_difference(with_ghosts(vx, 1, plate_lid_factors(grid, params)), grid.dz, 1))

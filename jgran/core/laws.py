@@ -157,7 +157,7 @@ class FunctionLaw(eqx.Module):
 LAWS = {"cutoff": CutoffLaw, "longtail": LongTailLaw, "enskog": EnskogLaw}
 """The one law registry: command-line name -> class. A law added here (`register_law`) can be
 run (`jgran run --law NAME`, with its default numbers), swept and fitted by its leaves, and is
-written to and read back from files by its class name (`jgran.io.law_from_attrs`)."""
+written to and read back from files by its class name (`jgran.files.io.law_from_attrs`)."""
 
 
 def register_law(name: str, cls) -> None:

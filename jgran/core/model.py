@@ -41,7 +41,7 @@ def face_fluxes(state: State, grid: Grid, dt=None):
 
     Centred: face density the mean of its two cells (walls); periodic in x the
     spectral half-cell shift of rho, and the product dealiased. The upwind
-    scheme: `jgran.upwind.face_fluxes` (`dt`, the integrator's step, feeds its
+    scheme: `jgran.core.upwind.face_fluxes` (`dt`, the integrator's step, feeds its
     positivity limiter; the centred scheme ignores it).
     """
     if grid.scheme == "upwind":
@@ -87,7 +87,7 @@ def rhs(t, state: State, params: Params, grid: Grid, dt=None) -> State:
     """Time derivative of the state, d(rho, vx, vz)/dt, by the grid's scheme.
 
     `dt`: the integrator's step, used by the upwind scheme's positivity limiter
-    (`jgran.upwind`); the centred scheme ignores it.
+    (`jgran.core.upwind`); the centred scheme ignores it.
     """
     if grid.scheme == "upwind":
         from ..core import upwind
@@ -129,7 +129,7 @@ def rhs_periodic(t, state: State, params: Params, grid: Grid) -> State:
     the same staggered finite volumes in z (plate and lid walls).
 
     Centre <-> face moves along x are exact spectral half-cell shifts
-    (`jgran.spectral`). The state lives in the 2/3-rule band: every derivative
+    (`jgran.core.spectral`). The state lives in the 2/3-rule band: every derivative
     is projected onto it (the nonlinear terms are thereby dealiased, and no mode
     above the band is left frozen), and `solve` projects the initial state. The
     mass flux's x divergence has no k = 0 part, so mass is conserved to rounding.

@@ -13,7 +13,7 @@ from ..core.grid import Grid
 
 
 class State(eqx.Module):
-    """Density at cell centres, velocities on interior faces (see `jgran.grid`)."""
+    """Density at cell centres, velocities on interior faces (see `jgran.core.grid`)."""
 
     rho: jnp.ndarray
     vx: jnp.ndarray

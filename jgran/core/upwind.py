@@ -1,7 +1,7 @@
 """The robust scheme (`Grid(scheme="upwind")`, alias `"robust"`): model B on the same
 staggered grid, well-balanced, positivity-preserving and upwinded.
 
-Same fields, same equations (velocity form, eqs. 1-4), same walls as `jgran.model`;
+Same fields, same equations (velocity form, eqs. 1-4), same walls as `jgran.core.model`;
 four terms are discretised differently, each for a reason measured in
 docs/robust-scheme.md:
 
@@ -16,7 +16,7 @@ docs/robust-scheme.md:
    profile falling by more than a factor 3 per cell: the long-tail law at
    alpha = 5.1 needs a factor 13). With v = 0 every other term vanishes
    exactly, so that state is kept to rounding (well-balanced), and it is the
-   eq. 7 profile to O(dz^2) (`jgran.fixed_bed.discrete_profile`).
+   eq. 7 profile to O(dz^2) (`jgran.theory.fixed_bed.discrete_profile`).
    The log difference is capped at |d ln rho| <= 2 + 2 h V* (1 + Gamma) / (tau T),
    twice the steepest balance any face can need (V* the largest |V0| the
    face can see): inactive at rest and where the solution is smooth, it keeps
@@ -86,7 +86,7 @@ def _pad(a, axis: int, kind: str, n: int = 2):
 
 def _pad_wall(a, axis: int, factors, n: int = 2):
     """`n` ghost rows of a wall-tangential velocity: the mirror image times each wall's ghost
-    factor (`jgran.boundaries.ghost_factor`: -1 no-slip, 1 free-slip, between or beyond for slip)."""
+    factor (`jgran.core.boundaries.ghost_factor`: -1 no-slip, 1 free-slip, between or beyond for slip)."""
     lo, hi = factors
     first, last = _take(a, slice(0, n), axis), _take(a, slice(-n, None), axis)
     return jnp.concatenate([lo * jnp.flip(first, axis), a, hi * jnp.flip(last, axis)], axis=axis)
@@ -221,7 +221,7 @@ def rhs(t, state: State, params: Params, grid: Grid, dt=None) -> State:
     """Time derivative of the state, d(rho, vx, vz)/dt, of the upwind scheme.
 
     `dt`: the step of the integrator, for the positivity limiter of the mass
-    flux (None: no limiter; `jgran.solve` passes it for fixed steps).
+    flux (None: no limiter; `jgran.integrate.solve` passes it for fixed steps).
     """
     rho, vx, vz = state.rho, state.vx, state.vz
     dx, dz, per = grid.dx, grid.dz, grid.periodic

@@ -30,7 +30,7 @@ def law_attrs(law) -> dict:
 
 def law_from_attrs(attrs, name="file"):
     """The V0 law stored in a file's attributes (`law`: its class name, `law_<leaf>`: its numbers),
-    for any law of the registry `jgran.laws.LAWS`."""
+    for any law of the registry `jgran.core.laws.LAWS`."""
     import dataclasses
 
     from ..core.laws import LAWS, law_class

@@ -14,7 +14,7 @@ is used, so a truncated or corrupted file is refused with one clear message.
 For the fixed-step methods (euler, rk3) a run in pieces, and a run killed and
 resumed from its checkpoint, gives the same snapshots, probe series and
 period means bitwise as one uninterrupted `simulate` call (the pieces use the
-global step index for their step times; see `jgran.solve.solve`). The
+global step index for their step times; see `jgran.integrate.solve.solve`). The
 adaptive tsit5 restarts its step-size controller at each piece: a resumed
 tsit5 run is correct but not bitwise equal to an uninterrupted one.
 """
@@ -120,10 +120,10 @@ def plan_run(
     max_bytes: int | None = None,
     **options,
 ) -> tuple[SolverConfig, float | None]:
-    """Validate a run and choose its `SolverConfig` exactly as `jgran.solve.simulate` does, host side.
+    """Validate a run and choose its `SolverConfig` exactly as `jgran.integrate.solve.simulate` does, host side.
 
     `options` are `simulate`'s (periods, method, dt, save_every, ...; the same
-    planner, `jgran.solve.plan`). Adds what a command line needs before it
+    planner, `jgran.integrate.solve.plan`). Adds what a command line needs before it
     compiles anything: the number of steps (at most `max_steps`) and the
     memory the run holds (at most `max_bytes`, default half this machine's
     memory) are checked.

@@ -159,7 +159,7 @@ def _health(t, y, args):
 @eqx.filter_jit
 def _health_run(state, params, t0, grid, config):
     """Re-run one member over one segment, keeping only its health at every step (fixed step)
-    or 64 times a period (adaptive): the same solver and step times as `jgran.solve.solve`."""
+    or 64 times a period (adaptive): the same solver and step times as `jgran.integrate.solve.solve`."""
 
     period = params.period
     t1 = t0 + config.periods * period

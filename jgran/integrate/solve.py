@@ -28,8 +28,8 @@ from ..core.grid import Grid
 from ..core.model import face_fluxes, rhs
 from ..core.params import Params, check_params
 from ..core.state import State, check_state
-from .health import BlowUpError, blowup_advice, check_blowup, check_solution, where_in_box  # noqa: F401  (jgran.solve's, as before)
-from .batch import batch_axes, batch_size, members_mesh, split_over  # noqa: F401  (batch_axes: jgran.solve's)
+from .health import BlowUpError, blowup_advice, check_blowup, check_solution, where_in_box  # noqa: F401  (jgran.integrate.solve's, as before)
+from .batch import batch_axes, batch_size, members_mesh, split_over  # noqa: F401  (batch_axes: jgran.integrate.solve's)
 from ..integrate.stepper import METHODS, SOLVERS  # noqa: F401  (the method registry; jgran.integrate.solve's, as before)
 from ..integrate.timestep import advective_limit, describe_limit, stability_limit
 
@@ -638,7 +638,7 @@ def simulate(
       for either scheme; `"imex-ars443"`, 3rd order, centred; docs/imex.md). None: `default_method(grid)`,
       rk3 for the centred scheme, ssprk3 for the upwind one.
     - `dt`: fixed step; refused if unstable; rounded down to divide the period.
-      Chosen from the stability estimate (`jgran.timestep`) when None.
+      Chosen from the stability estimate (`jgran.integrate.timestep`) when None.
     - `save_every`: keep a snapshot every this many periods (and the last).
     - `average_periods`: make sure the window for period averages is saved.
     - `probe`: a cell (i, j) whose rho, vx, vz are sampled `probe_per_period`

@@ -1,5 +1,5 @@
 """The fixed-step Runge-Kutta methods: one tableau each (`TABLEAUX`), a generic step
-(`rk_step`, used by Floquet's period map), and the diffrax solvers of `jgran.solve` whose
+(`rk_step`, used by Floquet's period map), and the diffrax solvers of `jgran.integrate.solve` whose
 stages run in a loop (`LoopedBosh3`, `LoopedSSPRK3`; constants derived from `TABLEAUX`).
 
 diffrax's `Bosh3` writes its stages out one after another; XLA on the CPU then
@@ -38,7 +38,7 @@ class Tableau(NamedTuple):
     b: tuple
 
 
-#: The fixed-step methods of `jgran.solve`, each defined once. "rk3" is Bogacki-Shampine 3(2)'s
+#: The fixed-step methods of `jgran.integrate.solve`, each defined once. "rk3" is Bogacki-Shampine 3(2)'s
 #: 3rd-order solution (diffrax.Bosh3, `LoopedBosh3`); "ssprk3" is Shu & Osher's SSP RK3
 #: (`LoopedSSPRK3`, which steps in the equivalent Shu-Osher form `_SSP_ALPHA`, equal to rounding).
 TABLEAUX = {
@@ -62,7 +62,7 @@ def rk_step(f, t, y, h, tableau):
 
     `tableau` is a `Tableau` or a name in `TABLEAUX`. The stages are unrolled at trace time
     (a Python loop), so the step is plain JAX: `jax.jvp`, `vmap` and a `lax.fori_loop` over
-    steps go through it (Floquet's period map, `jgran.floquet`, is built from it).
+    steps go through it (Floquet's period map, `jgran.analysis.floquet`, is built from it).
     """
     c, a, b = TABLEAUX[tableau] if isinstance(tableau, str) else tableau
     ks = []
@@ -211,7 +211,7 @@ class IMEXTableau(NamedTuple):
 # Pareschi & Russo (2005) SSP3(4,3,3)'s implicit constants (their Table, to 14 digits).
 _PR_ALPHA, _PR_BETA, _PR_ETA = 0.24169426078821, 0.06042356519705, 0.12915286960590
 
-#: The IMEX methods of `jgran.solve`, by name (kept apart from `TABLEAUX`: Floquet's
+#: The IMEX methods of `jgran.integrate.solve`, by name (kept apart from `TABLEAUX`: Floquet's
 #: explicit period map does not take them).
 #:
 #: - "imex-ars443": Ascher, Ruuth & Spiteri (1997) ARS(4,4,3), order 3; the implicit part
@@ -259,7 +259,7 @@ def _stiffly_accurate(tab: IMEXTableau) -> bool:
 def imex_step(f, t, y, h, tableau, params, grid):
     """One IMEX step of y' = f(t, y) = E + L, L the linear part of `jgran.core.implicit` acting on
     the velocities of y (a State, or a tuple whose first item is the State: the integrals of
-    `jgran.solve` ride along, explicit). E = f - L (f: the full right-hand side every caller
+    `jgran.integrate.solve` ride along, explicit). E = f - L (f: the full right-hand side every caller
     already has). Stages unrolled at trace time (plain JAX: vmap, grad, jvp go through).
     """
     from ..core import implicit
@@ -304,7 +304,7 @@ def imex_step(f, t, y, h, tableau, params, grid):
 class IMEXSolver(diffrax.AbstractSolver):
     """A fixed-step IMEX method of `IMEX_TABLEAUX` as a diffrax solver (subclasses name the tableau).
 
-    The term is the full vector field of `jgran.solve` (or any caller's), `args` =
+    The term is the full vector field of `jgran.integrate.solve` (or any caller's), `args` =
     (params, grid, ...): the implicit operator is built from them (`jgran.core.implicit`).
     No solver state is carried (no first-same-as-last stage); dense output is linear.
     """

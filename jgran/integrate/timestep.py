@@ -188,7 +188,7 @@ UPWIND_COURANT = 1.0
 def advective_limit(dx, dz, v_max) -> float:
     """The upwind scheme's CFL step dt <= C / (v_max (1/dx + 1/dz)), C = `UPWIND_COURANT`.
 
-    v_max is the planner's a-priori speed bound (`jgran.solve.speed_bound`). At C = 1/2
+    v_max is the planner's a-priori speed bound (`jgran.integrate.solve.speed_bound`). At C = 1/2
     its advection is total-variation diminishing and its mass flux never needs the
     positivity limiter; at the default C = 1 it is linearly stable (the limiter keeps
     rho > 0 at any step).

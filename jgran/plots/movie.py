@@ -1,10 +1,10 @@
 """Movies of a bouncing bed: a few forcing periods re-integrated from a saved state, drawn frame by frame.
 
-A run keeps its snapshots at whole periods only (`jgran.solve.solve` saves at
+A run keeps its snapshots at whole periods only (`jgran.integrate.solve.solve` saves at
 period ends). A movie needs many frames a period, so `movie_frames` integrates
 the periods again from a period-start snapshot, with the run's own method and
 steps: the same step times `period_times(0, T, k, steps_per_period)` as the
-run, the same solver (`jgran.solve.SOLVERS`) and the same right-hand side,
+run, the same solver (`jgran.integrate.solve.SOLVERS`) and the same right-hand side,
 so the state at the end of the movie's periods is the run's snapshot there to
 rounding. The frames, `frames_per_period` evenly spaced times a period (also
 from `period_times`), come from the solver's dense output between steps.
@@ -120,7 +120,7 @@ def check_movie(path, periods: int = 2, frames_per_period: int = 24, what: str =
 
 
 def _state_field(t, y, args):
-    """d(rho, vx, vz)/dt; `args` = (params, grid) or (params, grid, dt), as `jgran.solve` passes them."""
+    """d(rho, vx, vz)/dt; `args` = (params, grid) or (params, grid, dt), as `jgran.integrate.solve` passes them."""
     params, grid = args[:2]
     return rhs(t, y, params, grid, args[2] if len(args) > 2 else None)
 
@@ -239,7 +239,7 @@ def write_movie(
 
     `path` ends in `.gif` (Pillow) or `.mp4` (ffmpeg, which must be on PATH); it is
     checked (`check_movie`) before anything is integrated, and written atomically
-    (`jgran.io.atomic_write`: a temporary file beside it, renamed). `fps`: frames
+    (`jgran.files.io.atomic_write`: a temporary file beside it, renamed). `fps`: frames
     a second (default `frames_per_period`: one forcing period a second). `label`:
     a first title line (default the parameters). The other arguments are
     `movie_frames`'s.

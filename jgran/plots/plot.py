@@ -10,7 +10,7 @@ import numpy as np  # noqa: E402
 
 
 def save_png(fig, path, dpi=100, palette=False, close=True) -> None:
-    """Write `fig` as a PNG, atomically (`jgran.io.atomic_write`: a reader never sees half a
+    """Write `fig` as a PNG, atomically (`jgran.files.io.atomic_write`: a reader never sees half a
     picture, and a failure leaves none). `palette`: quantise to 256 colours, a few times
     smaller with the same look for line art and maps. `close`: close the figure afterwards,
     also when writing fails. The one PNG writer of jgran."""

@@ -8,7 +8,7 @@ hatched with their reason abbreviated, members at the numerical floor drawn
 as "no flow". `regime_summary` gives the same content as a dict that a
 document (or the sweep's JSON) can quote.
 
-Both read the Dataset that `jgran.sweep.sweep_dataset` builds (or the netCDF
+Both read the Dataset that `jgran.apps.sweep.sweep_dataset` builds (or the netCDF
 file the CLI writes), so a map can be redrawn from a file without a run.
 """
 
@@ -397,9 +397,9 @@ def plot_regime_map(ds, path, x: str | None = None, y: str | None = None, dpi: i
     Parameters
     ----------
     ds : xarray.Dataset
-        As `jgran.sweep.sweep_dataset` builds it, with two swept dimensions.
+        As `jgran.apps.sweep.sweep_dataset` builds it, with two swept dimensions.
     path : str or path
-        The PNG to write (a 256-colour palette PNG, `jgran.plot.save_png`).
+        The PNG to write (a 256-colour palette PNG, `jgran.plots.plot.save_png`).
     x, y : str, optional
         The swept name on each axis (default: the first swept name on x).
     dpi : int

@@ -50,7 +50,7 @@ plate condition v(0) = 0 closes the problem.
 `column_response` computes the same thing from the PDE itself: the exact
 time-periodic state of a one-column box (nx = 3, free-slip side walls, so the
 solution is x-independent) by Newton-shooting on the period map
-(`jgran.floquet`), and the first Fourier harmonic of v_z on the z-faces.
+(`jgran.analysis.floquet`), and the first Fourier harmonic of v_z on the z-faces.
 """
 
 from __future__ import annotations
@@ -107,9 +107,9 @@ def _law_key(law):
 
 
 class FixedBed:
-    """The fixed bed rho0(z) of `jgran.fixed_bed` (eq. 7 read as d_z ln rho = -V0/(tau T)), densely.
+    """The fixed bed rho0(z) of `jgran.theory.fixed_bed` (eq. 7 read as d_z ln rho = -V0/(tau T)), densely.
 
-    `jgran.fixed_bed.fixed_bed_profile` fixes the lid density by the mass
+    `jgran.theory.fixed_bed.fixed_bed_profile` fixes the lid density by the mass
     constraint; from it, ln rho0 is integrated down once more with
     scipy's DOP853 (rtol 1e-12) with dense output, so that rho0 and the locked
     edge z_L can be had at any height without repeating the bisection.
@@ -153,7 +153,7 @@ class FixedBed:
             v0 = np.asarray(law(jnp.asarray(rho)))
             if not np.all(v0 > 0):
                 raise ValueError("this law has a locked layer but no edge formula; use CutoffLaw or a law without cutoff")
-        # agreement with jgran.fixed_bed on its own points (above the edge; below it rho0 = rho_c)
+        # agreement with jgran.theory.fixed_bed on its own points (above the edge; below it rho0 = rho_c)
         above = z >= self.z_lock
         self.reference_error = float(np.max(np.abs(self.rho(z[above]) - rho[above]) / rho[above]))
 

@@ -141,7 +141,7 @@ def _descend_discrete(u_top, law, tau, te, dz, nz: int):
 def discrete_profile(law, tau, te, dz, nz: int, mean_density):
     """The exact rest state (v = 0, Gamma = 0) of the upwind scheme in a column of `nz` cells.
 
-    Its z equation at rest is the face balance (`jgran.upwind`)
+    Its z equation at rest is the face balance (`jgran.core.upwind`)
 
         T (ln rho[j+1] - ln rho[j]) / dz = -V0(sqrt(rho[j] rho[j+1])) / tau,
 

@@ -7,7 +7,7 @@ detection and the location of bifurcations (`branch.py`, `bifurcations.py`) are 
 both:
 
 - `PeriodicProblem`: the time-periodic state of model B, y = P(y; p) with P the period map of
-  `jgran.analysis.floquet` (the fixed-step scheme of `jgran.solve`), its mass held fixed and, on
+  `jgran.analysis.floquet` (the fixed-step scheme of `jgran.integrate.solve`), its mass held fixed and, on
   the symmetric branch, its mirror symmetry imposed, as `find_periodic_state` does. The bordered
   systems are solved matrix-free by GMRES (products by one `jax.jvp` in (y, p) together).
 - `MapProblem`: a small map x -> P(x, p) given as a JAX function (a forced ODE's period map, the

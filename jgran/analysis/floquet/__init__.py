@@ -2,15 +2,15 @@
 
 docs/paper-notes.md item 7 and "Beyond the paper". The paper finds Gamma_c ~ 1.5 by watching
 simulations and Gamma_c = 2.27 from an averaged, approximate analysis. Here the
-onset of the *discretised* PDE (the staggered grid of `jgran.model` and the
-fixed-step time integrator of `jgran.solve`) is computed exactly:
+onset of the *discretised* PDE (the staggered grid of `jgran.core.model` and the
+fixed-step time integrator of `jgran.integrate.solve`) is computed exactly:
 
 1. The period map ``P(y)``: the state after one forcing period 2 pi / w from
    the state ``y`` at t = 0 (phase 0 of the forcing), integrated by the same
-   fixed-step Runge-Kutta scheme as ``jgran.solve.solve`` with ``method="rk3"``
+   fixed-step Runge-Kutta scheme as ``jgran.integrate.solve.solve`` with ``method="rk3"``
    (Bogacki-Shampine, diffrax ``Bosh3``), ``"ssprk3"`` or ``"euler"`` (the tableaux
    ``jgran.integrate.stepper.TABLEAUX``), with ``steps_per_period`` steps. It is a
-   ``lax.fori_loop`` of ``jgran.integrate.stepper.rk_step`` on ``jgran.model.rhs``,
+   ``lax.fori_loop`` of ``jgran.integrate.stepper.rk_step`` on ``jgran.core.model.rhs``,
    so ``jax.jvp`` goes through it (forward mode). The
    state is flattened to one vector (rho, vx, vz raveled: ``ravel_pytree``'s order).
 2. The time-periodic state: a long integration, then Newton-shooting on
@@ -41,7 +41,7 @@ at once which symmetry a critical mode has.
 The package, by concern: `period_map` (PeriodMap, integrate_periods, flatten/unflatten,
 mirror, band), `periodic` (find_periodic_state: spin-up and Newton-Krylov), `multipliers`
 (floquet_multipliers, crossing_kind, mode_info, periodic_mean_flow), `onset` (onset scan
-and bisection, onset_sensitivity). Every public name is re-exported here (``jgran.floquet``
+and bisection, onset_sensitivity). Every public name is re-exported here (``jgran.analysis.floquet``
 is this package).
 """
 

@@ -193,7 +193,7 @@ def onset(grid: Grid, params: Params, gammas: Sequence[float], *, state0: State 
     largest |multiplier| first crosses 1; it is refined by bisection to
     `bisect_tol`, continuing the periodic state by Newton from the stable side
     (Newton converges on the unstable branch as well). `steps_per_period` is
-    fixed for the whole scan (by default from `jgran.solve.choose_steps_per_period`
+    fixed for the whole scan (by default from `jgran.integrate.solve.choose_steps_per_period`
     at the largest Gamma), so the discrete map is one smooth family in Gamma.
 
     **Returns:** a JSON-able dict; ``gamma_c`` is None when no multiplier leaves

@@ -1,4 +1,4 @@
-"""The period map of model B: one forcing period of the fixed-step integrator of `jgran.solve`,
+"""The period map of model B: one forcing period of the fixed-step integrator of `jgran.integrate.solve`,
 as a `lax.fori_loop` of `jgran.integrate.stepper.rk_step` (the tableaux of `TABLEAUX`), on the
 flattened state, with its forward-mode Jacobian-vector products, the mirror and the projections."""
 
@@ -32,8 +32,8 @@ def integrate_periods(state: State, params: Params, grid: Grid, steps_per_period
     """Integrate `periods` forcing periods with fixed steps; returns (final state, integrals).
 
     The integrals are the time integrals over the whole interval of rho and of
-    the interior-face mass fluxes (as `jgran.solve.Integrals`), as a tuple
-    ``(rho, jx, jz)``. The steps are those of ``jgran.solve.solve`` with
+    the interior-face mass fluxes (as `jgran.integrate.solve.Integrals`), as a tuple
+    ``(rho, jx, jz)``. The steps are those of ``jgran.integrate.solve.solve`` with
     ``SolverConfig(method, periods, steps_per_period)``: t_k = t0 + k T / spp.
     """
     if method not in TABLEAUX:
@@ -47,7 +47,7 @@ def integrate_periods(state: State, params: Params, grid: Grid, steps_per_period
         return _augmented_rhs(t, y, params, grid, h)
 
     def body(k, y):
-        return rk_step(f, period_times(t0, period, k, steps_per_period), y, h, method)  # jgran.solve's step times
+        return rk_step(f, period_times(t0, period, k, steps_per_period), y, h, method)  # jgran.integrate.solve's step times
 
     final, integ = jax.lax.fori_loop(0, n, body, (state, zeros))
     return final, integ
@@ -85,7 +85,7 @@ _CLASSES = {"all": (1.0, 0.0), "symmetric": (0.5, 0.5), "antisymmetric": (0.5, -
 
 def band(u, grid: Grid):
     """In a laterally periodic box, the projection onto the 2/3-rule Fourier band in which the
-    pseudo-spectral scheme keeps its state (`jgran.spectral.project`); above the band the
+    pseudo-spectral scheme keeps its state (`jgran.core.spectral.project`); above the band the
     scheme's tendencies are zero, so those components would be frozen, each a spurious
     multiplier exactly 1. Identity in a walled box."""
     if not grid.spectral_x:
@@ -185,7 +185,7 @@ class PeriodMap:
     - `steps_per_period`: fixed steps per forcing period (keep it fixed across a
       Gamma scan so that the discretised map does not jump).
     - `method`: a name in ``jgran.integrate.stepper.TABLEAUX``: ``"rk3"`` (Bogacki-Shampine, as
-      ``jgran.solve``'s rk3), ``"ssprk3"`` (Shu-Osher, in Butcher form: ``jgran.solve``'s to rounding)
+      ``jgran.integrate.solve``'s rk3), ``"ssprk3"`` (Shu-Osher, in Butcher form: ``jgran.integrate.solve``'s to rounding)
       or ``"euler"``.
 
     Vectors hold rho, then vx, then vz, each raveled (``ravel_pytree(State)``'s

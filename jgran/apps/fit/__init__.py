@@ -5,7 +5,7 @@ Each observed run (a *condition*: one file written by `jgran run`) is rebuilt
 from its attributes: grid, parameters, initial state, method, step and
 periods, so that the model is integrated exactly as the data were. The
 conditions that share a grid and a solver configuration are solved together
-in one batched call of `jgran.solve.solve_batch` (the batched solve that the
+in one batched call of `jgran.integrate.solve.solve_batch` (the batched solve that the
 sweep uses). Leaves that differ between the files, or are fitted one per
 file, carry the batch axis; the others stay shared scalars. The fitted names
 only decide where the host puts the values, so one compiled function serves
@@ -43,7 +43,7 @@ The package, by concern:
 
 from __future__ import annotations
 
-from ...files.io import grid_from_attrs, law_from_attrs  # noqa: F401  (also jgran.fit's, as before)
+from ...files.io import grid_from_attrs, law_from_attrs  # noqa: F401  (also jgran.apps.fit's, as before)
 from .data import OBSERVABLES, Condition, add_noise, condition_from_dataset, fittable, load_conditions
 from .lm import LMOutcome, levenberg_marquardt
 from .optimise import FitResult, FitWarning, fit, peak_rss_mb

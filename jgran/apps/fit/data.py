@@ -55,7 +55,7 @@ def condition_from_dataset(
     steps_per_period: int | None = None,
     scheme: str | None = None,
 ) -> Condition:
-    """Rebuild the model of one run file (an xarray Dataset from `jgran.io.open_run`).
+    """Rebuild the model of one run file (an xarray Dataset from `jgran.files.io.open_run`).
 
     Grid, Params (`law` overrides the stored one), method, step (`dt` gives the
     steps per period), periods and averaging window come from the attributes.
@@ -157,7 +157,7 @@ def check_observables(observables):
 
 def fittable(params: Params) -> dict[str, Callable]:
     """Names a fit may choose for these Params, each with its getter (`p -> leaf`): the names
-    of `jgran.params.numbers` (the model's numbers, the law's leaves, also as `law.<name>`)."""
+    of `jgran.core.params.numbers` (the model's numbers, the law's leaves, also as `law.<name>`)."""
     return numbers(params)
 
 

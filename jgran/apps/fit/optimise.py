@@ -170,7 +170,7 @@ def fit(
     - `lm_steps`, `lm_tol`: Levenberg-Marquardt refinement (optimistix), at most `lm_steps` trial
       points; stops when the loss is at rounding level, or an accepted step moves every parameter
       by less than `lm_tol` of its standard error, or lowers the loss by less than `lm_tol`^2
-      residual variances (both statistically negligible); see `jgran.fit.lm`.
+      residual variances (both statistically negligible); see `jgran.apps.fit.lm`.
     - `jacobian`: for the refinement and the covariance, "fd" (central differences along the p
       directions of u: 2 p forward solves, relative accuracy ~1e-6) or "reverse" (exact, one
       reverse pass per residual: N / p times dearer, see docs/fit.md).

@@ -2,7 +2,7 @@
 unconstrained vector u, with their gradient, vector-Jacobian products and Jacobian.
 
 The conditions that share a grid and a solver configuration are one group, solved in one
-batched call of `jgran.solve.solve_batch`. The compiled pieces are module-level functions of the
+batched call of `jgran.integrate.solve.solve_batch`. The compiled pieces are module-level functions of the
 group's arrays, so that problems of one structure share the compile; the fitted names only decide
 where the host puts the values.
 """
@@ -29,7 +29,7 @@ from ...core.state import State
 from ...integrate.solve import SolverConfig, choose_steps_per_period, solve_batch
 from .data import rms, fittable
 
-TOP_LEVEL = NUMBERS  # the model's own numbers (jgran.params); law leaves come from the law
+TOP_LEVEL = NUMBERS  # the model's own numbers (jgran.core.params); law leaves come from the law
 POSITIVE = {"gamma", "omega", "tau", "mu", "te", "rho_c", "beta", "alpha", "smoothing", "g_over_gamma"}
 TRANSFORMS = ("log", "identity")
 
@@ -457,7 +457,7 @@ class FitProblem:
         return out
 
     def stability_warnings(self, u) -> list[str]:
-        """Conditions whose fixed step is unstable (by `jgran.timestep`'s estimate) at these values."""
+        """Conditions whose fixed step is unstable (by `jgran.integrate.timestep`'s estimate) at these values."""
         theta = self.physical(u)
         msgs = []
         for g in self.groups:

@@ -5,7 +5,7 @@ into `out`, and writes `out/report.md` (the claims table and one section per
 figure, generated from this run's numbers) and `out/numbers.json` (every number
 the report quotes).
 
-The cases, and how they share compiled solves (`jgran.solve.solve_batch`, one
+The cases, and how they share compiled solves (`jgran.integrate.solve.solve_batch`, one
 compile per grid and scheme):
 
 - cutoff law on the paper's 32 x 32 box, a batched sweep over Gamma (rk3, probe
@@ -29,7 +29,7 @@ The package, by concern: `settings` (Settings, FAST/FULL, Case, thresholds), `ru
 solves through `jgran.integrate.solve`, checked by `jgran.integrate.health`), `numbers` (the
 measurements of each case, on the library's diagnostics), `figures` (the PNGs), `claims` (the
 verdicts), `report` (the Markdown), `text` (shared wording). The names below are re-exported
-so that `jgran.reproduce.X` keeps working.
+so that `jgran.apps.reproduce.X` keeps working.
 """
 
 from __future__ import annotations

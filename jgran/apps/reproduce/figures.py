@@ -18,7 +18,7 @@ STREAM_DENSITY = {"full": 1.0, "fast": 0.5}
 
 
 def _dataset(case: Case, f: dict):
-    """A minimal xarray Dataset of a case's mean flow, as `jgran.plot` draws it."""
+    """A minimal xarray Dataset of a case's mean flow, as `jgran.plots.plot` draws it."""
     import xarray as xr
 
     grid, run = case.grid, case.run
@@ -35,7 +35,7 @@ def _dataset(case: Case, f: dict):
 def draw_flow(ax, grid, jx, jz, psi, title, density=1.0):
     """Streamlines of a mean mass flux normalised by its maximum (as the paper draws them) over psi/max|psi|.
 
-    Like `jgran.plot.draw_mean_flow`, from arrays and with a chosen streamline density.
+    Like `jgran.plots.plot.draw_mean_flow`, from arrays and with a chosen streamline density.
     """
     x, z = grid.x_centres(), grid.z_centres()
     jx, jz = np.asarray(jx).T, np.asarray(jz).T
@@ -76,7 +76,7 @@ def footer(settings: Settings) -> str:
 
 
 def _save(fig, path, settings: Settings, dpi=90):
-    """Write a PNG quantised to a 256-colour palette (`jgran.plot.save_png`), the run's `footer` in its
+    """Write a PNG quantised to a 256-colour palette (`jgran.plots.plot.save_png`), the run's `footer` in its
     bottom-right corner; returns its file name."""
 
     from ...plots.plot import save_png

@@ -76,7 +76,7 @@ def wall_flow(psi, grid: Grid, band: float = WALL_BAND) -> dict:
 
 
 def roll_table(psi, grid: Grid, min_fraction: float = 0.05) -> list[dict]:
-    """The rolls of `jgran.diagnostics.find_rolls` (the one definition: local extrema of psi) as
+    """The rolls of `jgran.analysis.diagnostics.find_rolls` (the one definition: local extrema of psi) as
     the report lists them: sense "ccw"/"cw", position as box fractions (x/Lx, z/Lz), strength
     |psi| / max |psi|; sorted by x."""
     psi = np.asarray(psi, dtype=float)

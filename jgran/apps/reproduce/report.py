@@ -14,15 +14,15 @@ from .text import fmt, wall_words, describe_rolls
 
 INCONSISTENCIES = [
     ("1", "Eq. 7 prints V₀(ρ) = (c₀/ρ)∇ρ; the static balance of the z equation gives ∂zρ = −ρV₀(ρ)/(τT) (Appendix B's Q(z) agrees).",
-     "`jgran.fixed_bed` solves the static balance d_z ln ρ = −V₀/(τT) with the mass constraint; Fig. 1b compares the PDE with it."),
-    ("2", "Eq. 9 multiplies D₀(q) by T_e although D₀ (eq. 10b) already contains T_e.", "`jgran.stability` (docs/stability.md)."),
-    ("3", "V̂ is defined after eq. 11 with a factor Γ, yet eqs. 21c, e, f multiply it by Γ again.", "`jgran.stability` (docs/stability.md)."),
-    ("4", "Eqs. 20–21 are not a complete linearisation of eqs. 15–18.", "`jgran.stability`: printed and re-derived coefficients (docs/stability.md)."),
-    ("5", "The quoted launch/landing times do not satisfy Δ(t₁) = 0 of eq. 14 with their own t₀.", "`jgran.stability` (docs/stability.md)."),
-    ("6", "Fig. 11's V₀(ρ₀) = 0.5, V₀′(ρ₀) = −10 at ρ₀ = 0.53 are not values of the cutoff law.", "`jgran.stability` treats them as free numbers (docs/stability.md)."),
+     "`jgran.theory.fixed_bed` solves the static balance d_z ln ρ = −V₀/(τT) with the mass constraint; Fig. 1b compares the PDE with it."),
+    ("2", "Eq. 9 multiplies D₀(q) by T_e although D₀ (eq. 10b) already contains T_e.", "`jgran.theory.stability` (docs/stability.md)."),
+    ("3", "V̂ is defined after eq. 11 with a factor Γ, yet eqs. 21c, e, f multiply it by Γ again.", "`jgran.theory.stability` (docs/stability.md)."),
+    ("4", "Eqs. 20–21 are not a complete linearisation of eqs. 15–18.", "`jgran.theory.stability`: printed and re-derived coefficients (docs/stability.md)."),
+    ("5", "The quoted launch/landing times do not satisfy Δ(t₁) = 0 of eq. 14 with their own t₀.", "`jgran.theory.stability` (docs/stability.md)."),
+    ("6", "Fig. 11's V₀(ρ₀) = 0.5, V₀′(ρ₀) = −10 at ρ₀ = 0.53 are not values of the cutoff law.", "`jgran.theory.stability` treats them as free numbers (docs/stability.md)."),
     ("7", "Γ_c ≈ 1.5 (simulation) and Γ_c = 2.27 (analysis) belong to different parameters.",
      "Here: the simulated mean flow shows no threshold at 1.5 at all (row \"§II.B(a) onset\"); the exact onset of the discrete model "
-     "(Floquet multipliers) is `jgran.floquet` / docs/stability.md."),
+     "(Floquet multipliers) is `jgran.analysis.floquet` / docs/stability.md."),
     ("8 (found here)", "Fig. 6: the text says α = 0.2, the caption α = 0.1.", "The caption's α = 0.1 is used (the issue and docs/paper-notes.md list 0.1)."),
     ("9 (found here)", "Figs. 7b and 9b have the same printed parameters (α = β = 0.5, Γ = 2, ω = 15) but opposite descriptions "
      "(two rolls near the boundaries vs. a random, decaying mean flow).", "One run serves both rows; at most one of them can agree."),

@@ -43,7 +43,7 @@ class Settings:
     dt_check: tuple = (2, 4)  # Fig. 3 again with the step divided by these factors (time convergence of both methods)
     hf_resolved: bool = True  # Figs. 9: the omega = 15 case again with `hf_resolved_steps`
     alpha_fine_periods: int = 10  # Fig. 8: alpha = 5.1, omega = 1 on the finer grid for this many periods (0: skip)
-    scheme: str = "centred"  # the spatial scheme of every run (jgran.grid.SCHEMES)
+    scheme: str = "centred"  # the spatial scheme of every run (jgran.core.grid.SCHEMES)
 
 
 FULL = Settings(label="full")

@@ -1,6 +1,6 @@
 """Parameter sweeps of model B: a whole bifurcation diagram in one compiled, vectorised call.
 
-`sweep` runs a batch of members through `jgran.solve.solve` under `vmap`: the
+`sweep` runs a batch of members through `jgran.integrate.solve.solve` under `vmap`: the
 vibration strength Gamma by default, any scalar leaf of `Params` (law leaves
 such as `beta`, `rho_c`, `alpha` included), the mean density of the initial
 state, one at a time, zipped, or the product of two. The batch axis is split

@@ -24,7 +24,7 @@ STATE_NAMES = ("mean_density",)
 
 
 def parameter_path(name: str, params: Params) -> Callable:
-    """`where` function (for `eqx.tree_at`) of a swept name: `jgran.params.number_path` (a Params
+    """`where` function (for `eqx.tree_at`) of a swept name: `jgran.core.params.number_path` (a Params
     number, a law leaf by its name or dotted path; optional law numbers that are off included,
     `batched_params` makes them leaves), with the sweep's own names in the error."""
     try:

@@ -38,7 +38,7 @@ class SweepResult:
     - `values`: name -> (members,) value of every member.
     - `amplitude`: max |psi| of the mean mass flux over the last
       `average_periods` periods (NaN for failed members).
-    - `n_rolls`: number of rolls (`jgran.diagnostics.count_rolls`; -1 if failed);
+    - `n_rolls`: number of rolls (`jgran.analysis.diagnostics.count_rolls`; -1 if failed);
       `n_main_rolls`: of those, the main ones (at least `MAIN_FRACTION` of max |psi|).
     - `status`: `FINISHED` (0) or `FAILED` (1); `failed_time` (the first step
       at which the state was bad), `failed_after` (the last time it was known

@@ -177,7 +177,7 @@ def _check_members(bparams: Params, grid: Grid, per_member: dict, size: int) -> 
 
 
 def _check_fill(params: Params, per_member: dict, mean_density, state0, size: int) -> None:
-    """The members' fills, checked as `jgran run` checks one (`jgran.solve.check_fill`): each member's
+    """The members' fills, checked as `jgran run` checks one (`jgran.integrate.solve.check_fill`): each member's
     fill against its own rho_c where rho_c is swept, naming the first locked member."""
     if state0 is not None:
         fill = np.mean(np.asarray(state0.rho), axis=(-2, -1))
@@ -269,7 +269,7 @@ def sweep(
       mean_density, noise, seed)`); may be batched (members first).
     - `periods`, `average_periods`: forcing periods to integrate, and how many
       at the end are averaged for the mean flow.
-    - `method`, `dt`: as `jgran.solve.simulate`; one step per member's period
+    - `method`, `dt`: as `jgran.integrate.solve.simulate`; one step per member's period
       fraction for the whole batch, chosen for its most demanding member.
     - `steps_per_period`: force the step count per period (no stability check).
     - `segments`: cut the run into about this many equal segments (progress,
@@ -345,7 +345,7 @@ def _plan_sweep(grid, params, values, product, state0, mean_density, noise, seed
                 method, dt, steps_per_period, segments, rtol, atol, max_steps) -> _Plan:
     """Check a sweep's input and choose its members, steps, step groups and segments (host side).
 
-    The same checks as `jgran.solve.plan` for a single run (`check_run_numbers`, `check_params`,
+    The same checks as `jgran.integrate.solve.plan` for a single run (`check_run_numbers`, `check_params`,
     `check_state`, `planned_steps`), over every member."""
     method = check_run_numbers(method, grid, periods=periods, average_periods=average_periods, segments=segments)
     shape, axes, per_member = member_table(values, product)

@@ -21,7 +21,7 @@ Starting from model B (eqs. 1-3) with V(rho, t) = V0(rho)(-1 + Gamma sin wt):
 Run ``python -m jgran.theory.derivations.linearisation`` to print the coefficients,
 their differences from eqs. 21a-g as printed, and the checks (exit status 0
 when all pass). `coefficient_functions` gives numeric versions used by
-tests/test_stability.py to check jgran.stability.coefficients.
+tests/test_stability.py to check jgran.theory.stability.coefficients.
 """
 
 from __future__ import annotations
@@ -252,7 +252,7 @@ def printed():
 
 
 def closed_forms(frame="lab"):
-    """The hand-simplified forms implemented in jgran.stability.coefficients.
+    """The hand-simplified forms implemented in jgran.theory.stability.coefficients.
 
     lab:      B = mu k^2 + 1/tau, C = -2 q V0,
               D = T_e k^2 - q^2 (V0^2 + Vhat^2 (1 + w^2 tau^2)/2),
@@ -339,7 +339,7 @@ def coefficient_functions(method="rederived"):
 
     Arguments: method ("rederived" = lab frame, "comoving", "printed").
     Returns: f(q, gamma, omega, tau, mu, te, rho0, v0, dv0, L, m) -> dict with
-    the same layout as jgran.stability.coefficients (floats).
+    the same layout as jgran.theory.stability.coefficients (floats).
     """
     c = {"rederived": lambda: derive("lab"), "comoving": lambda: derive("comoving"), "printed": printed}[method]()
     flat = {k: sp.sympify(v).subs(SUBS) for k, v in _flat(c)}
@@ -384,7 +384,7 @@ def main(argv=None) -> int:
         for k, v in _flat(c):
             print(f"  {k:5s} = {v}")
         diff = difference(c, closed_forms(frame))
-        check(f"{frame}: sympy result equals the closed forms in jgran.stability", all(v == 0 for v in diff.values()))
+        check(f"{frame}: sympy result equals the closed forms in jgran.theory.stability", all(v == 0 for v in diff.values()))
         if frame == "lab":
             print("  rederived - printed (eqs. 21a-g, docs/paper-notes.md item 3 reading):")
             for k, v in difference(c, pr).items():
@@ -395,7 +395,7 @@ def main(argv=None) -> int:
 
         import numpy as np
 
-        from jgran import stability as st
+        from jgran.theory import stability as st
 
         rnd = random.Random(1)
         worst = 0.0
@@ -415,7 +415,7 @@ def main(argv=None) -> int:
                         bv = float(np.asarray(b[k].get(h, 0.0)).reshape(-1)[0])
                         worst = max(worst, abs(a[k][h] - bv) / (1 + abs(a[k][h])))
         print()
-        check(f"numeric: jgran.stability.coefficients matches sympy (max rel. err {worst:.1e})",
+        check(f"numeric: jgran.theory.stability.coefficients matches sympy (max rel. err {worst:.1e})",
               worst < 1e-12 and math.isfinite(worst))
     except ImportError as exc:  # pragma: no cover
         print(f"  (skipped numeric cross-check: {exc})")
