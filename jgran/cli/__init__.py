@@ -84,17 +84,23 @@ def compilation_cache() -> str | None:
 
 
 def main(argv=None) -> int:
-    from .common import parse_with_config
+    from . import timings
 
-    parser = build_parser()
-    args = parse_with_config(parser, argv)
+    timings.start()  # JGRAN_TIMINGS=1: a one-line breakdown of the wall time on stderr at the end
     try:
-        _cpu_devices()
-        compilation_cache()
-        return int(args._main(args) or 0)
-    except (ValueError, RuntimeError, OSError) as e:
-        print(f"jgran {args.command}: error: {e}", file=sys.stderr)
-        return 2 if isinstance(e, ValueError) else 1
+        from .common import parse_with_config
+
+        parser = build_parser()
+        args = parse_with_config(parser, argv)
+        try:
+            _cpu_devices()
+            compilation_cache()
+            return int(args._main(args) or 0)
+        except (ValueError, RuntimeError, OSError) as e:
+            print(f"jgran {args.command}: error: {e}", file=sys.stderr)
+            return 2 if isinstance(e, ValueError) else 1
+    finally:
+        timings.finish()
 
 
 if __name__ == "__main__":

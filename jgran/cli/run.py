@@ -18,6 +18,7 @@ import sys
 import time
 
 from .common import check_writable, one_line, one_line_main, warn
+from .timings import phase
 
 # flags that a resumed run may change; every other flag is the checkpoint's
 RESUME_OVERRIDES = ("out", "plot", "no_plot", "checkpoint_every", "dry_run", "movie", "movie_periods", "frames_per_period")
@@ -186,11 +187,12 @@ def _main(args) -> int:
         two = len(given) > 1
         raise ValueError(f"{' and '.join(_flag(f) for f in given)} only shape{'' if two else 's'} a movie: give --movie "
                          f"FILE.gif with {'them' if two else 'it'}, or drop {'them' if two else 'it'}")
-    grid, params, state0 = make_model(args)
-    probe = parse_probe(args.probe, grid)
-    run_options = dict(periods=args.periods, method=args.method, dt=args.dt, save_every=args.save_every,
-                       average_periods=args.average_periods, probe=probe)
-    config, dt = ckm.plan_run(state0, params, grid, **run_options)
+    with phase("plan"):
+        grid, params, state0 = make_model(args)
+        probe = parse_probe(args.probe, grid)
+        run_options = dict(periods=args.periods, method=args.method, dt=args.dt, save_every=args.save_every,
+                           average_periods=args.average_periods, probe=probe)
+        config, dt = ckm.plan_run(state0, params, grid, **run_options)
     if ck is not None:
         ckm.validate_checkpoint(ck, grid, config, args.resume, params=params)
     check_writable(args.out, "--out")
@@ -220,20 +222,24 @@ def _main(args) -> int:
     if not pieces:
         from ..integrate.solve import simulate
 
-        run = simulate(state0, params, grid, **run_options)
+        with phase("solve"):
+            run = simulate(state0, params, grid, **run_options)
         if run.config != config:  # plan_run mirrors simulate; a run in pieces relies on it
             raise RuntimeError("jgran.checkpoint.plan_run no longer plans what simulate runs (a bug in jgran)")
         elapsed = time.perf_counter() - start
     else:
-        run = _run_in_pieces(args, state0, params, grid, config, dt, every, ck, ck_path)
+        with phase("solve"):
+            run = _run_in_pieces(args, state0, params, grid, config, dt, every, ck, ck_path)
         if run is None:
             return 130
         elapsed = run.elapsed
-    info = _write_outputs(args, run, params, grid, elapsed, plot_path)
+    with phase("write"):  # the picture inside it is its own phase, draw
+        info = _write_outputs(args, run, params, grid, elapsed, plot_path)
     if pieces and os.path.exists(ck_path):
         os.remove(ck_path)  # the output now holds the whole run
     if args.movie:
-        _make_movie(args, run, movie_start)
+        with phase("movie"):
+            _make_movie(args, run, movie_start)
     print(json.dumps({k: v for k, v in info.items() if k != "rolls"}))
     return 0
 
@@ -321,7 +327,8 @@ def _write_outputs(args, run, params, grid, elapsed, plot_path) -> dict:
         f"{info['n_rolls']} rolls ({ds.attrs['n_main_rolls']} main), convection amplitude max|psi| = {info['amplitude']:.4g}, mass drift {info['mass_drift']:.1e}"
     )
     if plot_path:
-        _draw_picture(args, ds, params, grid, plot_path, removed=plot_path in stale)
+        with phase("draw"):
+            _draw_picture(args, ds, params, grid, plot_path, removed=plot_path in stale)
     return info
 
 

@@ -10,6 +10,7 @@ import threading
 
 MAX_VALUES = 100_000  # values of one swept parameter
 from ..core.params import NUMBERS, SLIP_LENGTHS
+from .timings import phase
 
 SWEEPABLE = NUMBERS + ("rho_c", "beta", "alpha", "mean_density")
 
@@ -244,15 +245,20 @@ def _main(args) -> int:
     _check_before_computing(args, values)
     if args.distributed or _distributed_options(args):
         _initialize_distributed(args)
-    grid, params, state0, values, product, md = _model(args)
-    result, onset, floor = _run_sweep(args, grid, params, state0, values, product, md)
+    with phase("plan"):
+        grid, params, state0, values, product, md = _model(args)
+    with phase("solve"):
+        result, onset, floor = _run_sweep(args, grid, params, state0, values, product, md)
     leader = jax.process_index() == 0
     if leader:  # the data first
-        _write_files(args, grid, result, onset, None, floor, md)
-        _report(args, result, onset)
-    cont = _run_continuation(args, grid, params, state0, result, leader, onset, floor, md) if args.continuation else None
+        with phase("write"):
+            _write_files(args, grid, result, onset, None, floor, md)
+            _report(args, result, onset)
+    with phase("continuation"):
+        cont = _run_continuation(args, grid, params, state0, result, leader, onset, floor, md) if args.continuation else None
     if leader and not args.no_plot:
-        _draw(args, result, onset, cont, floor, md)
+        with phase("draw"):
+            _draw(args, result, onset, cont, floor, md)
     return 0
 
 
