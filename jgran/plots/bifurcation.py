@@ -48,7 +48,7 @@ def plot_bifurcation(ds, path, insets: int = 4, onset: dict | None = None, paper
         ax = fig.add_subplot(top[0, n])
         member = line.isel(gamma=int(k))
         member.attrs.update(gamma=float(g[k]), n_rolls=int(rolls[k]), amplitude=float(amp[k]))
-        draw_mean_flow(ax, member, title=f"Γ = {g[k]:.3g}: {int(rolls[k])} rolls, max|ψ| = {amp[k]:.2g}")
+        draw_mean_flow(ax, member, title=f"Γ = {g[k]:.3g}: {int(rolls[k])} rolls, max|ψ| = {amp[k]:.2g}", lines="contour")
         ax.tick_params(labelsize=7)
         ax.xaxis.label.set_size(8)
         ax.yaxis.label.set_size(8)

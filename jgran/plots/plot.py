@@ -27,8 +27,10 @@ def save_png(fig, path, dpi=100, palette=False, close=True) -> None:
         buf.seek(0)
         from PIL import Image  # pillow comes with matplotlib
 
+        # FASTOCTREE and zlib's default level: 0.1 s instead of 0.5 s (MEDIANCUT, optimize=True) for the
+        # bifurcation diagram, the same look and a 4 % larger file
         with Image.open(buf) as im:
-            im.convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT).save(tmp, format="PNG", optimize=True)
+            im.convert("RGB").quantize(colors=256, method=Image.Quantize.FASTOCTREE).save(tmp, format="PNG")
 
     try:
         atomic_write(path, write, suffix=".png.part")
@@ -39,11 +41,15 @@ def save_png(fig, path, dpi=100, palette=False, close=True) -> None:
             plt.close(fig)
 
 
-def draw_mean_flow(ax, ds, title=None, contours=True, colorbars=False):
+def draw_mean_flow(ax, ds, title=None, contours=True, colorbars=False, lines="stream"):
     """Streamlines of the period-averaged mass flux, normalised by its maximum (as the paper draws them).
 
     The background is psi / max|psi| (red > 0: counter-clockwise rolls, since J = (d_z psi, -d_x psi));
-    the streamline colour is |J| / max|J|. `colorbars` draws a labelled bar for each."""
+    the streamline colour is |J| / max|J|. `colorbars` draws a labelled bar for each.
+    `lines="contour"`: contour lines of psi instead (the streamlines of a divergence-free mean flux,
+    as in a periodic state; the rolls that `n_rolls` counts) and a sparse field of arrows of the
+    mean flux for its sense, ~20x faster than matplotlib's streamplot: for small pictures such as
+    the insets of the bifurcation diagram."""
     x, z = ds["x"].values, ds["z"].values
     jx, jz = ds["jx_mean"].values.T, ds["jz_mean"].values.T  # (z, x) for matplotlib
     speed = np.hypot(jx, jz)
@@ -56,8 +62,12 @@ def draw_mean_flow(ax, ds, title=None, contours=True, colorbars=False):
             cb = ax.figure.colorbar(cf, ax=ax, fraction=0.046, pad=0.02, ticks=[-1, -0.5, 0, 0.5, 1])
             cb.set_label("ψ / max|ψ|  (red: counter-clockwise, blue: clockwise)", fontsize=7)
             cb.ax.tick_params(labelsize=7)
-    sp = ax.streamplot(x, z, jx / smax, jz / smax, color=speed / smax, cmap="viridis", density=1.2, linewidth=0.8, arrowsize=0.8)
-    if colorbars:
+    if lines == "contour":
+        _draw_psi_lines(ax, ds, jx / smax, jz / smax)
+        sp = None
+    else:
+        sp = ax.streamplot(x, z, jx / smax, jz / smax, color=speed / smax, cmap="viridis", density=1.2, linewidth=0.8, arrowsize=0.8)
+    if colorbars and sp is not None:
         cb = ax.figure.colorbar(sp.lines, ax=ax, location="bottom", fraction=0.046, pad=0.13, aspect=40)
         cb.set_label("streamline colour: |mean mass flux| / its maximum", fontsize=7)
         cb.ax.tick_params(labelsize=7)
@@ -67,6 +77,25 @@ def draw_mean_flow(ax, ds, title=None, contours=True, colorbars=False):
     ax.set_xlabel("x")
     ax.set_ylabel("z")
     ax.set_title(title or f"mean flow, Γ = {ds.attrs.get('gamma', float('nan')):g}: {_rolls_text(ds.attrs)}, max|ψ| = {ds.attrs.get('amplitude', float('nan')):.3g}", fontsize=9)
+
+
+ARROWS = 7  # arrows along the shorter side of a `lines="contour"` picture
+
+
+def _draw_psi_lines(ax, ds, ux, uz):
+    """Contours of psi at +-5, 20, ..., 80 % of max|psi| (solid: > 0, counter-clockwise; dashed: < 0), and
+    arrows of the normalised mean flux on a coarse grid (the longest 0.8 of their spacing)."""
+    psi = ds["psi"].values.T
+    lim = np.abs(psi).max() or 1.0
+    levels = np.array([-0.8, -0.6, -0.4, -0.2, -0.05, 0.05, 0.2, 0.4, 0.6, 0.8])  # 5 %: the weakest roll n_rolls counts
+    ax.contour(ds["x_corner"].values, ds["z_corner"].values, psi / lim, levels=levels, colors="0.15", linewidths=0.7,
+               linestyles=np.where(levels > 0, "solid", "dashed"))
+    x, z = ds["x"].values, ds["z"].values
+    step = max(1, min(len(x), len(z)) // ARROWS)
+    sl = (slice(step // 2, None, step), slice(step // 2, None, step))
+    spacing = step * float(x[1] - x[0]) if len(x) > 1 else 1.0
+    ax.quiver(x[sl[1]], z[sl[0]], ux[sl], uz[sl], color="0.1", angles="xy", scale_units="xy", scale=1.0 / (0.8 * spacing),
+              width=0.007, headwidth=4, headlength=4.5, pivot="middle", zorder=3)
 
 
 def draw_profile(ax, ds, column=None, fixed_bed=None):
