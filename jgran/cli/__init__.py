@@ -10,7 +10,9 @@ import sys
 SUBCOMMANDS = ("run", "sweep", "stability", "fit", "reproduce", "movie")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The parser of every subcommand, or of `only` (one of SUBCOMMANDS): `main` builds only the one
+    asked for, as building another may import what it alone needs (stability: scipy.optimize, ~0.3 s)."""
     from .._version import __version__
 
     parser = argparse.ArgumentParser(
@@ -19,7 +21,7 @@ def build_parser() -> argparse.ArgumentParser:
                "same case starts faster: JGRAN_CACHE_DIR=PATH moves the cache, JGRAN_CACHE_DIR=off switches it off.")
     parser.add_argument("--version", action="version", version=f"jgran {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
-    for name in SUBCOMMANDS:
+    for name in SUBCOMMANDS if only not in SUBCOMMANDS else (only,):
         try:
             module = importlib.import_module(f".{name}", __name__)
         except ModuleNotFoundError as e:
@@ -90,7 +92,8 @@ def main(argv=None) -> int:
     try:
         from .common import parse_with_config
 
-        parser = build_parser()
+        words = sys.argv[1:] if argv is None else list(argv)
+        parser = build_parser(only=words[0] if words else None)  # `jgran`, `jgran --help`: all of them
         args = parse_with_config(parser, argv)
         try:
             _cpu_devices()
