@@ -18,7 +18,8 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="jgran", description="Model B (traffic equations) of a vibrated granular bed, in JAX.",
         epilog="Compiled code is cached in ~/.cache/jgran/jax (or $XDG_CACHE_HOME/jgran/jax), so a second run of the "
-               "same case starts faster: JGRAN_CACHE_DIR=PATH moves the cache, JGRAN_CACHE_DIR=off switches it off.")
+               "same case starts faster: JGRAN_CACHE_DIR=PATH moves the cache, JGRAN_CACHE_DIR=off switches it off. "
+               "JGRAN_TIMINGS=1 prints where a command's time went (import, compile, solve, write, draw) on stderr.")
     parser.add_argument("--version", action="version", version=f"jgran {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     for name in SUBCOMMANDS if only not in SUBCOMMANDS else (only,):
