@@ -1,6 +1,6 @@
 """The first result of the command line (issue 25): how long a user waits, first and second invocation.
 
-    python benchmarks/first_result.py [--repeats 3] [--label after] [--cases sweep,run]
+    python benchmarks/first_result.py [--repeats 3] [--label after] [--cases sweep,run] [--env NAME=VALUE]
 
 Two commands, each as a fresh process (`python -m jgran ...`, wall time of the whole process):
 - sweep: `jgran sweep --gamma 0.25:3.5:64 --nx 32 --nz 32 --periods 4` (files and the diagram);
@@ -31,8 +31,8 @@ CASES = {
 TARGETS = {"sweep": {"first": 10.0, "second": 6.0}, "run": {"second": 4.0}}
 
 
-def invoke(case, folder, cache):
-    env = dict(os.environ, JGRAN_TIMINGS="1", JGRAN_CACHE_DIR=cache,
+def invoke(case, folder, cache, extra_env=()):
+    env = dict(os.environ, **dict(extra_env), JGRAN_TIMINGS="1", JGRAN_CACHE_DIR=cache,
                PYTHONPATH=os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")]))
     out = os.path.join(folder, f"{case}.nc")
     start = time.perf_counter()
@@ -58,8 +58,11 @@ def main():
     ap.add_argument("--label", default="current")
     ap.add_argument("--cases", default="sweep,run")
     ap.add_argument("--json", default=os.path.join(HERE, "first_result.json"))
+    ap.add_argument("--env", action="append", default=[], metavar="NAME=VALUE",
+                    help="an environment variable for the commands (e.g. EQX_ON_ERROR=off: an experiment, see README)")
     a = ap.parse_args()
     cases = a.cases.split(",")
+    extra_env = [tuple(kv.split("=", 1)) for kv in a.env]
     raw = {c: {"first": [], "second": []} for c in cases}
     load_before = os.getloadavg()
     started = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
@@ -69,7 +72,7 @@ def main():
             cache = os.path.join(folder, "cache")
             try:
                 for which in ("first", "second"):
-                    row = invoke(case, folder, cache)
+                    row = invoke(case, folder, cache, extra_env)
                     raw[case][which].append(row)
                     print(f"{case} {which} #{rep + 1}: {row['wall_s']:.2f} s  {row}", flush=True)
             finally:
@@ -77,7 +80,7 @@ def main():
     import jax
 
     result = {
-        "started": started, "repeats": a.repeats, "commands": {c: "jgran " + " ".join(CASES[c]) for c in cases},
+        "started": started, "repeats": a.repeats, "env": dict(extra_env), "commands": {c: "jgran " + " ".join(CASES[c]) for c in cases},
         "load_average_before": [round(x, 2) for x in load_before],
         "load_average_after": [round(x, 2) for x in os.getloadavg()],
         "cpus": os.cpu_count(), "python": sys.version.split()[0], "jax": jax.__version__,
