@@ -10,16 +10,19 @@ import sys
 SUBCOMMANDS = ("run", "sweep", "stability", "fit", "reproduce", "movie", "continue_")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The parser of every subcommand, or of `only` (one of SUBCOMMANDS): `main` builds only the one
+    asked for, as building another may import what it alone needs (stability: scipy.optimize, ~0.3 s)."""
     from .._version import __version__
 
     parser = argparse.ArgumentParser(
         prog="jgran", description="Model B (traffic equations) of a vibrated granular bed, in JAX.",
         epilog="Compiled code is cached in ~/.cache/jgran/jax (or $XDG_CACHE_HOME/jgran/jax), so a second run of the "
-               "same case starts faster: JGRAN_CACHE_DIR=PATH moves the cache, JGRAN_CACHE_DIR=off switches it off.")
+               "same case starts faster: JGRAN_CACHE_DIR=PATH moves the cache, JGRAN_CACHE_DIR=off switches it off. "
+               "JGRAN_TIMINGS=1 prints where a command's time went (import, compile, solve, write, draw) on stderr.")
     parser.add_argument("--version", action="version", version=f"jgran {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
-    for name in SUBCOMMANDS:
+    for name in SUBCOMMANDS if only not in SUBCOMMANDS else (only,):
         try:
             module = importlib.import_module(f".{name}", __name__)
         except ModuleNotFoundError as e:
@@ -84,17 +87,24 @@ def compilation_cache() -> str | None:
 
 
 def main(argv=None) -> int:
-    from .common import parse_with_config
+    from . import timings
 
-    parser = build_parser()
-    args = parse_with_config(parser, argv)
+    timings.start()  # JGRAN_TIMINGS=1: a one-line breakdown of the wall time on stderr at the end
     try:
-        _cpu_devices()
-        compilation_cache()
-        return int(args._main(args) or 0)
-    except (ValueError, RuntimeError, OSError) as e:
-        print(f"jgran {args.command}: error: {e}", file=sys.stderr)
-        return 2 if isinstance(e, ValueError) else 1
+        from .common import parse_with_config
+
+        words = sys.argv[1:] if argv is None else list(argv)
+        parser = build_parser(only=words[0] if words else None)  # `jgran`, `jgran --help`: all of them
+        args = parse_with_config(parser, argv)
+        try:
+            _cpu_devices()
+            compilation_cache()
+            return int(args._main(args) or 0)
+        except (ValueError, RuntimeError, OSError) as e:
+            print(f"jgran {args.command}: error: {e}", file=sys.stderr)
+            return 2 if isinstance(e, ValueError) else 1
+    finally:
+        timings.finish()
 
 
 if __name__ == "__main__":
