@@ -295,7 +295,6 @@ def kernel_profile(f, args, compiled_text, steps, top=8):
             m = re.search(r'op_name="([^"]+)"', rest)
             called = re.search(r"calls=%?([\w.\-]+)", rest)
             tr = transcendentals(comps, [called.group(1)]) if called else Counter()
-            shape = re.match(r"(\S+)", rest)
             where[iname] = (m.group(1).split("/")[-1] if m else "", dict(tr))
     with tempfile.TemporaryDirectory() as d:
         jax.block_until_ready(f(*args))

@@ -6,7 +6,10 @@ ns per element (process CPU time, medians of five; 100 evaluations in one compil
 the 63 488 faces of a 64-member 32^2 batch) and the largest relative error against NumPy's
 float64 exp(2/3 log u).
 """
-import time, numpy as np, jax, jax.numpy as jnp
+import time
+import numpy as np
+import jax
+import jax.numpy as jnp
 jax.config.update("jax_enable_x64", True)
 u = jnp.asarray(np.random.default_rng(0).uniform(0.01, 0.5, 64 * 32 * 31))
 fs = {"exp(2/3 log u)": lambda u: jnp.exp((2 / 3) * jnp.log(u)), "cbrt(u)^2": lambda u: jnp.square(jnp.cbrt(u)),
@@ -18,7 +21,9 @@ for name, f in fs.items():
     g(u).block_until_ready()
     ts = []
     for _ in range(5):
-        t = time.process_time(); g(u).block_until_ready(); ts.append(time.process_time() - t)
+        t = time.process_time()
+        g(u).block_until_ready()
+        ts.append(time.process_time() - t)
     res[name] = np.median(ts) / (100 * u.size) * 1e9
 ref = np.exp((2/3) * np.log(np.asarray(u)))
 print({k: f"{v:.2f} ns" for k, v in res.items()})

@@ -14,7 +14,7 @@ import time
 import numpy as np
 
 import jgran
-from jgran import Grid, Params, initial_state
+from jgran import Grid, Params
 from jgran.integrate.solve import SolverConfig, planned_steps, solve_batch
 from jgran.apps.sweep import batched_params, batched_state, member_table, sweep
 

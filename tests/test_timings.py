@@ -1,7 +1,6 @@
 """JGRAN_TIMINGS=1 (jgran/cli/timings.py) and the one-subcommand parser of the CLI."""
 
 import builtins
-import json
 import sys
 
 import jax

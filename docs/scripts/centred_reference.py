@@ -3,7 +3,9 @@
     python docs/scripts/centred_reference.py before.npz   # on the old commit
     python docs/scripts/centred_reference.py after.npz    # on the new one, then compare the arrays with numpy
 """
-import sys, numpy as np, jax
+import sys
+import numpy as np
+import jax
 jax.config.update("jax_enable_x64", True)
 from jgran import Grid
 from jgran import Params

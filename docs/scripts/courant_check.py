@@ -2,7 +2,10 @@
 
     python docs/scripts/courant_check.py C     e.g. 1.0 and 0.5
 """
-import jax, time, numpy as np, sys
+import jax
+import time
+import numpy as np
+import sys
 jax.config.update("jax_enable_x64", True)
 import jgran.integrate.timestep as ts
 ts.UPWIND_COURANT = float(sys.argv[1])

@@ -1,5 +1,7 @@
 """The long-tail law at omega = 15 with the robust scheme over 2000 periods: does the mean flow decay? (docs/robust-scheme.md)"""
-import jax, numpy as np, time
+import jax
+import numpy as np
+import time
 jax.config.update("jax_enable_x64", True)
 from jgran import Grid, Params, initial_state, LongTailLaw
 from jgran import simulate

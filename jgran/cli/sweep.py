@@ -8,9 +8,10 @@ import os
 import sys
 import threading
 
-MAX_VALUES = 100_000  # values of one swept parameter
 from ..core.params import NUMBERS, SLIP_LENGTHS
 from .timings import phase
+
+MAX_VALUES = 100_000  # values of one swept parameter
 
 SWEEPABLE = NUMBERS + ("rho_c", "beta", "alpha", "mean_density")
 

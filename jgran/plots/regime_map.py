@@ -371,7 +371,7 @@ def draw_regime_map(ds, x: str | None = None, y: str | None = None, floor: float
 
     handles = []
     if tb["no_flow"].any():
-        handles.append(Patch(facecolor=NO_FLOW_COLOUR, edgecolor="0.5", label=f"no flow (max |ψ| ≤ " + ("the Γ = 0 floor of its row, " if tb["per_row"] else "")
+        handles.append(Patch(facecolor=NO_FLOW_COLOUR, edgecolor="0.5", label="no flow (max |ψ| ≤ " + ("the Γ = 0 floor of its row, " if tb["per_row"] else "")
                                + f"≤ {summary['floor']:.2g})"))
     if tb["failed"].any():
         handles.append(Patch(facecolor=FAILED_COLOUR, edgecolor="0.25", hatch="xx", label="failed"))
