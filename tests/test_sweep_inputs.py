@@ -109,7 +109,7 @@ def slip_map(tmp_path_factory):
 
 def test_a_product_map_has_its_gamma_0_floor_row_and_no_flow_cells(slip_map):
     tmp, out = slip_map
-    assert "--segments 2: 3 segments of 1 periods are used" in out  # before: 3 segments, silently
+    assert "--segments 2: 3 segments of 1 periods were used" in out  # before: 3 segments, silently
     with xr.open_dataset(tmp / "m.nc") as ds:
         assert dict(ds["amplitude"].sizes) == {"gamma": 2, "side_slip": 2}
         assert ds["amplitude_at_gamma_0"].dims == ("side_slip",)

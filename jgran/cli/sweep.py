@@ -295,7 +295,7 @@ def _run_sweep(args, grid, params, state0, values, product, md):
     **Returns:** (result, onset or None, `Floor` (its amplitudes) or None)."""
     import numpy as np
 
-    from ..apps.sweep import onset_analysis, segment_length, split_value, sweep
+    from ..apps.sweep import onset_analysis, split_value, sweep
     from .common import warn
 
     with_floor = (not args.no_floor and "gamma" in values and (product or len(values) == 1)
@@ -304,16 +304,16 @@ def _run_sweep(args, grid, params, state0, values, product, md):
     if with_floor:
         run_values["gamma"] = np.concatenate([values["gamma"], [0.0]])
     segments = args.segments or DEFAULT_SEGMENTS
-    used = args.periods // segment_length(args.periods, args.average_periods, segments)
-    if args.segments is not None and used != args.segments:
-        print(f"--segments {args.segments}: {used} segments of {args.periods // used} periods are used (a segment's "
-              f"periods divide --periods {args.periods} and hold --average-periods {args.average_periods})")
     result = sweep(
         grid, params, run_values, product=product,
         state0=None if md is not None else state0, mean_density=args.mean_density, noise=args.noise, seed=args.seed,
         segments=segments, chunk_size=args.chunk_size, progress=not args.no_progress,
         periods=args.periods, average_periods=args.average_periods, method=args.method, dt=args.dt,
     )
+    used = len(result.history_periods)  # as the sweep chose them (after it checked the counts)
+    if args.segments is not None and used != args.segments:
+        print(f"--segments {args.segments}: {used} segments of {args.periods // used} periods were used (a segment's "
+              f"periods divide --periods {args.periods} and hold --average-periods {args.average_periods})")
     floor = None
     if with_floor:
         result, row = split_value(result, "gamma", 0.0)
