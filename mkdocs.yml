@@ -97,6 +97,7 @@ nav:
       - Regime maps: regimes.md
       - Fits of the mean-speed law: fit.md
       - The robust scheme: robust-scheme.md
+      - Implicit viscosity and drag (IMEX): imex.md
       - float64 and float32: precision.md
       - Reliability: reliability.md
   - Theory and the paper:
@@ -124,3 +125,4 @@ nav:
   - Development:
       - Internals for contributors: api-notes.md
       - Benchmarks: benchmarks.md
+      - Changelog: changelog.md

@@ -12,7 +12,8 @@ import posixpath
 import re
 
 # repository file (relative to the repository root) -> site page (relative to docs/)
-PAGES = {"REPRODUCTION.md": "reproduction.md", "benchmarks/README.md": "benchmarks.md", "README.md": "getting-started.md"}
+PAGES = {"REPRODUCTION.md": "reproduction.md", "benchmarks/README.md": "benchmarks.md", "README.md": "getting-started.md",
+         "CHANGELOG.md": "changelog.md"}
 
 _LINK = re.compile(r"(!?)\[([^\]]*)\]\(([^)\s]+)\)")
 
