@@ -142,7 +142,7 @@ def __dir__():
 
 
 __all__ = [
-    "__version__", "PRECISIONS", "set_precision", "precision", "use_cpu_cores",
+    "PRECISIONS", "set_precision", "precision", "use_cpu_cores",
     "Grid", "State", "Params", "CutoffLaw", "LongTailLaw", "EnskogLaw", "FunctionLaw", "LAWS", "register_law",
     "initial_state", "uniform_fixed_bed",
     *_LAZY,

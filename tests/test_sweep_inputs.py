@@ -39,8 +39,11 @@ def test_locked_rho_c_member_refused_as_jgran_run_refuses_it(tmp_path):
 
 
 def test_a_refusal_names_the_member_not_the_broadcast_batch(tmp_path):
-    line = refused(BASE + ["--gamma=-1,1", "--out", str(tmp_path / "r.nc")], "sweep member 0 (gamma = -1)")
-    assert "[" not in line  # before: "gamma = [-1. 1. 0.]", with the hidden floor member
+    line = refused(BASE + ["--gamma", "1,2", "--vary", "tau=1,-1", "--out", str(tmp_path / "r.nc")],
+                   "sweep member 1 (gamma = 1, tau = -1)", "must be positive")
+    assert "[" not in line  # before: "tau = [ 1. -1. ...]", the broadcast batch with the hidden floor members
+    line = refused(BASE + ["--gamma=-1,1", "--out", str(tmp_path / "r.nc")], "--gamma -1", "non-negative")
+    assert "[" not in line  # before: "gamma = [-1. 1. 0.]"
 
 
 @pytest.mark.parametrize("extra, words", [

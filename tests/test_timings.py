@@ -48,7 +48,8 @@ def test_parser_of_one_subcommand_and_of_all():
     sub = next(a for a in build_parser(only="run")._actions if a.dest == "command")
     assert list(sub.choices) == ["run"]
     everyone = next(a for a in build_parser()._actions if a.dest == "command")
-    assert set(everyone.choices) <= set(SUBCOMMANDS) and {"run", "sweep", "stability"} <= set(everyone.choices)
+    commands = {name.rstrip("_") for name in SUBCOMMANDS}  # module continue_ is the command continue
+    assert set(everyone.choices) <= commands and {"run", "sweep", "stability", "continue"} <= set(everyone.choices)
 
 
 def test_a_misspelt_subcommand_still_lists_them_all(capsys):

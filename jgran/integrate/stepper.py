@@ -125,7 +125,24 @@ class LoopedBosh3(diffrax.AbstractSolver):
         return y1, None, dense_info, k4, diffrax.RESULTS.successful
 
 
-class LoopedSSPRK3(diffrax.AbstractSolver):
+class _StatelessFixedStep(diffrax.AbstractSolver):
+    """What the fixed-step solvers without a carried stage share (`LoopedSSPRK3`, the IMEX solvers):
+    no solver state, linear dense output, no strong order; subclasses give `order` and `step`."""
+
+    term_structure: ClassVar = diffrax.AbstractTerm
+    interpolation_cls: ClassVar = diffrax.LocalLinearInterpolation
+
+    def strong_order(self, terms):
+        return None
+
+    def init(self, terms, t0, t1, y0, args):
+        return None
+
+    def func(self, terms, t0, y0, args):
+        return terms.vf(t0, y0, args)
+
+
+class LoopedSSPRK3(_StatelessFixedStep):
     """The strong-stability-preserving 3rd-order Runge-Kutta method of Shu & Osher, fixed steps.
 
     In Shu-Osher form every stage is a convex combination of the step's start
@@ -143,20 +160,9 @@ class LoopedSSPRK3(diffrax.AbstractSolver):
     output is linear between step ends.
     """
 
-    term_structure: ClassVar = diffrax.AbstractTerm
-    interpolation_cls: ClassVar = diffrax.LocalLinearInterpolation
 
     def order(self, terms):
         return 3
-
-    def strong_order(self, terms):
-        return None
-
-    def init(self, terms, t0, t1, y0, args):
-        return None
-
-    def func(self, terms, t0, y0, args):
-        return terms.vf(t0, y0, args)
 
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
         del solver_state, made_jump
@@ -301,7 +307,7 @@ def imex_step(f, t, y, h, tableau, params, grid):
     return with_state(out, type(st)(rho=st.rho, vx=vx, vz=vz))
 
 
-class IMEXSolver(diffrax.AbstractSolver):
+class IMEXSolver(_StatelessFixedStep):
     """A fixed-step IMEX method of `IMEX_TABLEAUX` as a diffrax solver (subclasses name the tableau).
 
     The term is the full vector field of `jgran.integrate.solve` (or any caller's), `args` =
@@ -309,21 +315,10 @@ class IMEXSolver(diffrax.AbstractSolver):
     No solver state is carried (no first-same-as-last stage); dense output is linear.
     """
 
-    term_structure: ClassVar = diffrax.AbstractTerm
-    interpolation_cls: ClassVar = diffrax.LocalLinearInterpolation
     method: ClassVar[str] = ""
 
     def order(self, terms):
         return IMEX_TABLEAUX[self.method].order
-
-    def strong_order(self, terms):
-        return None
-
-    def init(self, terms, t0, t1, y0, args):
-        return None
-
-    def func(self, terms, t0, y0, args):
-        return terms.vf(t0, y0, args)
 
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
         del solver_state, made_jump
