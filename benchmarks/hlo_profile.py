@@ -37,9 +37,9 @@ import jax
 import jax.numpy as jnp
 
 import jgran
-from jgran.laws import CutoffLaw, FunctionLaw, LongTailLaw, with_optional_leaves
-from jgran.model import rhs
-from jgran.solve import SolverConfig, batch_axes, solve_batch
+from jgran.core.laws import CutoffLaw, FunctionLaw, LongTailLaw, with_optional_leaves
+from jgran.core.model import rhs
+from jgran.integrate.solve import SolverConfig, batch_axes, solve_batch
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
@@ -295,7 +295,6 @@ def kernel_profile(f, args, compiled_text, steps, top=8):
             m = re.search(r'op_name="([^"]+)"', rest)
             called = re.search(r"calls=%?([\w.\-]+)", rest)
             tr = transcendentals(comps, [called.group(1)]) if called else Counter()
-            shape = re.match(r"(\S+)", rest)
             where[iname] = (m.group(1).split("/")[-1] if m else "", dict(tr))
     with tempfile.TemporaryDirectory() as d:
         jax.block_until_ready(f(*args))
@@ -450,7 +449,7 @@ def main(argv=None):
     per_step("Bosh3 step, diffrax, vmap around diffeqsolve, SaveAt(t1)",
              make_diffrax(grid, periods, spp, batch_inside=False), state_b, params)
     try:
-        from jgran.stepper import LoopedBosh3
+        from jgran.integrate.stepper import LoopedBosh3
     except ImportError:
         LoopedBosh3 = None
     if LoopedBosh3 is not None:

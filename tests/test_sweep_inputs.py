@@ -39,8 +39,11 @@ def test_locked_rho_c_member_refused_as_jgran_run_refuses_it(tmp_path):
 
 
 def test_a_refusal_names_the_member_not_the_broadcast_batch(tmp_path):
-    line = refused(BASE + ["--gamma=-1,1", "--out", str(tmp_path / "r.nc")], "sweep member 0 (gamma = -1)")
-    assert "[" not in line  # before: "gamma = [-1. 1. 0.]", with the hidden floor member
+    line = refused(BASE + ["--gamma", "1,2", "--vary", "tau=1,-1", "--out", str(tmp_path / "r.nc")],
+                   "sweep member 1 (gamma = 1, tau = -1)", "must be positive")
+    assert "[" not in line  # before: "tau = [ 1. -1. ...]", the broadcast batch with the hidden floor members
+    line = refused(BASE + ["--gamma=-1,1", "--out", str(tmp_path / "r.nc")], "--gamma -1", "non-negative")
+    assert "[" not in line  # before: "gamma = [-1. 1. 0.]"
 
 
 @pytest.mark.parametrize("extra, words", [
@@ -109,7 +112,7 @@ def slip_map(tmp_path_factory):
 
 def test_a_product_map_has_its_gamma_0_floor_row_and_no_flow_cells(slip_map):
     tmp, out = slip_map
-    assert "--segments 2: 3 segments of 1 periods are used" in out  # before: 3 segments, silently
+    assert "--segments 2: 3 segments of 1 periods were used" in out  # before: 3 segments, silently
     with xr.open_dataset(tmp / "m.nc") as ds:
         assert dict(ds["amplitude"].sizes) == {"gamma": 2, "side_slip": 2}
         assert ds["amplitude_at_gamma_0"].dims == ("side_slip",)

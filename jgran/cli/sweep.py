@@ -8,8 +8,10 @@ import os
 import sys
 import threading
 
-MAX_VALUES = 100_000  # values of one swept parameter
 from ..core.params import NUMBERS, SLIP_LENGTHS
+from .timings import phase
+
+MAX_VALUES = 100_000  # values of one swept parameter
 
 SWEEPABLE = NUMBERS + ("rho_c", "beta", "alpha", "mean_density")
 
@@ -244,15 +246,20 @@ def _main(args) -> int:
     _check_before_computing(args, values)
     if args.distributed or _distributed_options(args):
         _initialize_distributed(args)
-    grid, params, state0, values, product, md = _model(args)
-    result, onset, floor = _run_sweep(args, grid, params, state0, values, product, md)
+    with phase("plan"):
+        grid, params, state0, values, product, md = _model(args)
+    with phase("solve"):
+        result, onset, floor = _run_sweep(args, grid, params, state0, values, product, md)
     leader = jax.process_index() == 0
     if leader:  # the data first
-        _write_files(args, grid, result, onset, None, floor, md)
-        _report(args, result, onset)
-    cont = _run_continuation(args, grid, params, state0, result, leader, onset, floor, md) if args.continuation else None
+        with phase("write"):
+            _write_files(args, grid, result, onset, None, floor, md)
+            _report(args, result, onset)
+    with phase("continuation"):
+        cont = _run_continuation(args, grid, params, state0, result, leader, onset, floor, md) if args.continuation else None
     if leader and not args.no_plot:
-        _draw(args, result, onset, cont, floor, md)
+        with phase("draw"):
+            _draw(args, result, onset, cont, floor, md)
     return 0
 
 
@@ -288,7 +295,7 @@ def _run_sweep(args, grid, params, state0, values, product, md):
     **Returns:** (result, onset or None, `Floor` (its amplitudes) or None)."""
     import numpy as np
 
-    from ..apps.sweep import onset_analysis, segment_length, split_value, sweep
+    from ..apps.sweep import onset_analysis, split_value, sweep
     from .common import warn
 
     with_floor = (not args.no_floor and "gamma" in values and (product or len(values) == 1)
@@ -297,16 +304,16 @@ def _run_sweep(args, grid, params, state0, values, product, md):
     if with_floor:
         run_values["gamma"] = np.concatenate([values["gamma"], [0.0]])
     segments = args.segments or DEFAULT_SEGMENTS
-    used = args.periods // segment_length(args.periods, args.average_periods, segments)
-    if args.segments is not None and used != args.segments:
-        print(f"--segments {args.segments}: {used} segments of {args.periods // used} periods are used (a segment's "
-              f"periods divide --periods {args.periods} and hold --average-periods {args.average_periods})")
     result = sweep(
         grid, params, run_values, product=product,
         state0=None if md is not None else state0, mean_density=args.mean_density, noise=args.noise, seed=args.seed,
         segments=segments, chunk_size=args.chunk_size, progress=not args.no_progress,
         periods=args.periods, average_periods=args.average_periods, method=args.method, dt=args.dt,
     )
+    used = len(result.history_periods)  # as the sweep chose them (after it checked the counts)
+    if args.segments is not None and used != args.segments:
+        print(f"--segments {args.segments}: {used} segments of {args.periods // used} periods were used (a segment's "
+              f"periods divide --periods {args.periods} and hold --average-periods {args.average_periods})")
     floor = None
     if with_floor:
         result, row = split_value(result, "gamma", 0.0)
@@ -500,7 +507,7 @@ def _write_files(args, grid, result, onset, cont, floor, md):
 
 
 def _is_map(result):
-    """A product of exactly two names: drawn as a regime map (`jgran.regime_map`)."""
+    """A product of exactly two names: drawn as a regime map (`jgran.plots.regime_map`)."""
     return result.product and len(result.names) == 2
 
 

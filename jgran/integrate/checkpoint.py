@@ -14,7 +14,7 @@ is used, so a truncated or corrupted file is refused with one clear message.
 For the fixed-step methods (euler, rk3) a run in pieces, and a run killed and
 resumed from its checkpoint, gives the same snapshots, probe series and
 period means bitwise as one uninterrupted `simulate` call (the pieces use the
-global step index for their step times; see `jgran.solve.solve`). The
+global step index for their step times; see `jgran.integrate.solve.solve`). The
 adaptive tsit5 restarts its step-size controller at each piece: a resumed
 tsit5 run is correct but not bitwise equal to an uninterrupted one.
 """
@@ -91,10 +91,14 @@ CELL_STEPS_PER_S = {"centred": 18.4e6, "upwind": 8.9e6}
 
 
 def estimate_seconds(config: SolverConfig, grid: Grid) -> float | None:
-    """Rough wall time of a fixed-step run on a 2-core CPU (None for adaptive steps)."""
+    """Rough wall time of a fixed-step run on a 2-core CPU (None for adaptive steps); an IMEX
+    step costs `IMEX_STEP_COST` explicit steps (its solves; docs/imex.md)."""
     if config.steps_per_period <= 0:
         return None
-    return grid.nx * grid.nz * config.steps_per_period * config.periods / CELL_STEPS_PER_S[grid.scheme]
+    from .stepper import IMEX_STEP_COST
+
+    cost = IMEX_STEP_COST.get(config.method, 1.0)
+    return grid.nx * grid.nz * config.steps_per_period * config.periods * cost / CELL_STEPS_PER_S[grid.scheme]
 
 
 def describe_duration(seconds: float) -> str:
@@ -116,10 +120,10 @@ def plan_run(
     max_bytes: int | None = None,
     **options,
 ) -> tuple[SolverConfig, float | None]:
-    """Validate a run and choose its `SolverConfig` exactly as `jgran.solve.simulate` does, host side.
+    """Validate a run and choose its `SolverConfig` exactly as `jgran.integrate.solve.simulate` does, host side.
 
     `options` are `simulate`'s (periods, method, dt, save_every, ...; the same
-    planner, `jgran.solve.plan`). Adds what a command line needs before it
+    planner, `jgran.integrate.solve.plan`). Adds what a command line needs before it
     compiles anything: the number of steps (at most `max_steps`) and the
     memory the run holds (at most `max_bytes`, default half this machine's
     memory) are checked.

@@ -26,6 +26,7 @@ import numpy as np
 from ..core.grid import Grid
 from ..core.model import rhs
 from ..core.state import State
+from .stepper import SOLVERS
 
 VACUUM = "vacuum: the density reached zero or below"
 NONFINITE = "non-finite state (NaN or inf)"
@@ -147,9 +148,10 @@ def blowup_advice(grid: Grid, law=None) -> str:
 # ------------------------------------------------------------------------------- locating a failure
 
 
-def _health(t, y, periodic):
-    # floats, not bools/ints: diffrax fills the unused save slots with inf
-    bad = bad_cells(y, periodic)
+def _health(t, y, args):
+    # floats, not bools/ints: diffrax fills the unused save slots with inf. args: (params, grid, dt),
+    # as the IMEX solvers need them (they build the implicit operator from them)
+    bad = bad_cells(y, is_periodic(args[1]))
     as_float = functools.partial(jnp.asarray, dtype=y.rho.dtype)
     return {"bad": as_float(jnp.any(bad)), "nonfinite": as_float(nonfinite(y)), "cell": as_float(jnp.argmax(bad.ravel()))}
 
@@ -157,8 +159,7 @@ def _health(t, y, periodic):
 @eqx.filter_jit
 def _health_run(state, params, t0, grid, config):
     """Re-run one member over one segment, keeping only its health at every step (fixed step)
-    or 64 times a period (adaptive): the same solver and step times as `jgran.solve.solve`."""
-    from .solve import SOLVERS  # the method registry sits above this module (solve checks with it)
+    or 64 times a period (adaptive): the same solver and step times as `jgran.integrate.solve.solve`."""
 
     period = params.period
     t1 = t0 + config.periods * period
@@ -177,7 +178,7 @@ def _health_run(state, params, t0, grid, config):
         ts = t0 + period * (np.arange(1, config.periods * 64 + 1) / 64)
         saveat, dt0, max_steps = diffrax.SaveAt(ts=ts, fn=_health), period / 64, config.max_steps
     sol = diffrax.diffeqsolve(
-        term, SOLVERS[config.method](), t0, t1, dt0, state, args=is_periodic(grid), saveat=saveat,
+        term, SOLVERS[config.method](), t0, t1, dt0, state, args=(params, grid, step), saveat=saveat,
         stepsize_controller=controller, max_steps=max_steps, throw=False,
     )
     return sol.ts, sol.ys, sol.result._value
