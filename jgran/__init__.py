@@ -23,7 +23,7 @@ import os as _os
 
 import jax as _jax
 
-from ._version import __version__
+from ._version import __version__  # noqa: F401  (jgran.__version__, the one version)
 
 if _os.environ.get("JGRAN_FLOAT32", "0") != "1":
     _jax.config.update("jax_enable_x64", True)
