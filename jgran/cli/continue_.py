@@ -276,7 +276,6 @@ def _json_safe(o):
 
 _MARKERS = {"fold": ("s", "tab:red"), "pitchfork": ("^", "tab:purple"), "branch point": ("v", "tab:brown"),
             "period doubling": ("D", "tab:orange"), "Neimark-Sacker": ("o", "tab:green")}
-_SHORT = {"fold": "F", "pitchfork": "PF", "branch point": "BP", "period doubling": "PD", "Neimark-Sacker": "NS"}
 
 
 def plot_branches(branches, name: str, path, title: str = "") -> None:
@@ -289,6 +288,7 @@ def plot_branches(branches, name: str, path, title: str = "") -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
+    from ..analysis.continuation.bifurcations import SHORT_NAMES
     from ..plots.plot import save_png
 
     fig, (ax, bx) = plt.subplots(2, 1, figsize=(8, 8), sharex=True, gridspec_kw={"height_ratios": [3, 2]})
@@ -335,7 +335,7 @@ def plot_branches(branches, name: str, path, title: str = "") -> None:
             ax.plot([sp["p"]], [sp["amplitude"]], m, color=mc, ms=9, mfc="none", mew=2,
                     label=sp["kind"] if sp["kind"] not in seen_kinds else None)
             seen_kinds.add(sp["kind"])
-            ax.annotate(f"{_SHORT.get(sp['kind'], sp['kind'])} {sp['p']:.4g}", (sp["p"], sp["amplitude"]),
+            ax.annotate(f"{SHORT_NAMES.get(sp['kind'], sp['kind'])} {sp['p']:.4g}", (sp["p"], sp["amplitude"]),
                         textcoords="offset points", xytext=(6, -12 if n_sp % 2 == 0 else 6), fontsize=7, color=mc)
             if sp.get("modulus") is not None:
                 bx.plot([sp["p"]], [sp["modulus"]], m, color=mc, ms=8, mfc="none", mew=2)

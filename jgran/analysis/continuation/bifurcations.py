@@ -31,7 +31,8 @@ from .branch import CorrectorFailed, Point, Settings, correct, make_point, tange
 from .problems import Problem
 
 KINDS = ("fold", "pitchfork", "branch point", "period doubling", "Neimark-Sacker")
-_SHORT = {"fold": "F", "pitchfork": "PF", "branch point": "BP", "period doubling": "PD", "Neimark-Sacker": "NS"}
+SHORT_NAMES = {  # the labels of the special points on a branch picture
+    "fold": "F", "pitchfork": "PF", "branch point": "BP", "period doubling": "PD", "Neimark-Sacker": "NS"}
 
 
 def _kind(cls: str, crossing: str, fold: bool) -> str:

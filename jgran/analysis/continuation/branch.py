@@ -147,7 +147,7 @@ class CorrectorFailed(RuntimeError):
     """A corrector (or tangent) solve that did not converge; the message says why."""
 
 
-def _norm(problem: Problem, tx, tp) -> float:
+def arclength_norm(problem: Problem, tx, tp) -> float:
     return math.sqrt(problem.weight * float(np.dot(tx, tx)) + float(tp) ** 2)
 
 
@@ -201,7 +201,7 @@ def tangent(problem: Problem, x, p, tx_prev, tp_prev):
     n = np.asarray(x).size
     dx, dp, lres = problem.solve_bordered(x, p, tx_prev, tp_prev, np.zeros(n), 1.0)
     dx = np.asarray(problem.symmetrise(dx)) if problem.symmetric else np.asarray(dx)
-    nrm = _norm(problem, dx, dp)
+    nrm = arclength_norm(problem, dx, dp)
     if not math.isfinite(nrm) or nrm == 0:
         raise CorrectorFailed("the tangent system is singular")
     dx, dp = dx / nrm, dp / nrm

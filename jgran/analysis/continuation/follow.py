@@ -14,12 +14,12 @@ from typing import Callable
 
 import numpy as np
 
-from .bifurcations import _SHORT, detect_and_locate
+from .bifurcations import SHORT_NAMES, detect_and_locate
 from .branch import (
     Branch,
     CorrectorFailed,
     Settings,
-    _norm,
+    arclength_norm,
     correct,
     make_point,
     problem_name,
@@ -68,7 +68,7 @@ def continue_branch(problem: Problem, x0, p0: float, stop: float, *, settings: S
             x, p = np.asarray(x0, dtype=float), float(p0)
             res, lin = [problem.relative_residual(x, p)], []
             tx, tp = np.asarray(first_tangent[0], dtype=float), float(first_tangent[1])
-            nrm = _norm(problem, tx, tp)
+            nrm = arclength_norm(problem, tx, tp)
             tx, tp, tl = tx / nrm, tp / nrm, 0.0
     except CorrectorFailed as e:
         branch.stop_reason = f"no root at the start ({problem_name(problem)} = {p0:g}): {e}"
@@ -187,6 +187,6 @@ def switch_branch(problem: Problem, special: dict, stop: float, *, ds: float | N
     br = continue_branch(new, x0, p0, stop, settings=settings, first_tangent=(v, 0.0),
                          p_bounds=p_bounds, on_point=on_point,
                          label=label or f"{'period 2' if kind == 'period doubling' else 'asymmetric'} from the "
-                         f"{_SHORT[kind]} at {p0:.5g}")
+                         f"{SHORT_NAMES[kind]} at {p0:.5g}")
     br.problem = new
     return br

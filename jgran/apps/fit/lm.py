@@ -28,7 +28,7 @@ ROUNDING = 1e4
 dtype, float32 or float64) is rounding: the model matches the data (noise-free data at the truth),
 and no step can lower it any more."""
 
-_EPS64 = float(np.finfo(np.float64).eps)
+EPS64 = float(np.finfo(np.float64).eps)  # the reference the tolerances are scaled from (working_eps / EPS64)
 
 
 def working_eps(dtype=None) -> float:
@@ -214,7 +214,7 @@ def _iterate(host, fn, y, state, u, r, J, max_trials, tol, record, record_start)
     return out
 
 
-def _negligible(step, J, loss, loss_new, n_res, p, tol, eps=_EPS64) -> bool:
+def _negligible(step, J, loss, loss_new, n_res, p, tol, eps=EPS64) -> bool:
     """Whether an accepted step is statistically negligible: every parameter moves by less than
     `tol` standard errors (Gauss-Newton, at the previous point), or the loss falls by less than
     `tol`^2 residual variances, or by less than 1e-14 of itself in float64 (noise-free data:
@@ -222,5 +222,5 @@ def _negligible(step, J, loss, loss_new, n_res, p, tol, eps=_EPS64) -> bool:
     s2 = loss_new / max(n_res - p, 1)
     sig_u = np.sqrt(np.clip(np.diag(s2 * np.linalg.pinv(J.T @ J)), 0, None))
     drop = loss - loss_new
-    rounding = 1e-14 * (eps / _EPS64)
+    rounding = 1e-14 * (eps / EPS64)
     return bool(np.all(np.abs(step) <= tol * sig_u) or drop <= tol**2 * s2 or drop <= rounding * loss or not math.isfinite(drop))

@@ -413,9 +413,9 @@ class FitProblem:
         """Central differences with the step h = 1e-5 in float64, scaled as eps^(1/3) (the balance of
         truncation and rounding) in float32: 8e-3 there, where 1e-5 would leave 1% rounding error."""
         if h is None:
-            from .lm import _EPS64, working_eps
+            from .lm import EPS64, working_eps
 
-            h = 1e-5 * (working_eps() / _EPS64) ** (1.0 / 3.0)
+            h = 1e-5 * (working_eps() / EPS64) ** (1.0 / 3.0)
         u = np.asarray(u, dtype=float)
         r0, ok, _ = self.residuals(u)
         cols = []
