@@ -247,7 +247,7 @@ def _main(args) -> int:
     if args.distributed or _distributed_options(args):
         _initialize_distributed(args)
     with phase("plan"):
-        grid, params, state0, values, product, md = _model(args)
+        grid, params, state0, md = _model(args, values)
     with phase("solve"):
         result, onset, floor = _run_sweep(args, grid, params, state0, values, product, md)
     leader = jax.process_index() == 0
@@ -263,14 +263,14 @@ def _main(args) -> int:
     return 0
 
 
-def _model(args):
-    """The model of the flags, and the swept values (each name checked by the one resolver)."""
+def _model(args, values):
+    """The model of the flags for the swept `values` (each name checked by the one resolver).
+    **Returns:** (grid, params, state0, the swept mean densities or None)."""
     import numpy as np
 
     from ..apps.sweep import STATE_NAMES, parameter_path
     from .common import make_model
 
-    values, product = _values(args)
     gammas = values.get("gamma")
     if args.vary is not None and "gamma" not in values:
         args.gamma = float(args.gamma[0])  # the fixed Γ of a sweep over another parameter
@@ -283,7 +283,7 @@ def _model(args):
     for name in values:  # e.g. rho_c needs a law that has one: the law's own leaves, whatever the law
         if name not in STATE_NAMES:
             parameter_path(name, params)
-    return grid, params, state0, values, product, md
+    return grid, params, state0, md
 
 
 DEFAULT_SEGMENTS = 10
