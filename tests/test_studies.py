@@ -49,3 +49,16 @@ def test_lid_study_free_slip_lid_gives_stronger_flow():
     assert rows[1]["amplitude"] > rows[0]["amplitude"] > 0
     with pytest.raises(ValueError, match="choose no-slip and/or free-slip"):
         lid_study([10], nx=8, lids=("periodic",))
+
+
+def test_grid_study_takes_one_method_per_grid():
+    """Explicit on the coarse grid, IMEX on the fine one: each row records the method it ran with."""
+    from jgran.apps.studies import grid_study
+
+    with pytest.raises(ValueError, match="one per grid"):
+        grid_study(cells=(8, 16), lx=8.0, lz=8.0, method=("rk3",))
+    st = grid_study(cells=(8, 16), lx=8.0, lz=8.0, periods=1, average_periods=1, method=(None, "imex-ssp3"))
+    assert [r["method"] for r in st.rows] == ["rk3", "imex-ssp3"]
+    assert st.case["method"] == ["default", "imex-ssp3"]
+    assert all(np.isfinite(r["amplitude"]) and r["amplitude"] > 0 for r in st.rows)
+    assert "| imex-ssp3 |" in st.to_markdown()

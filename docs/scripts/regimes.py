@@ -7,6 +7,7 @@
     python docs/scripts/regimes.py lid       # the lid study
     python docs/scripts/regimes.py grids     # grid convergence, default case and a long-tail case
     python docs/scripts/regimes.py grids_fine  # the long-tail case on 64^2 ... 256^2
+    python docs/scripts/regimes.py grids_robust  # the default case with the robust scheme, 32^2 ... 256^2
     python docs/scripts/regimes.py periodicity  # are the wide boxes' mean flows periodic?
     python docs/scripts/regimes.py slip      # negative side-wall slip: stable above the bound, not below
 
@@ -142,6 +143,21 @@ def grids_fine():
     dump("grids_longtail_fine", out)
 
 
+def grids_robust():
+    """The default case with the robust (upwind) scheme on 32^2 ... 256^2: its default ssprk3 up to
+    128^2, imex-ssp3 (the SSP IMEX method, the one the robust scheme takes) on 256^2, where ssprk3
+    would need 1426 steps per period."""
+    from jgran import Params
+    from jgran.apps.studies import grid_study
+
+    st = grid_study(Params(), cells=(32, 64, 128, 256), method=(None, None, None, "imex-ssp3"), scheme="upwind",
+                    log=print)
+    out = st.to_dict()
+    out["markdown"] = st.to_markdown()
+    print(st.to_markdown(), flush=True)
+    dump("grids_robust", out)
+
+
 def replot():
     """Redraw the maps kept as netCDF in TMP with the current roll definition (no re-run): the roll
     counts are recomputed from each member's psi (`jgran.analysis.diagnostics.find_rolls`)."""
@@ -214,4 +230,4 @@ def slip():
 
 
 if __name__ == "__main__":
-    {"maps": maps, "replot": replot, "periodicity": periodicity, "alpha_omega": alpha_omega, "aspect": aspect, "grids_fine": grids_fine, "lid": lid, "grids": grids, "slip": slip}[sys.argv[1]]()
+    {"maps": maps, "replot": replot, "periodicity": periodicity, "alpha_omega": alpha_omega, "aspect": aspect, "grids_fine": grids_fine, "grids_robust": grids_robust, "lid": lid, "grids": grids, "slip": slip}[sys.argv[1]]()

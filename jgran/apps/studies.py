@@ -83,8 +83,8 @@ class GridStudy:
                 "relative_error": [self.error(k) for k in range(len(self.rows))]}
 
     def to_markdown(self) -> str:
-        lines = ["| cells | dx | steps/period | max\\|ψ\\| | error vs extrapolated | rolls | main roll ccw (x, z) | "
-                 "main roll cw (x, z) | wall (s) |", "|---|---|---|---|---|---|---|---|---|"]
+        lines = ["| cells | dx | method | steps/period | max\\|ψ\\| | error vs extrapolated | rolls | main roll ccw (x, z) | "
+                 "main roll cw (x, z) | wall (s) |", "|---|---|---|---|---|---|---|---|---|---|"]
         for k, r in enumerate(self.rows):
             err = self.error(k)
 
@@ -92,7 +92,7 @@ class GridStudy:
                 c = r["rolls"].get(key)
                 return "—" if c is None else f"({c[0]:.2f}, {c[1]:.2f})"
 
-            lines.append(f"| {r['nx']}×{r['nz']} | {r['dx']:g} | {r['steps_per_period']} | {r['amplitude']:.6g} | "
+            lines.append(f"| {r['nx']}×{r['nz']} | {r['dx']:g} | {r.get('method', '—')} | {r['steps_per_period']} | {r['amplitude']:.6g} | "
                          f"{'—' if err is None else f'{100 * err:.2f} %'} | {r['n_rolls']} | {centre('ccw')} | "
                          f"{centre('cw')} | {r['wall_s']:.1f} |")
         if self.order is not None:
@@ -118,12 +118,16 @@ def richardson(amplitudes: Sequence[float], ratio: float = 2.0) -> tuple[float |
 
 def grid_study(params: Params | None = None, *, lx: float = 32.0, lz: float = 32.0, cells: Sequence[int] = (32, 64, 128),
                mean_density: float = 0.35, noise: float = 1e-3, seed: int = 0, periods: int = 200,
-               average_periods: int = 4, method: str | None = None, log=None, **grid_kw) -> GridStudy:
+               average_periods: int = 4, method: str | Sequence[str | None] | None = None, log=None,
+               **grid_kw) -> GridStudy:
     """Run one case of model B on grids of `cells` x `cells * lz / lx` cells covering the same
     box (lx x lz), and tabulate amplitude, rolls and their centres, with the observed order and
     the Richardson-extrapolated amplitude.
 
     `cells`: cells along x of each grid, each twice the last (the same box: dx = lx / cells).
+    `method`: one time-stepping method for every grid, or one per grid (None: the scheme's
+    default), e.g. explicit on the coarse grids and IMEX on the finest, where the explicit step
+    is viscous-limited.
     `grid_kw`: the walls and the scheme (`x_boundary`, `z_boundary`, `lid_boundary`, `scheme`),
     as for `Grid`. Slip lengths are in `params`, in the box's units, so they stay fixed as the
     grid is refined.
@@ -132,8 +136,11 @@ def grid_study(params: Params | None = None, *, lx: float = 32.0, lz: float = 32
     cells = [int(n) for n in cells]
     if any(b != 2 * a for a, b in zip(cells, cells[1:])):
         raise ValueError(f"cells = {cells}: each grid must have twice the cells of the last (for the observed order)")
+    methods = [method] * len(cells) if method is None or isinstance(method, str) else list(method)
+    if len(methods) != len(cells):
+        raise ValueError(f"method = {method}: give one method, or one per grid ({len(cells)} grids)")
     rows = []
-    for n in cells:
+    for n, method_n in zip(cells, methods):
         dx = lx / n
         nz = int(round(lz / dx))
         if not math.isclose(nz * dx, lz):
@@ -141,16 +148,18 @@ def grid_study(params: Params | None = None, *, lx: float = 32.0, lz: float = 32
         grid = Grid(n, nz, dx=dx, **grid_kw)
         start = time.perf_counter()
         run = simulate(initial_state(grid, mean_density, noise, seed), params, grid, periods=periods,
-                       average_periods=average_periods, method=method, progress=False)
+                       average_periods=average_periods, method=method_n, progress=False)
         psi = np.asarray(streamfunction(mean_fields(run, average_periods).jx, grid))
-        rows.append({"nx": n, "nz": nz, "dx": dx, "steps_per_period": int(run.config.steps_per_period),
+        rows.append({"nx": n, "nz": nz, "dx": dx, "method": run.config.method,
+                     "steps_per_period": int(run.config.steps_per_period),
                      "amplitude": float(np.max(np.abs(psi))), "n_rolls": len(find_rolls(psi, grid)),
                      "rolls": main_rolls(psi, grid), "wall_s": time.perf_counter() - start})
         if log:
             log(f"  {n}x{nz}: amplitude {rows[-1]['amplitude']:.6g} ({rows[-1]['wall_s']:.1f} s)")
     order, extrapolated = richardson([r["amplitude"] for r in rows])
     case = {"lx": lx, "lz": lz, "mean_density": mean_density, "periods": periods, "average_periods": average_periods,
-            "method": method or "default", **{k: str(v) for k, v in grid_kw.items()},
+            "method": method if isinstance(method, str) else ("default" if method is None else
+                                                              [m or "default" for m in methods]), **{k: str(v) for k, v in grid_kw.items()},
             "law": type(params.law).__name__, **{k: float(getattr(params, k)) for k in ("gamma", "omega", "te")}}
     return GridStudy(rows=rows, order=order, extrapolated=extrapolated, case=case)
 
