@@ -4,9 +4,11 @@ Workload: 64 values of Gamma in 0.25-3.5 on the 32 x 32 box, float64, each schem
 default method and the step its planner chooses. Per scheme, in its own subprocess (own peak
 memory): steps per period, cell-steps/s of `solve_batch` (compile excluded, median of
 `--repeats` calls of `--periods` periods), the 200-period sweep time extrapolated from it, and
-peak RSS. Alternating the schemes' subprocesses, repeats interleaved, keeps machine load fair.
+peak RSS. The schemes' subprocesses alternate over `--rounds` rounds (centred, upwind, centred,
+upwind, ...), so a change of machine load falls on both; each scheme's numbers are from its
+round with the median time, and every round's median is kept in the JSON.
 
-    python benchmarks/schemes.py [--periods 10] [--repeats 3] [--json benchmarks/schemes.json]
+    python benchmarks/schemes.py [--periods 10] [--repeats 3] [--rounds 2] [--json benchmarks/schemes.json]
 """
 
 from __future__ import annotations
@@ -61,17 +63,23 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--periods", type=int, default=10)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--rounds", type=int, default=2, help="alternating rounds of the two subprocesses")
     ap.add_argument("--json", default=os.path.join(os.path.dirname(__file__), "schemes.json"))
     ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.child:
         print(json.dumps(measure(a.child, a.periods, a.repeats)))
         return
+    rounds = {"centred": [], "upwind": []}
+    for _ in range(a.rounds):
+        for scheme in rounds:
+            out = subprocess.run([sys.executable, __file__, "--child", scheme, "--periods", str(a.periods),
+                                  "--repeats", str(a.repeats)], capture_output=True, text=True, check=True)
+            rounds[scheme].append(json.loads(out.stdout.strip().splitlines()[-1]))
     rows = {}
-    for scheme in ("centred", "upwind"):
-        out = subprocess.run([sys.executable, __file__, "--child", scheme, "--periods", str(a.periods),
-                              "--repeats", str(a.repeats)], capture_output=True, text=True, check=True)
-        rows[scheme] = json.loads(out.stdout.strip().splitlines()[-1])
+    for scheme, runs in rounds.items():
+        ranked = sorted(runs, key=lambda r: r["median_s"])
+        rows[scheme] = dict(ranked[(len(ranked) - 1) // 2], round_medians_s=[r["median_s"] for r in runs])
     c, u = rows["centred"], rows["upwind"]
     rows["ratios_upwind_over_centred"] = {
         "steps_per_period": u["steps_per_period"] / c["steps_per_period"],
