@@ -226,3 +226,29 @@ def test_float32_run_of_a_tall_box_draws_its_picture(tmp_path):
                                                   "number of solver steps was reached. Try increasing `max_steps`.)"]), p.stderr
     assert '"amplitude"' in p.stdout and f"wrote {tmp_path / 'a.png'}" in p.stdout
     assert (tmp_path / "a.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_smoothing_flag_reaches_the_law_of_run_sweep_and_continue(small_run, tmp_path, monkeypatch):
+    """--smoothing S of run, sweep and continue (one flag of the model flags) builds CutoffLaw(smoothing=S);
+    a run with it is recorded as such and differs from the sharp law's run; another law refuses it."""
+    from cli_helpers import forbid_solver, run_cli
+
+    from jgran.cli import build_parser
+    from jgran.cli.common import make_model
+
+    for cmd, extra in (("run", []), ("sweep", []), ("continue", ["--stop", "3"])):
+        args = build_parser(cmd).parse_args([cmd, "--smoothing", "0.01", *extra])
+        assert float(make_model(args)[1].law.smoothing) == 0.01, cmd
+        assert make_model(build_parser(cmd).parse_args([cmd, *extra]))[1].law.smoothing is None, cmd
+    out = tmp_path / "s.nc"
+    assert main(["run", *SMALL, "--gamma", "2.0", "--smoothing", "0.2", "--out", str(out), "--no-plot"]) == 0
+    smooth, sharp = xr.open_dataset(out), xr.open_dataset(small_run)
+    assert smooth.attrs["law_smoothing"] == 0.2 and "law_smoothing" not in sharp.attrs  # off: not recorded
+    # s = 0.2 changes V0(0.35) by half (softplus_s(0.151) = 0.226): the run must see it
+    assert float(abs(smooth["rho"][-1] - sharp["rho"][-1]).max()) > 1e-4
+    forbid_solver(monkeypatch, "--smoothing with another law")
+    for cmd in ("run", "sweep", "continue"):
+        extra = ["--start", "2", "--stop", "3"] if cmd == "continue" else []
+        code, _, err = run_cli([cmd, "--law", "longtail", "--smoothing", "0.01", *extra, "--out", str(tmp_path / f"{cmd}.nc")])
+        assert code != 0 and "--smoothing 0.01: a positive smoothing of the cutoff law" in err, (cmd, err)
+        assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err

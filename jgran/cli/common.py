@@ -123,6 +123,9 @@ def add_model_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--rho-c", type=finite_float, default=0.501, help="cutoff law: locking density ρ_c (default %(default)s)")
     g.add_argument("--beta", type=finite_float, default=None, help="cutoff: exponent β (default 2/3); longtail: β (default 0.5)")
     g.add_argument("--alpha", type=finite_float, default=0.5, help="longtail law: α (default %(default)s)")
+    g.add_argument("--smoothing", type=finite_float, default=None, metavar="S",
+                   help="cutoff law: smooth the locking edge over S (CutoffLaw(smoothing=S), docs/floquet.md: makes "
+                   "|multiplier|(Gamma) smooth) (default: off, the paper's sharp law)")
     add_spline_flags(g)
     g = p.add_argument_group("box and initial state")
     g.add_argument("--nx", type=positive_int, default=32, help="cells along x (default %(default)s)")
@@ -252,8 +255,11 @@ def make_spline(args, default_law=None):
 def make_law(args):
     if args.law == "spline":
         return make_spline(args)
+    smoothing = getattr(args, "smoothing", None)
+    if smoothing is not None and (args.law != "cutoff" or smoothing <= 0):
+        raise ValueError(f"--smoothing {smoothing:g}: a positive smoothing of the cutoff law (--law cutoff)")
     if args.law == "cutoff":
-        return CutoffLaw(rho_c=args.rho_c, beta=2.0 / 3.0 if args.beta is None else args.beta)
+        return CutoffLaw(rho_c=args.rho_c, beta=2.0 / 3.0 if args.beta is None else args.beta, smoothing=smoothing)
     if args.law == "longtail":
         return LongTailLaw(alpha=args.alpha, beta=0.5 if args.beta is None else args.beta)
     return LAWS[args.law]()  # the Enskog law, or a registered one: its default numbers

@@ -67,9 +67,6 @@ def add_parser(subparsers):
     g.add_argument("--switch", action="store_true",
                    help="at each located pitchfork or period doubling, continue the bifurcating branch (asymmetric, "
                    "or period 2) towards --stop")
-    g.add_argument("--smoothing", type=finite_float, default=None, metavar="S",
-                   help="cutoff law: smooth the locking edge over S (CutoffLaw(smoothing=S), docs/floquet.md: makes "
-                   "|multiplier|(Gamma) smooth) (default: off, the paper's sharp law)")
     g.add_argument("--from", "--from-run", dest="from_run", default=None, metavar="FILE[:WHICH]",
                    help="start from a file instead of spinning up from rest, with that file's grid, walls, law and "
                    "parameters (the model flags are then not used; --start, if given, still sets the continued number): "
