@@ -4,7 +4,16 @@
         --starts seed0,m1,m2,m3,m4 --periods 400 --segments 20 --tag up16 --mu 1 --scheme upwind
     python docs/scripts/coexist.py confirm explore_16x16_dx2_up16 --members 10:m2,10:seed0,9.5:m2,9.5:m1,9.5:seed0,9.5:m3
     python docs/scripts/coexist.py newton explore_16x16_dx2_up16 --members 10:seed0,9.5:m1 --orbit 1,2
-    python docs/scripts/coexist.py figure explore_16x16_dx2_up16 --gamma 10 --states m2,seed0
+    python docs/scripts/coexist.py figure explore_16x16_dx2_up16 --gamma 10 --states m2,seed0 --out coexist16_g10
+    # Gamma = 9: the one-roll final states of Gamma = 9.5 and 10 at lower Gamma (hysteresis)
+    python docs/scripts/coexist.py explore --nx 16 --nz 16 --dx 2 --gammas 8.5,8.75,9,9.25 --mu 1 --scheme upwind \\
+        --starts npz:explore_16x16_dx2_up16:31,npz:explore_16x16_dx2_up16:35,m2 --periods 400 --segments 20 \\
+        --tag hyst16 --steps-per-period 37
+    python docs/scripts/coexist.py confirm explore_16x16_dx2_hyst16 \\
+        --members 9:npz:explore_16x16_dx2_up16:31,9:npz:explore_16x16_dx2_up16:35,9:m2
+    python docs/scripts/coexist.py newton explore_16x16_dx2_hyst16 --members 9:npz:explore_16x16_dx2_up16:31 --orbit 1,2
+    python docs/scripts/coexist.py figure explore_16x16_dx2_hyst16 --gamma 9 --states m2,npz:explore_16x16_dx2_up16:31 \\
+        --labels "m2,the Γ = 9.5 one-roll state" --out coexist16
 
 `explore`: one vectorised sweep in which every Gamma is run from several initial states (seeded
 noise, and flows seeded with m = 1..4 rolls), so that two members at the same Gamma can end on
@@ -88,8 +97,9 @@ def explore(a):
             g_m.append(g), lab_m.append(lab), rho.append(r), vx.append(u), vz.append(w)
     state0 = State(rho=np.stack(rho), vx=np.stack(vx), vz=np.stack(vz))
     t0 = time.perf_counter()
+    # --steps-per-period: the discrete map of another explore run (the sweep's own choice follows its largest Gamma)
     res = sweep(grid, Params(mu=a.mu), {"gamma": np.array(g_m)}, state0=state0, periods=a.periods,
-                segments=a.segments, progress=False)
+                segments=a.segments, steps_per_period=a.steps_per_period, progress=False)
     wall = time.perf_counter() - t0
     hist = np.asarray(res.history)
     rows = []
@@ -135,12 +145,20 @@ def _pick(members, which):
     """Member indices of "G:LABEL,G:LABEL,..."."""
     out = []
     for item in which.split(","):
-        g, lab = item.split(":")
+        g, lab = item.split(":", 1)  # a label may hold colons (npz:NAME:K)
         hits = [k for k, (gk, lk) in enumerate(members) if abs(gk - float(g)) < 1e-9 and lk == lab]
         if not hits:
             raise SystemExit(f"no member {item}; the file has {sorted(set(members))}")
         out.append(hits[0])
     return out
+
+
+def _pretty(lab):
+    """A start label for a title: "npz:NAME:K" is member K's final state of the explore run NAME."""
+    if lab.startswith("npz:"):
+        _, name, k = lab.split(":")
+        return f"#{k} of {name.removeprefix('explore_')}"
+    return lab
 
 
 def _asymmetry(pm, y):
@@ -258,6 +276,8 @@ def figure(a):
     cf = json.loads(cf_path.read_text()) if cf_path.is_file() else None
     labels = a.states.split(",")
     ks = _pick(members, ",".join(f"{a.gamma:g}:{lab}" for lab in labels))
+    shown = dict(zip(labels, a.labels.split(","))) if a.labels else {}
+    name_of = lambda lab: shown.get(lab, _pretty(lab))  # noqa: E731
     dx = float(ds.attrs["dx"])
     fig = plt.figure(figsize=(11.5, 4.4))
     gs = fig.add_gridspec(1, 3, width_ratios=[1, 1, 1.5])
@@ -271,7 +291,7 @@ def figure(a):
         ax.contour(np.linspace(0, ext[1], nx), np.linspace(0, ext[3], nz), psi.T, levels=np.linspace(-lim, lim, 11)[1:-1],
                    colors="k", linewidths=0.5)
         m = ex["members"][k]
-        ax.set_title(f"ψ of the mean flow, from {lab}\nmax|ψ| = {m['amplitude']:.4f}, {m['n_main_rolls']} main roll(s)", fontsize=8)
+        ax.set_title(f"ψ of the mean flow, from {name_of(lab)}\nmax|ψ| = {m['amplitude']:.4f}, {m['n_main_rolls']} main roll(s)", fontsize=8)
         ax.set_xlabel("x")
         if j == 0:
             ax.set_ylabel("z")
@@ -279,13 +299,13 @@ def figure(a):
     ax = fig.add_subplot(gs[0, 2])
     hp = np.asarray(ex["history_periods"])
     for c, (k, lab) in zip(("C0", "C3"), zip(ks, labels)):
-        ax.plot(hp, ex["members"][k]["history"], "o-", ms=3, color=c, label=f"from {lab} (explore)")
+        ax.plot(hp, ex["members"][k]["history"], "o-", ms=3, color=c, label=f"from {name_of(lab)} (explore)")
         if cf is not None:
             for r in cf["members"]:
                 if r["member"] == k:  # the confirm runs go on where explore ended
                     t = hp[-1] + np.asarray(cf["history_periods"])
                     ax.plot(t, r["history"], ("s-" if r["eps"] == 0 else "^--"), ms=3, color=c, mfc="none",
-                            label=f"{lab} run on" + (f", ε = {r['eps']:.0e}" if r["eps"] else ""))
+                            label=f"{name_of(lab)}, run on" + (f", ε = {r['eps']:.0e}" if r["eps"] else ""))
     if cf is not None:
         ax.axvline(hp[-1], color="0.5", lw=0.8)
     ax.set_xlabel("period")
@@ -315,6 +335,7 @@ def main():
     e.add_argument("--tag", default="a")
     e.add_argument("--mu", type=float, default=1.0)
     e.add_argument("--scheme", default="centred")
+    e.add_argument("--steps-per-period", type=int, default=None, help="fixed steps per period (default: the sweep's choice)")
     c = sub.add_parser("confirm")
     c.add_argument("name", help="an explore run, e.g. explore_16x16_dx2_up16")
     c.add_argument("--members", required=True, help="GAMMA:START,...")
@@ -334,6 +355,7 @@ def main():
     f.add_argument("--gamma", type=float, default=10.0)
     f.add_argument("--states", default="m2,seed0")
     f.add_argument("--out", default="coexist16")
+    f.add_argument("--labels", default=None, help="names shown for the --states, comma-separated")
     a = ap.parse_args()
     {"explore": explore, "confirm": confirm, "newton": newton, "figure": figure}[a.cmd](a)
 
