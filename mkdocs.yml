@@ -47,6 +47,8 @@ markdown_extensions:
       permalink: true
   - pymdownx.details
   - pymdownx.superfences
+  - mdx_truly_sane_lists:  # the docs nest lists by 2 spaces; plain Markdown needs 4 and flattens them
+      nested_indent: 2
   - pymdownx.highlight:
       anchor_linenums: true
       pygments_lang_class: true   # a language-* class on each block (the CSS wraps only text blocks)
