@@ -16,7 +16,7 @@ import time
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-PLUGINS = ("mkdocs", "material", "mkdocstrings_handlers.python", "mkdocs_jupyter", "mkdocs_include_markdown_plugin")
+PLUGINS = ("mkdocs", "material", "mkdocstrings_handlers.python", "mkdocs_jupyter", "mkdocs_include_markdown_plugin", "mdx_truly_sane_lists")
 
 
 def _missing_plugins():
