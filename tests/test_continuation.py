@@ -317,6 +317,12 @@ def test_cli_refuses_bad_flags_before_compiling(tmp_path, capsys):
     assert "two different values" in capsys.readouterr().err
     assert main(base + ["--start", "1", "--stop", "2", "--method", "tsit5"]) == 2
     assert "fixed-step" in capsys.readouterr().err
+    # no spin-up is for a start from a stored state only
+    assert main(base + ["--start", "1", "--stop", "2", "--periods", "0"]) == 2
+    assert "--periods 0: Newton from rest" in capsys.readouterr().err
+    from jgran.cli import build_parser
+
+    assert build_parser().parse_args(["continue", "--from", "s.nc:#0", "--stop", "2", "--periods", "0"]).periods == 0
 
 
 @pytest.mark.slow

@@ -61,14 +61,18 @@ def split_boundary(text) -> tuple[str, float]:
     return "slip", b
 
 
-def positive_int(text):
+def positive_int(text, least=1):
     try:
         v = int(text)
     except (TypeError, ValueError):
         raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"{v} must be at least 1")
+    if v < least:
+        raise argparse.ArgumentTypeError(f"{v} must be at least {least}")
     return v
+
+
+def nonnegative_int(text):
+    return positive_int(text, least=0)
 
 
 def non_negative_int(text):
@@ -111,7 +115,8 @@ def one_line_errors(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
 NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)(e[-+]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
 
 
-def add_model_flags(p: argparse.ArgumentParser) -> None:
+def add_model_flags(p: argparse.ArgumentParser, spinup: bool = False) -> None:
+    """The model flags of `jgran run`; `spinup`: --periods is a spin-up before Newton (0 allowed, continue)."""
     one_line_errors(p)
     g = p.add_argument_group("physics (paper defaults; Gamma = 2.25 is Fig. 3)")
     g.add_argument("--gamma", type=finite_float, default=2.25, help="vibration strength Γ = Aω²/g (default %(default)s)")
@@ -150,7 +155,12 @@ def add_model_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--noise", type=finite_float, default=1e-3, help="relative amplitude of the initial noise (default %(default)s)")
     g.add_argument("--seed", type=int, default=0, help="seed of the initial noise (default %(default)s)")
     g = p.add_argument_group("integration")
-    g.add_argument("--periods", type=positive_int, default=200, help="forcing periods to integrate (default %(default)s)")
+    if spinup:
+        g.add_argument("--periods", type=nonnegative_int, default=200,
+                       help="spin-up: forcing periods integrated before the first Newton solve (0 with --from: Newton "
+                       "from the file's state itself) (default %(default)s)")
+    else:
+        g.add_argument("--periods", type=positive_int, default=200, help="forcing periods to integrate (default %(default)s)")
     g.add_argument("--average-periods", type=positive_int, default=4, help="periods averaged for the mean flow, at the end (default %(default)s)")
     g.add_argument("--method", choices=("euler", "rk3", "ssprk3", "tsit5", "imex-ssp3", "imex-ars232", "imex-ark324", "imex-ars443"), default=None,
                    help="euler (1st order), rk3 (3rd, Bogacki-Shampine), ssprk3 (3rd, strong-stability-preserving), tsit5 "

@@ -33,7 +33,7 @@ def add_parser(subparsers):
             "its numbers also as JSON) after every point, and a PNG."
         ),
     )
-    add_model_flags(p)
+    add_model_flags(p, spinup=True)
     g = p.add_argument_group("continuation")
     g.add_argument("--param", default="gamma", help="the Params number continued: gamma, tau, mu, omega, te, beta, "
                    "rho_c, ... (default %(default)s)")
@@ -121,6 +121,9 @@ def _check_args(args) -> None:
         raise ValueError("--method tsit5: the period map needs a fixed-step method; give rk3, ssprk3, euler or an imex-* method")
     if args.newton_tol is not None and args.newton_tol >= 1e-2:
         raise ValueError(f"--newton-tol {args.newton_tol:g}: must be well below 1 (e.g. 1e-10)")
+    if args.periods == 0 and args.from_run is None:
+        raise ValueError("--periods 0: Newton from rest does not find the periodic state; give a spin-up "
+                         "(e.g. --periods 200) or --from FILE to start from a stored state")
     if args.from_run is not None and not os.path.isfile(_split_from(args.from_run)[0]):
         raise ValueError(f"--from {args.from_run}: no such file")
     if os.path.splitext(args.out)[1] not in (".nc", ".json"):
