@@ -104,10 +104,9 @@ def explore(a):
     hist = np.asarray(res.history)
     rows = []
     for i in range(res.size):
-        last = hist[i, -4:]
         rows.append({"gamma": g_m[i], "start": lab_m[i], "amplitude": float(res.amplitude[i]),
                      "n_rolls": int(res.n_rolls[i]), "n_main_rolls": int(res.n_main_rolls[i]),
-                     "spread_last4": float((last.max() - last.min()) / max(abs(last.mean()), 1e-300)),
+                     "spread_last4": _spread(hist[i]),
                      "status": int(res.status[i]), "history": hist[i].tolist()})
         r = rows[-1]
         print(f"G={r['gamma']:.3g} {r['start']:6s} A={r['amplitude']:.5f} rolls={r['n_rolls']} main={r['n_main_rolls']}"
@@ -161,6 +160,12 @@ def _pretty(lab):
     return lab
 
 
+def _spread(history):
+    """(max - min) / |mean| of the last 4 segment amplitudes: about 0 for a periodic state."""
+    last = np.asarray(history)[-4:]
+    return float((last.max() - last.min()) / max(abs(last.mean()), 1e-300))
+
+
 def _asymmetry(pm, y):
     """|y - Sy| / |y|: 0 for a mirror-symmetric state."""
     y = np.asarray(y)
@@ -198,10 +203,9 @@ def confirm(a):
     for i, r in enumerate(rows):
         y0 = pm.flatten(State(rho=state0.rho[i], vx=state0.vx[i], vz=state0.vz[i]))
         y1 = pm.flatten(State(rho=fin.rho[i], vx=fin.vx[i], vz=fin.vz[i]))
-        last = hist[i, -4:]
         r.update({"amplitude": float(res.amplitude[i]), "n_rolls": int(res.n_rolls[i]),
                   "n_main_rolls": int(res.n_main_rolls[i]), "status": int(res.status[i]),
-                  "spread_last4": float((last.max() - last.min()) / abs(last.mean())),
+                  "spread_last4": _spread(hist[i]),
                   # a periodic state comes back to itself after whole periods
                   "return_distance": float(np.linalg.norm(np.asarray(y1) - np.asarray(y0)) / np.linalg.norm(y0)),
                   "asymmetry_start": _asymmetry(pm, y0), "asymmetry_end": _asymmetry(pm, y1),

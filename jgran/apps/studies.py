@@ -136,7 +136,8 @@ def grid_study(params: Params | None = None, *, lx: float = 32.0, lz: float = 32
     cells = [int(n) for n in cells]
     if any(b != 2 * a for a, b in zip(cells, cells[1:])):
         raise ValueError(f"cells = {cells}: each grid must have twice the cells of the last (for the observed order)")
-    methods = [method] * len(cells) if method is None or isinstance(method, str) else list(method)
+    one_method = method is None or isinstance(method, str)
+    methods = [method] * len(cells) if one_method else list(method)
     if len(methods) != len(cells):
         raise ValueError(f"method = {method}: give one method, or one per grid ({len(cells)} grids)")
     rows = []
@@ -158,8 +159,8 @@ def grid_study(params: Params | None = None, *, lx: float = 32.0, lz: float = 32
             log(f"  {n}x{nz}: amplitude {rows[-1]['amplitude']:.6g} ({rows[-1]['wall_s']:.1f} s)")
     order, extrapolated = richardson([r["amplitude"] for r in rows])
     case = {"lx": lx, "lz": lz, "mean_density": mean_density, "periods": periods, "average_periods": average_periods,
-            "method": method if isinstance(method, str) else ("default" if method is None else
-                                                              [m or "default" for m in methods]), **{k: str(v) for k, v in grid_kw.items()},
+            "method": (method or "default") if one_method else [m or "default" for m in methods],
+            **{k: str(v) for k, v in grid_kw.items()},
             "law": type(params.law).__name__, **{k: float(getattr(params, k)) for k in ("gamma", "omega", "te")}}
     return GridStudy(rows=rows, order=order, extrapolated=extrapolated, case=case)
 

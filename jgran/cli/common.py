@@ -61,18 +61,14 @@ def split_boundary(text) -> tuple[str, float]:
     return "slip", b
 
 
-def positive_int(text, least=1):
+def positive_int(text):
     try:
         v = int(text)
     except (TypeError, ValueError):
         raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if v < least:
-        raise argparse.ArgumentTypeError(f"{v} must be at least {least}")
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{v} must be at least 1")
     return v
-
-
-def nonnegative_int(text):
-    return positive_int(text, least=0)
 
 
 def non_negative_int(text):
@@ -156,7 +152,7 @@ def add_model_flags(p: argparse.ArgumentParser, spinup: bool = False) -> None:
     g.add_argument("--seed", type=int, default=0, help="seed of the initial noise (default %(default)s)")
     g = p.add_argument_group("integration")
     if spinup:
-        g.add_argument("--periods", type=nonnegative_int, default=200,
+        g.add_argument("--periods", type=non_negative_int, default=200,
                        help="spin-up: forcing periods integrated before the first Newton solve (0 with --from: Newton "
                        "from the file's state itself) (default %(default)s)")
     else:
