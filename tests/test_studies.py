@@ -57,8 +57,11 @@ def test_grid_study_takes_one_method_per_grid():
 
     with pytest.raises(ValueError, match="one per grid"):
         grid_study(cells=(8, 16), lx=8.0, lz=8.0, method=("rk3",))
-    st = grid_study(cells=(8, 16), lx=8.0, lz=8.0, periods=1, average_periods=1, method=(None, "imex-ssp3"))
+    done = []
+    st = grid_study(cells=(8, 16), lx=8.0, lz=8.0, periods=1, average_periods=1, method=(None, "imex-ssp3"),
+                    on_row=done.append)
     assert [r["method"] for r in st.rows] == ["rk3", "imex-ssp3"]
+    assert done == st.rows  # each row handed over as its grid finished
     assert st.case["method"] == ["default", "imex-ssp3"]
     assert all(np.isfinite(r["amplitude"]) and r["amplitude"] > 0 for r in st.rows)
     assert "| imex-ssp3 |" in st.to_markdown()

@@ -150,8 +150,14 @@ def grids_robust():
     from jgran import Params
     from jgran.apps.studies import grid_study
 
+    done = []
+
+    def keep(row):  # the finished grids on disk at once: the 256^2 run takes half an hour
+        done.append(row)
+        dump("grids_robust_partial", {"rows": done})
+
     st = grid_study(Params(), cells=(32, 64, 128, 256), method=(None, None, None, "imex-ssp3"), scheme="upwind",
-                    log=print)
+                    log=print, on_row=keep)
     out = st.to_dict()
     out["markdown"] = st.to_markdown()
     print(st.to_markdown(), flush=True)

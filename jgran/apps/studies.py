@@ -119,7 +119,7 @@ def richardson(amplitudes: Sequence[float], ratio: float = 2.0) -> tuple[float |
 def grid_study(params: Params | None = None, *, lx: float = 32.0, lz: float = 32.0, cells: Sequence[int] = (32, 64, 128),
                mean_density: float = 0.35, noise: float = 1e-3, seed: int = 0, periods: int = 200,
                average_periods: int = 4, method: str | Sequence[str | None] | None = None, log=None,
-               **grid_kw) -> GridStudy:
+               on_row=None, **grid_kw) -> GridStudy:
     """Run one case of model B on grids of `cells` x `cells * lz / lx` cells covering the same
     box (lx x lz), and tabulate amplitude, rolls and their centres, with the observed order and
     the Richardson-extrapolated amplitude.
@@ -128,6 +128,8 @@ def grid_study(params: Params | None = None, *, lx: float = 32.0, lz: float = 32
     `method`: one time-stepping method for every grid, or one per grid (None: the scheme's
     default), e.g. explicit on the coarse grids and IMEX on the finest, where the explicit step
     is viscous-limited.
+    `on_row(row)`: called with each grid's row as soon as it is done, so that a long study can keep
+    its finished grids (e.g. write them to a file) if a later, finer grid fails or is cut off.
     `grid_kw`: the walls and the scheme (`x_boundary`, `z_boundary`, `lid_boundary`, `scheme`),
     as for `Grid`. Slip lengths are in `params`, in the box's units, so they stay fixed as the
     grid is refined.
@@ -157,6 +159,8 @@ def grid_study(params: Params | None = None, *, lx: float = 32.0, lz: float = 32
                      "rolls": main_rolls(psi, grid), "wall_s": time.perf_counter() - start})
         if log:
             log(f"  {n}x{nz}: amplitude {rows[-1]['amplitude']:.6g} ({rows[-1]['wall_s']:.1f} s)")
+        if on_row:
+            on_row(rows[-1])
     order, extrapolated = richardson([r["amplitude"] for r in rows])
     case = {"lx": lx, "lz": lz, "mean_density": mean_density, "periods": periods, "average_periods": average_periods,
             "method": (method or "default") if one_method else [m or "default" for m in methods],
