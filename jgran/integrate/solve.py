@@ -91,6 +91,19 @@ class SolverConfig:
     max_steps: int = 1_000_000
     progress: bool = False
     checkpoints: int | None = None  # reverse-mode checkpoints (RecursiveCheckpointAdjoint); None: diffrax chooses
+    # how derivatives pass through the solve: "checkpoint" (reverse mode, jax.grad) or "forward"
+    # (diffrax.ForwardMode: jax.jvp / jax.jacfwd, p tangents in one program, no reverse pass)
+    adjoint: str = "checkpoint"
+
+    def __post_init__(self):
+        if self.adjoint not in ("checkpoint", "forward"):
+            raise ValueError(f"SolverConfig.adjoint must be 'checkpoint' or 'forward', not {self.adjoint!r}")
+
+    def diffrax_adjoint(self):
+        """The diffrax adjoint this configuration asks for."""
+        if self.adjoint == "forward":
+            return diffrax.ForwardMode()
+        return diffrax.RecursiveCheckpointAdjoint(checkpoints=self.checkpoints)
 
 
 def vector_field(t, y, args):
@@ -177,7 +190,7 @@ def solve(
         max_steps=config.max_steps,
         throw=False,
         progress_meter=meter,
-        adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=config.checkpoints),
+        adjoint=config.diffrax_adjoint(),
     )
     (states, integrals), ts = sol.ys[0], sol.ts[0]
     if config.probe is not None:
@@ -242,7 +255,7 @@ def _solve_segments(y0, solver_state, params: Params, grid: Grid, config: Solver
     n_seg = config.periods // every
     term, solver = diffrax.ODETerm(vector_field), SOLVERS[config.method]()
     args = (params, grid, period / spp)
-    adjoint = diffrax.RecursiveCheckpointAdjoint(checkpoints=config.checkpoints)
+    adjoint = config.diffrax_adjoint()
     if solver_state is None:
         k = start * spp + jnp.arange(2)
         t_first = period_times(t0, period, k, spp)
