@@ -86,10 +86,45 @@ def compilation_cache() -> str | None:
     return path
 
 
+class _PipeSafeStdout:
+    """stdout that a reader who stops early (`jgran ... | head -1`) cannot break: after a broken pipe
+    the rest of the output is dropped and the command goes on to write its files, instead of ending
+    with "[Errno 32] Broken pipe" as an error."""
+
+    def __init__(self, stream):
+        self._stream = stream
+
+    def _drop(self):
+        devnull = open(os.devnull, "w")  # noqa: SIM115 - lives as long as the process's stdout
+        try:  # also the file descriptor, so that the interpreter's last flush at exit finds no pipe
+            os.dup2(devnull.fileno(), self._stream.fileno())
+        except (OSError, ValueError, AttributeError):
+            pass
+        self._stream = devnull
+
+    def write(self, text):
+        try:
+            return self._stream.write(text)
+        except BrokenPipeError:
+            self._drop()
+            return len(text)
+
+    def flush(self):
+        try:
+            self._stream.flush()
+        except BrokenPipeError:
+            self._drop()
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
 def main(argv=None) -> int:
     from . import timings
 
     timings.start()  # JGRAN_TIMINGS=1: a one-line breakdown of the wall time on stderr at the end
+    stdout = sys.stdout
+    sys.stdout = _PipeSafeStdout(stdout)
     try:
         from .common import parse_with_config
 
@@ -105,6 +140,8 @@ def main(argv=None) -> int:
             return 2 if isinstance(e, ValueError) else 1
     finally:
         timings.finish()
+        if isinstance(sys.stdout, _PipeSafeStdout):
+            sys.stdout = stdout
 
 
 if __name__ == "__main__":

@@ -110,7 +110,8 @@ def _check_args(args) -> None:
         raise ValueError("--start: give the parameter's value at the first point (or --from FILE to start at a file's)")
     if args.start is not None and args.start == args.stop:
         raise ValueError(f"--start {args.start:g} --stop {args.stop:g}: give two different values")
-    for flag, v in (("--ds", args.ds), ("--ds-min", args.ds_min), ("--newton-tol", args.newton_tol or 1.0),
+    for flag, v in (("--ds", args.ds), ("--ds-min", args.ds_min),
+                    ("--newton-tol", 1.0 if args.newton_tol is None else args.newton_tol),
                     ("--locate-tol", args.locate_tol)):
         if v <= 0:
             raise ValueError(f"{flag} {v:g}: must be positive")
@@ -198,6 +199,24 @@ def _model(args):
     return grid, params, state0, f"the last snapshot of {path}"
 
 
+def _spinup_failure(args, grid, params, state0, method, spp) -> str:
+    """Why the spin-up gave no finite state, in `jgran run`'s words: the same periods and step rerun
+    as a run, whose health check names the time, the cell and the cause of the blow-up."""
+    from ..integrate.health import BlowUpError
+    from ..integrate.solve import simulate
+
+    periods = max(int(args.periods), 1)
+    try:
+        simulate(state0, params, grid, periods=periods, method=method, dt=float(params.period) / spp,
+                 save_every=1, average_periods=1)
+    except BlowUpError as e:
+        return f"the spin-up from rest blew up ({e})"
+    except ValueError as e:
+        return f"the spin-up cannot run ({e})"
+    return (f"the state after the {periods}-period spin-up is not finite under the period map (a run of the same "
+            "periods stays finite); try another --start or --scheme robust")
+
+
 def _from_sweep(args, path, which):
     """The final state of one member of a sweep file: :#K (member K in the file's order) or :VALUE
     (the member whose value of --param is VALUE, to 1e-9 relative; the first such in file order)."""
@@ -252,6 +271,8 @@ def _main(args) -> int:
 
     from ..analysis.continuation import (PeriodicProblem, Settings, continue_branch, default_steps_per_period,
                                          start_periodic, switch_branch)
+    from ..analysis.continuation.periodic import check_branch_values, check_steps_per_period
+    from ..integrate.solve import check_run_numbers
     from ..core.params import number_path, with_number
     from ..files.branch import chosen_states, write_branch
     from ..files.io import grid_attrs, json_safe, params_attrs, write_json
@@ -280,17 +301,43 @@ def _main(args) -> int:
     number_path(name, params)  # an unknown name: the list of names, before any compile
     if args.second_param:  # the same for the second number, before the branch is computed
         number_path(args.second_param.replace("-", "_"), params)
-    params = with_number(params, name, args.start)
+        check_branch_values(args.second_param.replace("-", "_"), params, grid,
+                            [("--second-range value", v) for v in _second_values(args.second_range)],
+                            fill=float(np.mean(np.asarray(state0.rho))))
     method = args.method or default_method(grid)
+    check_run_numbers(method, grid)  # the method exists and suits the scheme
+    # every value the branch is asked to reach must be one `jgran run` accepts (tau > 0, gamma >= 0, slip
+    # lengths only on slip walls, rho_c above the fill), and --at values must lie on the way
+    fill = float(np.mean(np.asarray(state0.rho)))
+    lo, hi = min(args.start, args.stop), max(args.start, args.stop)
+    outside = [v for v in args.at if not lo <= v <= hi]
+    if outside:
+        raise ValueError(f"--at {','.join(f'{v:g}' for v in outside)}: outside the branch's range {lo:g}..{hi:g} "
+                         f"(--start {args.start:g}, --stop {args.stop:g}); give values between them")
+    check_branch_values(name, params, grid, [("--start", args.start), ("--stop", args.stop)]
+                        + [("--at", v) for v in args.at], fill=fill)
+    params = with_number(params, name, args.start)
     settings = Settings(ds=args.ds, ds_min=args.ds_min, ds_max=args.ds_max if args.ds_max is not None else 4 * args.ds,
                         max_steps=args.max_steps, tol=args.newton_tol, detect=not args.no_detect,
                         locate_tol=args.locate_tol, at=tuple(args.at))
+    # one fixed step for the whole branch, stable at every planned value of it (and checked again at
+    # every point the branch reaches: PeriodicProblem.step_check), never fewer than run's floor
     if args.steps_per_period is not None:
-        spp = args.steps_per_period
+        spp, flag = args.steps_per_period, f"--steps-per-period {args.steps_per_period}"
     elif args.dt is not None:
-        spp = max(1, int(round(float(params.period) / args.dt)))
+        spp, flag = max(1, math.ceil(float(params.period) / args.dt - 1e-9)), f"--dt {args.dt:g}"
+    if args.steps_per_period is not None or args.dt is not None:
+        check_steps_per_period(method, params, grid, state0, name, (args.start, args.stop), spp, flag)
     else:
         spp = default_steps_per_period(method, params, grid, state0, name, (args.start, args.stop))
+        if args.second_param:  # the curves move the second number too: the step must hold at each of its values
+            spp = max(default_steps_per_period(method, with_number(params, args.second_param.replace("-", "_"), q),
+                                               grid, state0, name, (args.start, args.stop))
+                      for q in _second_values(args.second_range))
+    if args.second_param and (args.steps_per_period is not None or args.dt is not None):
+        for q in _second_values(args.second_range):
+            check_steps_per_period(method, with_number(params, args.second_param.replace("-", "_"), q), grid, state0,
+                                   name, (args.start, args.stop), spp, f"{flag} ({args.second_param} = {q:g})")
     problem = PeriodicProblem(grid, params, name, steps_per_period=spp, method=method, symmetric=not args.asymmetric,
                               k=args.k, restart=args.gmres_restart, maxiter=args.gmres_maxiter)
     head = {
@@ -326,20 +373,31 @@ def _main(args) -> int:
     head["mean_density"] = problem.rho_bar
     head["start_state"] = ps.to_dict()
     if not ps.converged:
-        head["stop_reason"] = (f"no periodic state at {name} = {args.start:g}: Newton did not converge (residuals "
-                               f"{', '.join(f'{r:.1e}' for r in ps.residuals)}); try more --periods or another --start")
+        if not ps.residuals:  # the spin-up (or the first period map) did not stay finite
+            head["stop_reason"] = f"no periodic state at {name} = {args.start:g}: " + _spinup_failure(
+                args, grid, problem.params_at(args.start), state0, method, spp)
+        else:
+            head["stop_reason"] = (f"no periodic state at {name} = {args.start:g}: Newton did not converge in "
+                                   f"{len(ps.residuals) - 1} steps (relative residuals "
+                                   f"{', '.join(f'{r:.1e}' for r in ps.residuals)}, tolerance {ps.tol_used:.1e}); "
+                                   "try more --periods, another --start, or a looser --newton-tol")
         save()
         raise RuntimeError(head["stop_reason"] + f" (written to {args.out})")
 
-    shown = {}
+    shown, first_branch = {}, [None]
 
     def progress(br):
+        if first_branch[0] is None:
+            first_branch[0] = br
         if br.points and shown.get(id(br)) != len(br.points):
             shown[id(br)] = len(br.points)
             pt = br.points[-1]
             mm = max((float(np.max(m)) for m in pt.moduli.values() if len(m)), default=float("nan"))
+            iters = len(pt.newton) - 1
+            if br is first_branch[0] and pt.index == 0:  # the first point: Newton from the spin-up counts
+                iters += len(ps.residuals) - 1
             print(f"  {name} = {pt.p:.6g}  max|psi| = {pt.info.get('amplitude', float('nan')):.4e}  max|mu| = {mm:.6f}"
-                  f"  {'stable' if pt.stable else 'unstable'}  ({len(pt.newton) - 1} Newton)", flush=True)
+                  f"  {'stable' if pt.stable else 'unstable'}  ({iters} Newton)", flush=True)
         save(br)
 
     br = continue_branch(problem, ps.y, args.start, args.stop, settings=settings, on_point=progress,
@@ -560,6 +618,11 @@ def _run_second(args, problem, branch, name, params) -> None:
                 "curves": [c.to_dict() for c in curves] + ([curve.to_dict()] if curve is not None else [])}
         write_json(out_path, data)
 
+    if not branch.special:
+        save()
+        print(f"jgran continue: the primary branch has no special point, so there is no curve to continue in "
+              f"{second} (wrote {out_path} with no curves)", flush=True)
+        return
     for sp in branch.special:
         print(f"jgran continue: the {sp['kind']} at {name} = {sp['p']:.6g} continued in {second}", flush=True)
         try:

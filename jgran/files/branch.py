@@ -18,6 +18,7 @@ from typing import NamedTuple
 import numpy as np
 import xarray as xr
 
+from ..analysis.continuation.branch import INTERRUPTED
 from .io import grid_attrs, grid_from_attrs, json_safe, params_attrs, params_from_attrs, write_dataset
 
 #: the attribute that marks a branch file
@@ -52,7 +53,8 @@ def chosen_states(branches, every: int) -> list[dict]:
         periods = int(getattr(getattr(br, "problem", None), "periods", 0) or (2 if br.label.startswith("period 2") else 1))
         n = len(br.points)
         for j, pt in enumerate(br.points):
-            kind = "start" if j == 0 else "end" if j == n - 1 else "point"
+            last = "end" if br.stop_reason else "last"  # a branch without a stop reason was interrupted
+            kind = "start" if j == 0 else last if j == n - 1 else "point"
             if kind != "point" or (every and j % every == 0):
                 out.append({"branch": b, "point": j, "kind": kind, "p": float(pt.p), "periods": periods,
                             "y": np.asarray(pt.x)})
@@ -120,7 +122,7 @@ def branch_dataset(branches, grid, params, name: str, states: list[dict], attrs:
         "max_modulus": (("point", "symmetry_class"), mmax),
         "n_unstable": (("point", "symmetry_class"), nuns),
         "branch_label": (("branch",), np.asarray([br.label for br in branches], dtype=str)),
-        "branch_stop_reason": (("branch",), np.asarray([br.stop_reason for br in branches], dtype=str)),
+        "branch_stop_reason": (("branch",), np.asarray([br.stop_reason or INTERRUPTED for br in branches], dtype=str)),
         "branch_periods": (("branch",), np.asarray([int(getattr(getattr(br, "problem", None), "periods", 0) or
                                                         (2 if br.label.startswith("period 2") else 1))
                                                     for br in branches], dtype=np.int32)),

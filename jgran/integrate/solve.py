@@ -429,8 +429,9 @@ def is_batched(params: Params) -> bool:
 def choose_steps_per_period(method, params: Params, grid: Grid, state0: State, dt=None) -> tuple[int, float]:
     """Steps per forcing period for a fixed-step method, and the stable limit it respects.
 
-    A given `dt` is checked against the stability limit (a ValueError names the
-    limit) and rounded down so that a whole number of steps fits one period.
+    Chosen steps are at least `MIN_STEPS_PER_PERIOD` (the forcing sin(wt) resolved), the floor
+    every subcommand applies. A given `dt` is checked against the stability limit (a ValueError
+    names the limit) and rounded down so that a whole number of steps fits one period.
     Batched parameters get the step of their most demanding member (`member_steps`).
     """
     spp, limit = member_steps(method, params, grid, state0, dt)
@@ -464,10 +465,8 @@ def member_steps(method, params: Params, grid: Grid, state0: State, dt=None) -> 
             spp[m] = max(1, math.ceil(period / dt - 1e-9))
             if grid.scheme == "upwind":
                 resolving_steps(period, dt)
-        else:
-            spp[m] = max(1, math.ceil(period / (SAFETY * lim["dt_max"])))
-            if grid.scheme == "upwind":
-                spp[m] = max(spp[m], MIN_STEPS_PER_PERIOD)
+        else:  # never fewer steps than resolve the forcing sin(wt), for any caller (run, continuation, Floquet)
+            spp[m] = max(MIN_STEPS_PER_PERIOD, math.ceil(period / (SAFETY * lim["dt_max"])))
         limits[m] = lim["dt_max"]
     big = max(spp) >= 2**62
     return np.asarray(spp, dtype=object if big else np.int64), limits
@@ -552,12 +551,26 @@ def save_schedule(periods: int, save_every: int, average_periods: int, dense: in
     return tuple(sorted(marks))
 
 
+#: IMEX methods written and validated for the centred scheme only: their explicit part is not SSP, so the
+#: upwind (robust) scheme's positivity, proved for SSP steps (ssprk3, euler, imex-ssp3), does not hold.
+CENTRED_ONLY_METHODS = ("imex-ars232", "imex-ark324", "imex-ars443")
+
+
+def check_method_scheme(method: str, grid: Grid) -> None:
+    """Refuse a method the grid's scheme does not support (one-line ValueError, before any compile)."""
+    if grid.scheme == "upwind" and method in CENTRED_ONLY_METHODS:
+        raise ValueError(f"method {method} with the robust (upwind) scheme: its positivity holds for SSP steps only "
+                         "(ssprk3, euler, imex-ssp3), and this IMEX method's explicit part is not SSP; give "
+                         "--method imex-ssp3 (or ssprk3), or --scheme centred")
+
+
 def check_run_numbers(method, grid: Grid, **counts) -> str:
     """The method (None: the scheme's default) and the run's counts (periods, average_periods, ...:
     positive integers, the averaging window within the run), checked for a run or a sweep."""
     method = default_method(grid) if method is None else method
     if method not in METHODS:
         raise ValueError(f"method = {method!r}: choose one of {', '.join(METHODS)}")
+    check_method_scheme(method, grid)
     for name, v in counts.items():
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
             raise ValueError(f"{name} = {v!r}: must be a positive integer")

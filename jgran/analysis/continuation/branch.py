@@ -72,6 +72,11 @@ class Point:
         }
 
 
+#: The stop reason written for a branch that has none yet: a file read while the branch is computed, or
+#: left by a run that was killed, says so (its last stored state is then "last", not "end").
+INTERRUPTED = "interrupted: the branch was still being computed (or the run was killed) after its last point"
+
+
 @dataclasses.dataclass
 class Branch:
     """The points of a continued branch, its special points and why it ended."""
@@ -99,7 +104,7 @@ class Branch:
     def to_dict(self, n_report: int = 6) -> dict:
         return {"label": self.label, "parameter": self.name, "points": [pt.to_dict(n_report) for pt in self.points],
                 "special_points": [_public(sp) for sp in self.special], "log": list(self.log),
-                "stop_reason": self.stop_reason, "seconds": self.seconds}
+                "stop_reason": self.stop_reason or INTERRUPTED, "seconds": self.seconds}
 
 
 def _public(sp: dict) -> dict:

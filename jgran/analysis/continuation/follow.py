@@ -28,6 +28,11 @@ from .branch import (
 from .problems import Problem
 
 
+#: A step that ends closer to the bound than this fraction of its own length goes on to the bound
+#: (rather than leaving a last point a sliver from it, e.g. tau = 1.39903 and then 1.4).
+NEAR_BOUND = 0.25
+
+
 def continue_branch(problem: Problem, x0, p0: float, stop: float, *, settings: Settings | None = None,
                     p_bounds: tuple | None = None, first_tangent: tuple | None = None,
                     on_point: Callable | None = None, label: str = "branch", **kw) -> Branch:
@@ -79,6 +84,11 @@ def continue_branch(problem: Problem, x0, p0: float, stop: float, *, settings: S
         branch.stop_reason = f"the start is outside the model's range: {reason}"
         emit()
         return branch
+    reason = problem.step_check(x, p)
+    if reason:
+        branch.stop_reason = f"the start is not computable with this step: {reason}"
+        emit()
+        return branch
     branch.points.append(make_point(problem, 0, x, p, tx, tp, 0.0, res, lin + [tl], 0.0))
     emit()
     ds = settings.ds
@@ -111,8 +121,11 @@ def continue_branch(problem: Problem, x0, p0: float, stop: float, *, settings: S
             branch.log.append(msg + f"; step halved to {ds:.3g}")
             continue
         at_bound = None
-        if p > hi or p < lo:  # land on the bound instead
-            at_bound = hi if p > hi else lo
+        ahead = hi if p > A.p else lo  # the bound the step moves towards
+        # past a bound, or so close to it that the next point would nearly repeat it: land on the bound
+        near = ahead != A.p and abs(ahead - p) < NEAR_BOUND * abs(p - A.p)
+        if p > hi or p < lo or near:
+            at_bound = hi if p > hi else lo if p < lo else ahead
             try:
                 x, p, res, lin = correct(problem, x, p, A.tx, A.tp, 0.0, settings, p_fixed=at_bound)
             except CorrectorFailed as e:
@@ -123,6 +136,10 @@ def continue_branch(problem: Problem, x0, p0: float, stop: float, *, settings: S
         reason = problem.check(x, p)
         if reason:
             branch.stop_reason = f"the branch leaves the model's range: {reason}"
+            break
+        reason = problem.step_check(x, p)  # the fixed step must be stable at every point of the branch
+        if reason:
+            branch.stop_reason = reason
             break
         try:
             tx, tp, tl = tangent(problem, x, p, A.tx, A.tp)

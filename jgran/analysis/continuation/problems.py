@@ -125,6 +125,10 @@ class Problem:
             return "the state holds non-finite values"
         return None
 
+    def step_check(self, x, p) -> str | None:
+        """Why the problem's fixed time step is unstable at (x, p), or None (maps without a step: None)."""
+        return None
+
     def mode(self, x, p, mu, vec, cls) -> dict:
         """A description of a critical mode (symmetry class, where its norm sits)."""
         return {"symmetry_class": cls}
@@ -346,7 +350,10 @@ class PeriodicProblem(Problem):
     def __init__(self, grid, params: Params, name: str = "gamma", *, steps_per_period: int, method: str = "rk3",
                  symmetric: bool = True, periods: int = 1, k: int = 6, theta: float = 1.0, gmres_tol: float = 1e-9,
                  restart: int = 40, maxiter: int = 4, rho_bar: float | None = None, arpack_tol: float = 1e-10):
+        from ...integrate.solve import check_method_scheme
+
         number_path(name, params)  # an unknown name: a ValueError listing the numbers there are
+        check_method_scheme(method, grid)
         self.grid, self.params, self.name = grid, params, name.replace("-", "_")
         self.pm = PeriodMap(grid, int(steps_per_period), method)  # validates the method and steps
         self.steps_per_period, self.method = int(steps_per_period), method
@@ -357,12 +364,14 @@ class PeriodicProblem(Problem):
         self.classes = ("symmetric", "antisymmetric") if self.symmetric else ("all",)
         self.rho_bar = rho_bar
         self.args = None if rho_bar is None else (params, grid, jnp.asarray(rho_bar, dtype=float))
+        self.limit_state = None  # the state the fixed step's stability is estimated from (`bind`)
 
     def bind(self, y0) -> "PeriodicProblem":
         """Hold the mass at that of `y0` (mean rho)."""
         rho_bar = float(np.mean(np.asarray(y0)[: self.pm.n_rho]))
         self.rho_bar = rho_bar
         self.args = (self.params, self.grid, jnp.asarray(rho_bar, dtype=float))
+        self.limit_state = self.pm.unflatten(jnp.asarray(y0))
         return self
 
     def params_at(self, p) -> Params:
@@ -456,6 +465,29 @@ class PeriodicProblem(Problem):
                     "state leaves the model's range (T/rho is singular at rho = 0)")
         return None
 
+    def step_check(self, x, p) -> str | None:
+        """`jgran run`'s stability check of the branch's fixed step at p, from the state the step was
+        planned from (`bind`): why the step is unstable there, with what to do, or None."""
+        from ...integrate.solve import choose_steps_per_period, member_steps
+
+        state = self.limit_state
+        if state is None:
+            state = self.pm.unflatten(jnp.asarray(x))
+        params = self.params_at(p)
+        dt = float(params.period) / self.steps_per_period
+        try:
+            member_steps(self.method, params, self.grid, state, dt)
+        except ValueError as e:
+            why = str(e).split(": ", 1)[-1].split(". Give")[0]
+            try:
+                need = f"at least {choose_steps_per_period(self.method, params, self.grid, state)[0]}"
+            except ValueError:
+                need = "more"
+            return (f"the branch's fixed step {dt:.4g} ({self.steps_per_period} per period) is unstable at "
+                    f"{self.name} = {p:.6g}: {why}. To go on, continue from the last point with {need} steps per "
+                    f"period (jgran continue --from BRANCH.nc:end --steps-per-period N)")
+        return None
+
     def mode(self, x, p, mu, vec, cls) -> dict:
         info = mode_info(self.pm, self.params_at(p), x, complex(mu), vec)
         info.pop("_state", None)
@@ -488,8 +520,10 @@ class PeriodicProblem(Problem):
         return new
 
     def variant(self, *, symmetric=None, periods=None):
-        return PeriodicProblem(self.grid, self.params, self.name, steps_per_period=self.steps_per_period,
-                               method=self.method, symmetric=self.symmetric if symmetric is None else symmetric,
-                               periods=self.periods if periods is None else periods, k=self.k, theta=self.theta,
-                               gmres_tol=self.gmres_tol, restart=self.restart, maxiter=self.maxiter,
-                               rho_bar=self.rho_bar, arpack_tol=self.arpack_tol)
+        new = PeriodicProblem(self.grid, self.params, self.name, steps_per_period=self.steps_per_period,
+                              method=self.method, symmetric=self.symmetric if symmetric is None else symmetric,
+                              periods=self.periods if periods is None else periods, k=self.k, theta=self.theta,
+                              gmres_tol=self.gmres_tol, restart=self.restart, maxiter=self.maxiter,
+                              rho_bar=self.rho_bar, arpack_tol=self.arpack_tol)
+        new.limit_state = self.limit_state  # the step stays checked against the estimate it was planned with
+        return new
