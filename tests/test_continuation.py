@@ -219,8 +219,8 @@ def test_cli_writes_the_branch_point_by_point(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(io, "write_json", spy)
     out = tmp_path / "b.json"
     rc = main(["continue", "--nx", "8", "--nz", "8", "--dx", "4", "--periods", "100", "--noise", "0", "--start", "1",
-               "--stop", "2", "--ds", "0.4", "--steps-per-period", "8", "--k", "3", "--gmres-restart", "20",
-               "--gmres-maxiter", "8", "--out", str(out)])
+               "--stop", "2", "--ds", "0.4", "--steps-per-period", "16", "--k", "3", "--gmres-restart", "20",
+               "--gmres-maxiter", "8", "--second-param", "tau", "--second-range", "0.9:1.1:2", "--out", str(out)])
     assert rc == 0
     data = json.loads(out.read_text())
     (b,) = data["branches"]
@@ -230,11 +230,19 @@ def test_cli_writes_the_branch_point_by_point(tmp_path, monkeypatch, capsys):
     for q in pts:
         assert set(q["multipliers"]) == {"symmetric", "antisymmetric"} and q["stable"] is True
         assert q["amplitude"] > 0 and q["newton_residuals"][-1] < 1e-10
-    counts = [len(w["branches"][0]["points"]) if w["branches"] else 0 for w in writes]
+    counts = [len(w["branches"][0]["points"]) if w["branches"] else 0 for w in writes if "branches" in w]
     assert counts[: len(pts)] == list(range(1, len(pts) + 1))  # one write per point, as it goes
     assert (tmp_path / "b.png").stat().st_size > 10_000
-    assert data["time_stepping"] == {"method": "rk3", "steps_per_period": 8}
-    assert "reached the bound" in capsys.readouterr().out
+    assert data["time_stepping"] == {"method": "rk3", "steps_per_period": 16}  # run's floor: no fewer
+    printed = capsys.readouterr().out
+    assert "reached the bound" in printed
+    # the first point's Newton count includes the start's Newton from the spin-up
+    start_newton = len(data["start_state"]["newton_residuals"]) - 1 + len(pts[0]["newton_residuals"]) - 1
+    first = next(line for line in printed.splitlines() if line.startswith("  gamma = 1 "))
+    assert start_newton >= 1 and first.endswith(f"({start_newton} Newton)"), first
+    # no special point, so --second-param has no curve to follow: it says so (and writes the empty file)
+    assert "has no special point, so there is no curve to continue in tau" in printed
+    assert json.loads((tmp_path / "b_tau.json").read_text())["curves"] == []
     # the netCDF branch file beside it: the same points, and the periodic states of both ends
     ds = read_branch(tmp_path / "b.nc")
     assert ds["p"].values.tolist() == [q["p"] for q in pts]
@@ -247,8 +255,8 @@ def test_cli_writes_the_branch_point_by_point(tmp_path, monkeypatch, capsys):
     assert end.p == 2.0 and float(end.params.gamma) == 2.0 and end.periods == 1
     with pytest.raises(ValueError, match="no state is of kind 'fold'"):
         read_branch(tmp_path / "b.nc", "fold")
-    # the stored state is the periodic state of the branch's map (8 steps a period), to the Newton tolerance
-    pm = PeriodMap(end.grid, 8)
+    # the stored state is the periodic state of the branch's map (16 steps a period), to the Newton tolerance
+    pm = PeriodMap(end.grid, 16)
     y_end = np.asarray(pm.flatten(end.state))
     assert np.linalg.norm(np.asarray(pm.apply(jnp.asarray(y_end), end.params)) - y_end) / np.linalg.norm(y_end) < 1e-9
     # and `jgran run --initial` starts from it exactly
@@ -263,7 +271,7 @@ def test_cli_writes_the_branch_point_by_point(tmp_path, monkeypatch, capsys):
     small = ["--max-steps", "1", "--ds", "0.3", "--k", "3", "--gmres-restart", "20", "--gmres-maxiter", "8", "--no-plot"]
     assert main(["continue", "--from", f"{tmp_path / 'b.nc'}:end", "--stop", "2.5", *small, "--out", str(tmp_path / "c.nc")]) == 0
     c = json.loads((tmp_path / "c.json").read_text())
-    assert c["start"] == 2.0 and c["spinup_periods"] == 0 and c["time_stepping"]["steps_per_period"] == 8
+    assert c["start"] == 2.0 and c["spinup_periods"] == 0 and c["time_stepping"]["steps_per_period"] == 16
     assert c["start_state"]["newton_residuals"][0] < 1e-9 and c["branches"][0]["points"][1]["p"] > 2.0
     # and from a sweep member (a sweep file holding two members' final states: the branch's two ends)
     b_nc = read_branch(tmp_path / "b.nc")

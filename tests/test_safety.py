@@ -259,5 +259,8 @@ def test_dry_run_gives_a_time_estimate_for_long_runs():
     code, out, err = run_cli(["run", "--nx", "400", "--nz", "400", "--dx", "0.08", "--save-every", "50", "--dry-run"])
     assert code == 0, err
     assert "3476 steps/period" in out and "roughly 4.7 h on a 2-core CPU" in out, out
-    code, out, _ = run_cli(["run", "--dry-run"])
-    assert code == 0 and "roughly" not in out  # a minute or less: not worth a guess
+    code, out, _ = run_cli(["run", "--dry-run"])  # a short run: its estimate, and that start-up adds to it
+    assert code == 0 and "roughly" in out and "plus a few seconds to start and compile" in out, out
+    for method in ("imex-ssp3", "imex-ars232", "imex-ark324"):  # every method gets its estimate (they had none at 128²)
+        code, out, err = run_cli(["run", "--nx", "128", "--nz", "128", "--dx", "0.25", "--method", method, "--dry-run"])
+        assert code == 0 and "roughly" in out and method in out, (out, err)

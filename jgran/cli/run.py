@@ -300,8 +300,9 @@ def _plan_text(args, grid, config, dt, seconds, ck, pieces, every, ck_path, movi
         f"plan: {grid.nx} x {grid.nz} cells, {config.method}, {steps}, {config.periods} periods, "
         f"{len(config.save_periods)} snapshots (~{ckm.estimate_bytes(config, grid) / 2**20:.3g} MiB) -> {args.out}"
     )
-    if seconds is not None and seconds >= 60:  # below a minute compile and start-up dominate
-        plan += f"; roughly {ckm.describe_duration(seconds)} on a 2-core CPU"
+    if seconds is not None:  # every fixed-step plan gets its estimate (short ones: start-up and compilation add to it)
+        extra = ", plus a few seconds to start and compile" if seconds < 60 else ""
+        plan += f"; roughly {ckm.describe_duration(max(seconds, 1.0))} on a 2-core CPU{extra}"
     if ck is not None:
         plan += f"; resumes at period {ck.period}"
     if pieces:
