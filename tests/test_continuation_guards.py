@@ -155,3 +155,16 @@ def test_a_closed_pipe_is_not_an_error(monkeypatch, capsys):
     assert isinstance(sys.stdout, _ClosedPipe)  # put back as it was
     assert "Broken pipe" not in capsys.readouterr().err
 
+
+
+def test_negative_values_after_a_flag_are_its_values(tmp_path):
+    """`--knots -0.2,0.3` and `--gamma -1e308` reach their flags' checks (argparse alone read them as
+    unknown options: 'expected one argument'); jgran's parser does it through argparse's public interface."""
+    from jgran.cli.common import join_negative_values
+
+    assert join_negative_values(["run", "--gamma", "-1e308", "--knots", "-0.2,0.3", "--tau", "-inf", "-h"]) == [
+        "run", "--gamma=-1e308", "--knots=-0.2,0.3", "--tau=-inf", "-h"]
+    code, _, err = run_cli(["run", "--law", "spline", "--knots", "-0.2,0.3,0.6", "--out", str(tmp_path / "x.nc")])
+    assert code == 2 and "expected one argument" not in err and "none may be negative" in err and "np.float64" not in err, err
+    code, _, err = run_cli(["run", "--gamma", "-1e308", "--out", str(tmp_path / "x.nc")])
+    assert code == 2 and "--gamma -1e+308: must be non-negative" in err, err

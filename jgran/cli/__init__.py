@@ -10,12 +10,14 @@ import sys
 SUBCOMMANDS = ("run", "sweep", "stability", "fit", "reproduce", "movie", "continue_")
 
 
-def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:  # a JgranParser
     """The parser of every subcommand, or of `only` (one of SUBCOMMANDS): `main` builds only the one
     asked for, as building another may import what it alone needs (stability: scipy.optimize, ~0.3 s)."""
     from .._version import __version__
 
-    parser = argparse.ArgumentParser(
+    from .common import JgranParser
+
+    parser = JgranParser(
         prog="jgran", description="Model B (traffic equations) of a vibrated granular bed, in JAX.",
         epilog="Compiled code is cached in ~/.cache/jgran/jax (or $XDG_CACHE_HOME/jgran/jax), so a second run of the "
                "same case starts faster: JGRAN_CACHE_DIR=PATH moves the cache, JGRAN_CACHE_DIR=off switches it off. "

@@ -91,24 +91,73 @@ def finite_float(text):
     return v
 
 
-def one_line_errors(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Make `parser.error` print one line, '<prog>: error: <message> (see <prog> --help)', and exit 2.
+#: A value that argparse would read as an unknown option ('expected one argument'): a negative number,
+#: or a comma list that starts with one (-1e308, -inf, -5e-324, -0.2,0.3).
+NEGATIVE_VALUE = re.compile(r"^-((\d+\.?\d*|\.\d+)(e[-+]?\d+)?|inf|infinity|nan)(,.*)?$", re.IGNORECASE)
 
-    argparse prints its usage before the message; jgran's errors are one line
-    on stderr, so that scripts and logs can read them.
-    """
 
-    def error(message):
+def join_negative_values(argv) -> list:
+    """`--flag -1.5` -> `--flag=-1.5` (also for lists: `--knots -0.2,0.3`), so that argparse takes a
+    negative value as the flag's value and not as an option."""
+    out, words, i = [], list(argv), 0
+    while i < len(words):
+        w = words[i]
+        if w.startswith("--") and "=" not in w and i + 1 < len(words) and NEGATIVE_VALUE.match(words[i + 1]):
+            out.append(f"{w}={words[i + 1]}")
+            i += 2
+            continue
+        out.append(w)
+        i += 1
+    return out
+
+
+class _RecordingGroup:
+    """An argument group that records the actions added to it in its parser's `flags`."""
+
+    def __init__(self, group, flags: dict):
+        self._group, self._flags = group, flags
+
+    def add_argument(self, *args, **kwargs):
+        action = self._group.add_argument(*args, **kwargs)
+        self._flags[action.dest] = action
+        return action
+
+    def __getattr__(self, name):
+        return getattr(self._group, name)
+
+
+class JgranParser(argparse.ArgumentParser):
+    """argparse's parser with jgran's conventions, through its public interface only: an error is one
+    line, '<prog>: error: <message> (see <prog> --help)', exit 2 (argparse prints its usage first; jgran's
+    errors are one line on stderr, for scripts and logs); a negative number after a flag is its value
+    (`join_negative_values`); `flags` maps each argument's dest to its Action."""
+
+    @property
+    def flags(self) -> dict:
+        return self.__dict__.setdefault("_jgran_flags", {})
+
+    def add_argument(self, *args, **kwargs):
+        action = super().add_argument(*args, **kwargs)
+        self.flags[action.dest] = action
+        return action
+
+    def add_argument_group(self, *args, **kwargs):
+        return _RecordingGroup(super().add_argument_group(*args, **kwargs), self.flags)
+
+    def error(self, message):
         message = " ".join(str(message).split())
-        parser.exit(2, f"{parser.prog}: error: {message} (see {parser.prog} --help)\n")
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
-    parser.error = error
-    # argparse reads '-1e308', '-inf' and '-5e-324' as unknown options ('expected one argument'); they are numbers
-    parser._negative_number_matcher = NEGATIVE_NUMBER
+    def parse_known_args(self, args=None, namespace=None):
+        args = sys.argv[1:] if args is None else list(args)
+        return super().parse_known_args(join_negative_values(args), namespace)
+
+
+def one_line_errors(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The parser, checked to be a `JgranParser` (whose errors are one line); the subcommands' parsers are."""
+    if not isinstance(parser, JgranParser):
+        raise TypeError(f"{parser.prog}: build jgran's parsers as JgranParser (jgran.cli.build_parser does)")
     return parser
-
-
-NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)(e[-+]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
 
 
 def add_model_flags(p: argparse.ArgumentParser, spinup: bool = False) -> None:
@@ -337,7 +386,7 @@ def parse_with_config(parser: argparse.ArgumentParser, argv):
             fail(f"--config {args.config}: not valid TOML (not UTF-8 text: byte {e.object[e.start]:#04x} at position {e.start})")
         except tomllib.TOMLDecodeError as e:
             fail(f"--config {args.config}: not valid TOML ({e})")
-        actions = {a.dest: a for a in sub._actions}
+        actions = sub.flags
         defaults = {}
         for key, value in cfg.items():
             dest = key.replace("-", "_")
@@ -347,7 +396,7 @@ def parse_with_config(parser: argparse.ArgumentParser, argv):
             action = actions[dest]
             if isinstance(value, (dict, list)) and action.nargs is None:
                 fail(f"--config {args.config}: key {key!r} must be a single value")
-            flag = isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction))
+            flag = action.nargs == 0  # a switch (store_true / store_false): true or false
             try:
                 if flag:
                     if not isinstance(value, bool):

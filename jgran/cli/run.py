@@ -117,7 +117,7 @@ def _checked_flag(action, value, path):
         if action.default is not None:
             raise ValueError(f"{path}: the checkpoint's {name} is empty")
         return None
-    flag = isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction))
+    flag = action.nargs == 0  # a switch (store_true / store_false)
     if flag or isinstance(value, bool):
         if not (flag and isinstance(value, bool)):
             raise ValueError(f"{path}: the checkpoint's {name} = {value!r} is not a valid value")
@@ -142,7 +142,7 @@ def merge_resume_flags(args, ck, path):
     flags = ck.flags
     if not flags:
         raise ValueError(f"{path}: the checkpoint holds no run flags (it was not written by jgran run)")
-    actions = {a.dest: a for a in parser._actions}
+    actions = parser.flags
     for k, v in flags.items():
         if k not in actions or k in NOT_STORED:
             raise ValueError(f"{path}: the checkpoint has flag {_flag(k)}, which this jgran run does not know")

@@ -240,9 +240,12 @@ class SplineLaw(eqx.Module):
 def check_knot_positions(rho_knots) -> None:
     x = np.asarray(rho_knots, dtype=float)
     if x.ndim != 1 or len(x) < 2:
-        raise ValueError(f"knot positions {list(x)}: give at least two (e.g. --knots 0:0.6:13)")
+        raise ValueError(f"knot positions {x.tolist()}: give at least two (e.g. --knots 0:0.6:13)")
     if not np.all(np.isfinite(x)) or not np.all(np.diff(x) > 0):
-        raise ValueError(f"knot positions {list(x)}: must be finite and strictly increasing")
+        raise ValueError(f"knot positions {x.tolist()}: must be finite and strictly increasing")
+    if x[0] < 0:
+        raise ValueError(f"knot positions {x.tolist()}: a knot is a density, so none may be negative (the first is "
+                         f"{x[0]:g}); start at 0 or above")
 
 
 def spline_parameters(rho_knots, values, floor=SPLINE_FLOOR) -> np.ndarray:
@@ -251,9 +254,9 @@ def spline_parameters(rho_knots, values, floor=SPLINE_FLOOR) -> np.ndarray:
     if len(v) != len(rho_knots):
         raise ValueError(f"{len(v)} knot values for {len(rho_knots)} knots: give one per knot")
     if not np.all(np.isfinite(v)):
-        raise ValueError(f"knot values {list(v)}: must be finite")
+        raise ValueError(f"knot values {v.tolist()}: must be finite")
     if np.any(np.diff(v) > 1e-12 * max(1.0, float(np.max(np.abs(v))))) or v[-1] < 0:
-        raise ValueError(f"knot values {list(v)}: a spline law is non-increasing and non-negative; give values that fall "
+        raise ValueError(f"knot values {v.tolist()}: a spline law is non-increasing and non-negative; give values that fall "
                          "(or stay) with rho and end >= 0")
     drops = np.append(-np.diff(v), v[-1])
     return inverse_softplus(np.maximum(drops, floor))
