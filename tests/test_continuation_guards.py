@@ -168,3 +168,8 @@ def test_negative_values_after_a_flag_are_its_values(tmp_path):
     assert code == 2 and "expected one argument" not in err and "none may be negative" in err and "np.float64" not in err, err
     code, _, err = run_cli(["run", "--gamma", "-1e308", "--out", str(tmp_path / "x.nc")])
     assert code == 2 and "--gamma -1e+308: must be non-negative" in err, err
+
+
+def test_floquet_scan_values_inside_the_model_range(tmp_path):
+    code, _, err = run_cli(["stability", "--floquet", "--floquet-gamma", "-1,2", "--out", str(tmp_path)])
+    assert code == 2 and "--floquet-gamma: '-1,2': give positive finite numbers" in err, err

@@ -14,7 +14,7 @@ import tomllib
 import numpy as np
 
 from ..core.grid import Grid
-from ..core.laws import CutoffLaw, LongTailLaw
+from ..core.laws import CutoffLaw, LongTailLaw, default_numbers
 from ..core.params import Params, check_number
 from ..core.state import initial_state
 
@@ -170,9 +170,12 @@ def add_model_flags(p: argparse.ArgumentParser, spinup: bool = False) -> None:
     g.add_argument("--mu", type=finite_float, default=1.0, help="viscosity μ (default %(default)s)")
     g.add_argument("--te", type=finite_float, default=2.0, help="T = c0², squared sound speed (default %(default)s)")
     g.add_argument("--law", choices=tuple(LAWS), default="cutoff", help="mean-speed law V0(ρ) (default %(default)s)")
-    g.add_argument("--rho-c", type=finite_float, default=0.501, help="cutoff law: locking density ρ_c (default %(default)s)")
-    g.add_argument("--beta", type=finite_float, default=None, help="cutoff: exponent β (default 2/3); longtail: β (default 0.5)")
-    g.add_argument("--alpha", type=finite_float, default=0.5, help="longtail law: α (default %(default)s)")
+    cutoff, longtail = default_numbers(CutoffLaw), default_numbers(LongTailLaw)
+    g.add_argument("--rho-c", type=finite_float, default=None,
+                   help=f"cutoff law: locking density ρ_c (default {cutoff['rho_c']:g})")
+    g.add_argument("--beta", type=finite_float, default=None,
+                   help=f"cutoff: exponent β (default {cutoff['beta']:.4g}); longtail: β (default {longtail['beta']:g})")
+    g.add_argument("--alpha", type=finite_float, default=None, help=f"longtail law: α (default {longtail['alpha']:g})")
     g.add_argument("--smoothing", type=finite_float, default=None, metavar="S",
                    help="cutoff law: smooth the locking edge over S (CutoffLaw(smoothing=S), docs/floquet.md: makes "
                    "|multiplier|(Gamma) smooth) (default: off, the paper's sharp law)")
@@ -276,13 +279,9 @@ def knot_values(args, rho_knots, default_law=None) -> np.ndarray:
 
     text = str(args.knot_values).strip()
     x = jnp.asarray(rho_knots)
-    beta = getattr(args, "beta", None)
-    if text == "cutoff":
-        law = CutoffLaw(rho_c=getattr(args, "rho_c", 0.501), beta=2.0 / 3.0 if beta is None else beta)
-        return np.asarray(law(x))
-    if text == "longtail":
-        law = LongTailLaw(alpha=getattr(args, "alpha", 0.5), beta=0.5 if beta is None else beta)
-        return np.asarray(law(x))
+    if text in ("cutoff", "longtail"):
+        cls = CutoffLaw if text == "cutoff" else LongTailLaw
+        return np.asarray(cls(**given_law_numbers(args, cls))(x))
     if text == "linear":
         top = float(np.asarray((default_law or CutoffLaw())(jnp.asarray(0.0))))
         return top * (1.0 - (np.asarray(rho_knots) - rho_knots[0]) / (rho_knots[-1] - rho_knots[0]))
@@ -307,6 +306,13 @@ def make_spline(args, default_law=None):
         raise ValueError(f"--knot-values {args.knot_values!r}: {e}") from None
 
 
+def given_law_numbers(args, law_class) -> dict:
+    """The law numbers given on the command line (--rho-c, --beta, --alpha) that `law_class` takes; the
+    others keep the law's own defaults (`jgran.core.laws.default_numbers`)."""
+    names = [k for k in ("rho_c", "beta", "alpha") if k in default_numbers(law_class)]
+    return {k: getattr(args, k) for k in names if getattr(args, k, None) is not None}
+
+
 def make_law(args):
     if args.law == "spline":
         return make_spline(args)
@@ -314,9 +320,9 @@ def make_law(args):
     if smoothing is not None and (args.law != "cutoff" or smoothing <= 0):
         raise ValueError(f"--smoothing {smoothing:g}: a positive smoothing of the cutoff law (--law cutoff)")
     if args.law == "cutoff":
-        return CutoffLaw(rho_c=args.rho_c, beta=2.0 / 3.0 if args.beta is None else args.beta, smoothing=smoothing)
+        return CutoffLaw(**given_law_numbers(args, CutoffLaw), smoothing=smoothing)
     if args.law == "longtail":
-        return LongTailLaw(alpha=args.alpha, beta=0.5 if args.beta is None else args.beta)
+        return LongTailLaw(**given_law_numbers(args, LongTailLaw))
     return LAWS[args.law]()  # the Enskog law, or a registered one: its default numbers
 
 

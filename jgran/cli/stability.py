@@ -221,6 +221,11 @@ def check_floquet_args(args) -> None:
         raise ValueError(f"--floquet-mu {mu}: the viscosity must be {'a finite number' if not math.isfinite(mu) else 'non-negative'}")
     check_params(Params(mu=mu))
     g = list(args.floquet_gamma)
+    for v in g:  # each scanned value must be one `jgran run` accepts
+        try:
+            check_params(Params(gamma=v, mu=mu))
+        except ValueError as e:
+            raise ValueError(f"--floquet-gamma {v:g}: {e}") from None
     if any(b <= a for a, b in zip(g, g[1:])):
         raise ValueError(f"--floquet-gamma {','.join(f'{v:g}' for v in g)}: give the Γ values in ascending order, each once "
                          "(the scan continues each periodic state from the previous one)")

@@ -237,6 +237,14 @@ class SplineLaw(eqx.Module):
         return d[-1] + jnp.sum(d[:-1] * (1.0 - ramp), axis=-1)
 
 
+def default_numbers(law_class) -> dict:
+    """The numbers a law takes when none is given (its constructor's defaults): the one place they are written."""
+    import inspect
+
+    return {k: p.default for k, p in inspect.signature(law_class.__init__).parameters.items()
+            if p.default is not inspect.Parameter.empty}
+
+
 def check_knot_positions(rho_knots) -> None:
     x = np.asarray(rho_knots, dtype=float)
     if x.ndim != 1 or len(x) < 2:
