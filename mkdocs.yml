@@ -53,9 +53,18 @@ markdown_extensions:
       anchor_linenums: true
       pygments_lang_class: true   # a language-* class on each block (the CSS wraps only text blocks)
   - pymdownx.inlinehilite
+  - pymdownx.arithmatex:  # $...$ and $$...$$, rendered by the bundled KaTeX (docs/javascripts/katex, offline)
+      generic: true
 
 extra_css:
   - stylesheets/extra.css
+  - javascripts/katex/katex.min.css
+
+# KaTeX 0.19.1 from the npm registry (MIT, its LICENSE beside it), bundled so that equations render offline
+extra_javascript:
+  - javascripts/katex/katex.min.js
+  - javascripts/katex/auto-render.min.js
+  - javascripts/katex-init.js
 
 plugins:
   - search
@@ -66,8 +75,8 @@ plugins:
       include: ["*.ipynb"]
       execute: false
       cache: false   # its default cache writes .cache/ into the repository
-      # the notebooks' $...$ (its template configures MathJax 2; the plugin's default URL is empty)
-      custom_mathjax_url: https://cdnjs.cloudflare.com/ajax/libs/mathjax/2.7.7/MathJax.js?config=TeX-AMS_CHTML-full,Safe
+      # no MathJax from a CDN: the notebooks' $...$ are rendered by the bundled KaTeX (extra_javascript)
+      custom_mathjax_url: ""
       include_source: true
       ignore_h1_titles: true
   - mkdocstrings:

@@ -8,6 +8,7 @@ is skipped without it.
 import ast
 import importlib.util
 import os
+import re
 import pathlib
 import subprocess
 import sys
@@ -83,6 +84,18 @@ def test_mkdocs_build_strict(tmp_path):
     solving = (site / "api" / "solving" / "index.html").read_text(encoding="utf-8")
     assert "Run model B from" in solving  # simulate's docstring
     notebook = (site / "notebooks" / "02_convection_rolls" / "index.html").read_text(encoding="utf-8")
-    assert "initial_state" in notebook and "MathJax" in notebook
+    assert "initial_state" in notebook
+    # equations render offline: arithmatex marks them, the bundled KaTeX (with its fonts) draws them, and no page
+    # loads a math script from elsewhere
+    index = (site / "index.html").read_text(encoding="utf-8")
+    assert 'class="arithmatex"' in index and "\\partial_t \\rho" in index
+    for page in (index, notebook):
+        assert "javascripts/katex/katex.min.js" in page and "javascripts/katex-init.js" in page
+    katex = site / "javascripts" / "katex"
+    assert (katex / "katex.min.js").stat().st_size > 100_000 and (katex / "auto-render.min.js").is_file()
+    assert len(list((katex / "fonts").glob("KaTeX_Main-Regular.woff2"))) == 1
+    for html in site.rglob("*.html"):
+        text = html.read_text(encoding="utf-8")
+        assert not re.search(r"<script[^>]+src=\"https?://[^\"]*(mathjax|katex)", text, re.IGNORECASE), html
     assert (site / "reproduction" / "index.html").is_file() and (site / "getting-started" / "index.html").is_file()
     assert not (ROOT / ".cache").exists() or not any((ROOT / ".cache").glob("mkdocs-jupyter/*")), "the build wrote a cache into the repository"
