@@ -154,9 +154,10 @@ class JgranParser(argparse.ArgumentParser):
 
 
 def one_line_errors(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """The parser, checked to be a `JgranParser` (whose errors are one line); the subcommands' parsers are."""
+    """The parser with one-line errors: a `JgranParser` (what `jgran.cli.build_parser` builds) has them; a
+    plain ArgumentParser (a subcommand added to a caller's own parser) gets JgranParser's `error`."""
     if not isinstance(parser, JgranParser):
-        raise TypeError(f"{parser.prog}: build jgran's parsers as JgranParser (jgran.cli.build_parser does)")
+        parser.error = lambda message: JgranParser.error(parser, message)
     return parser
 
 
