@@ -7,7 +7,7 @@ import importlib
 import os
 import sys
 
-SUBCOMMANDS = ("run", "sweep", "stability", "fit", "reproduce", "movie", "continue_")
+SUBCOMMANDS = ("run", "sweep", "stability", "fit", "reproduce", "movie", "continue_", "dem")
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:

@@ -54,6 +54,9 @@ def read_table(path, radius=None) -> Frames:
         with open(path, encoding="utf-8") as f:
             header = f.readline().strip().lstrip("#").strip()
         names = [h.strip() for h in header.replace(";", ",").split(",")]
+        with open(path, encoding="utf-8") as f:
+            if not any(line.strip() for line in list(f)[1:]):
+                raise ValueError(f"{path}: a header but no rows")
         try:
             data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
         except ValueError as e:
