@@ -41,7 +41,7 @@ def add_parser(subparsers):
     g.add_argument("--width", type=_float, default=40.0, help="box width in grain diameters (default %(default)s)")
     g.add_argument("--height", type=_float, default=40.0, help="plate to lid in grain diameters (default %(default)s)")
     n = g.add_mutually_exclusive_group()
-    n.add_argument("--layers", type=_float, default=None, help="fill: grains = layers x floor(width) (default 15)")
+    n.add_argument("--layers", type=_float, default=None, help="fill: grains = layers x floor(width) (default 20)")
     n.add_argument("--grains", type=int, default=None, help="fill: number of grains")
     g.add_argument("--restitution", type=_float, default=0.9, help="normal restitution e in (0, 1] (default %(default)s)")
     g.add_argument("--friction", type=_float, default=0.5, help="grain-grain friction coefficient (default %(default)s)")
@@ -49,7 +49,7 @@ def add_parser(subparsers):
     g.add_argument("--plate-friction", type=_float, default=0.5, help="plate friction (default %(default)s)")
     g.add_argument("--polydispersity", type=_float, default=0.1, help="diameters uniform in d (1 +- p) (default %(default)s)")
     g.add_argument("--seed", type=int, default=1, help="seed of the diameters and the start (default %(default)s)")
-    g.add_argument("--periods", type=int, default=60, help="recorded periods (default %(default)s)")
+    g.add_argument("--periods", type=int, default=200, help="recorded periods (default %(default)s)")
     g.add_argument("--spinup", type=int, default=20, help="shaken periods before recording (default %(default)s)")
     g.add_argument("--dt", type=_float, default=1e-3, help="LAMMPS timestep in sqrt(d/g) (default %(default)s)")
     g.add_argument("--frames-per-period", type=int, default=20, help="dumped frames per period (default %(default)s)")
@@ -60,6 +60,8 @@ def add_parser(subparsers):
     c.add_argument("--density-scale", type=_float, default=None, help="model density per area fraction (default 0.501/0.82)")
     c.add_argument("--model-walls", default=None, choices=("no-slip", "free-slip"),
                    help="the model's side walls in the observation file (default: no-slip, free-slip if --wall-friction 0)")
+    c.add_argument("--fit-periods", type=int, default=40, help="periods the fit integrates the model for (file attribute periods; default %(default)s)")
+    c.add_argument("--average-periods", type=int, default=4, help="the model's averaging window at the end (default %(default)s)")
     c.add_argument("--obs", default=None, metavar="FILE.nc", help="observation file (default DIR/observation.nc)")
     c.add_argument("--no-plot", action="store_true", help="no picture of the mean flow")
     p.set_defaults(_parser=p, _main=main)
@@ -125,7 +127,8 @@ def coarse_grain_folder(out, args, cfg=None):
     exp = {k: v for k, v in cfg.meta().items() if isinstance(v, (int, float, str))}
     exp["recorded_periods_used"] = (frames.n_frames / cfg.frames_per_period)
     ds = observation_dataset(fields, gamma=cfg.gamma, omega_dem=cfg.omega, experiment=exp, x_boundary=walls,
-                             density_scale=args.density_scale or DEFAULT_DENSITY_SCALE)
+                             density_scale=args.density_scale or DEFAULT_DENSITY_SCALE,
+                             fit_periods=args.fit_periods, average_periods=args.average_periods)
     write_observation(ds, obs)
     print(f"jgran dem: {frames.n_frames} frames ({frames.n_frames / cfg.frames_per_period:g} periods) -> {obs}: "
           f"{nx} x {nz} cells of {args.cell:g} d, amplitude max|psi| = {ds.attrs['amplitude']:.3g}, rolls {ds.attrs['n_rolls']}")

@@ -38,7 +38,7 @@ class DemConfig:
     period: float = 5.0  # forcing period, sqrt(d/g)
     width: float = 40.0  # box width, d
     height: float = 40.0  # plate to lid, d (at rest)
-    layers: float = 15.0
+    layers: float = 20.0
     grains: int = 0
     restitution: float = 0.9
     friction: float = 0.5
@@ -46,7 +46,7 @@ class DemConfig:
     plate_friction: float = 0.5
     polydispersity: float = 0.1  # radii uniform in [1 - p, 1 + p] x d/2
     seed: int = 1
-    periods: int = 60  # vibrated periods recorded
+    periods: int = 200  # vibrated periods recorded
     spinup: int = 20  # vibrated periods before recording
     settle: float = 20.0  # time to settle under gravity before shaking, sqrt(d/g)
     kn: float = 1.0e4  # normal stiffness, m g / d
