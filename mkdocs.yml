@@ -98,6 +98,7 @@ nav:
       - Sweeps and bifurcation diagrams: sweep.md
       - Regime maps: regimes.md
       - Fits of the mean-speed law: fit.md
+      - Model B against particles (DEM): particles.md
       - The robust scheme: robust-scheme.md
       - Implicit viscosity and drag (IMEX): imex.md
       - float64 and float32: precision.md

@@ -253,13 +253,16 @@ def test_tiny_dem_end_to_end_with_resume(tmp_path):
     out = str(tmp_path / "run")
     flags = ["--width", "12", "--height", "16", "--layers", "4", "--periods", "3", "--spinup", "1", "--cell", "2"]
     assert main(["dem", *flags, "--out", out]) == 0
-    ds = open_run(os.path.join(out, "observation.nc"))
-    ref = ds["rho_mean"].values.copy()
-    ds.close()
+    ref = read_lammps_dump(os.path.join(out, "dump.0001.txt"), dt=1e-3)
     os.remove(os.path.join(out, "restart.0001"))  # chunk 1 (the recorded periods) "killed"
     os.remove(os.path.join(out, "dump.0001.txt"))
     assert main(["dem", "--resume", out, "--cell", "2"]) == 0
+    again = read_lammps_dump(os.path.join(out, "dump.0001.txt"), dt=1e-3)
+    # the resumed chunk starts from the restart: its first frame is the original's (to the dump's 6 digits);
+    # later frames drift apart, as chaotic grains do (LAMMPS restarts are not bitwise)
+    np.testing.assert_array_equal(again.t, ref.t)
+    np.testing.assert_allclose(again.frame(0)[1], ref.frame(0)[1], rtol=1e-5)
     ds = open_run(os.path.join(out, "observation.nc"))
-    np.testing.assert_allclose(ds["rho_mean"].values, ref, atol=0.02)  # the same bed, recomputed from the restart
     assert ds.attrs["frames"] == 60 and os.path.exists(os.path.join(out, "observation.png"))
+    assert float(ds["rho_mean"].sum()) * 4.0 == pytest.approx(ds.attrs["density_scale"] * ds.attrs["grain_area"], rel=1e-12)
     ds.close()
