@@ -266,3 +266,24 @@ def test_tiny_dem_end_to_end_with_resume(tmp_path):
     assert ds.attrs["frames"] == 60 and os.path.exists(os.path.join(out, "observation.png"))
     assert float(ds["rho_mean"].sum()) * 4.0 == pytest.approx(ds.attrs["density_scale"] * ds.attrs["grain_area"], rel=1e-12)
     ds.close()
+
+
+COMMITTED = sorted(f for f in (os.listdir(DATA) if os.path.isdir(DATA) else []) if f.endswith(".nc"))
+
+
+@pytest.mark.skipif(not COMMITTED, reason="no committed DEM dataset")
+def test_committed_dataset_reads_as_fit_data_and_holds_the_grains_mass():
+    from jgran import open_run
+    from jgran.apps.fit.data import condition_from_dataset
+
+    for name in COMMITTED:
+        ds = open_run(os.path.join(DATA, name))
+        try:
+            c = condition_from_dataset(ds, name, observables=("rho_mean", "flux"))
+            a = ds.attrs
+            mass = a["density_scale"] * a["grain_area"] / a["cell_diameters"] ** 2  # cells of dx = 1
+            assert float(np.sum(c.data["rho_mean"])) == pytest.approx(mass, rel=1e-12), name
+            assert float(np.sum(c.state0.rho)) == pytest.approx(mass, rel=1e-12), name
+            assert c.grid.x_boundary == ("free-slip" if a["dem_wall_friction"] == 0 else "no-slip"), name
+        finally:
+            ds.close()
