@@ -1,7 +1,8 @@
 """A first calibration of model B on the committed DEM data (docs/particles.md): fit on a training subset,
 predict the held-out runs, and compare them run by run.
 
-    python docs/scripts/particles_calibrate.py       # docs/figures/particles/calibration.{json,png}
+    python docs/scripts/particles_calibrate.py profile,flux   # docs/figures/particles/calibration_profile_flux.json
+    python docs/scripts/particles_calibrate.py profile        # the density profile alone: calibration_profile.json
 
 The observation files at 4-d cells (`*_cell4.nc`, 10 cells across a 40-d box) keep the PDE small.
 """
@@ -23,9 +24,9 @@ HERE = os.path.dirname(__file__)
 DATA = os.path.join(HERE, "..", "data", "particles")
 OUT = os.path.join(HERE, "..", "figures", "particles")
 TRAIN = ["w40_g2.25", "w40_g3"]
-TEST = ["w40_g2", "w40_g2.5", "w40_g4", "w40_g1.5", "w40_g2.25_frictionless", "w20_g2.25", "w80_g2.25"]
+TEST = ["w40_g2", "w40_g2.5", "w40_g4", "w40_g1.5", "w40_g2.25_frictionless", "w40_g2.25_frictionless_all", "w20_g2.25", "w80_g2.25"]
 NAMES = ("beta", "rho_c", "te")
-OBS = ("profile", "flux")
+OBS = tuple(sys.argv[1].split(",")) if len(sys.argv) > 1 else ("profile", "flux")
 
 
 def path(name):
@@ -36,7 +37,7 @@ def predict(name, values):
     """The model's period-mean fields for one observation file with the fitted numbers."""
     ds = jgran.open_run(path(name))
     try:
-        c = condition_from_dataset(ds, name, observables=OBS)
+        c = condition_from_dataset(ds, name, observables=("profile",))
         data = {k: np.asarray(ds[k].values) for k in ("rho_mean", "jx_mean", "jz_mean", "psi")}
         attrs = dict(ds.attrs)
     finally:
@@ -80,12 +81,12 @@ def compare(grid, dem, mod):
 def main():
     os.makedirs(OUT, exist_ok=True)
     t0 = time.perf_counter()
-    res = jgran.fit([path(n) for n in TRAIN], NAMES, observables=OBS, weights={"profile": 1.0, "flux": 1.0},
+    res = jgran.fit([path(n) for n in TRAIN], NAMES, observables=OBS, weights={k: 1.0 for k in OBS},
                     adam_steps=30, lm_steps=6, callback=lambda ph, i, loss, v: print(ph, i, f"{loss:.5g}", v, flush=True))
     fit_s = time.perf_counter() - t0
     values = {k: float(res.values[k]) for k in NAMES}
     start = {k: float(res.initial[k]) for k in NAMES}
-    out = {"train": TRAIN, "params": values, "start": start, "uncertainties": {k: float(res.uncertainties[k]) for k in NAMES},
+    out = {"observables": OBS, "train": TRAIN, "params": values, "start": start, "uncertainties": {k: float(res.uncertainties[k]) for k in NAMES},
            "loss": res.loss, "message": res.message, "fit_seconds": fit_s, "runs": {}}
     for name in TRAIN + TEST:
         if not os.path.exists(path(name)):
@@ -98,7 +99,7 @@ def main():
         print(f"{name:26s} {out['runs'][name]['role']:8s} profile err {r['profile_rms_error']:.3f}/{r['profile_rms_dem']:.3f} "
               f"flux corr {r['flux_correlation']:+.2f} amp {r['amp_model']:.3g}/{r['amp_dem']:.3g} rolls {r['rolls_model']} vs {r['rolls_dem']}",
               flush=True)
-    with open(os.path.join(OUT, "calibration.json"), "w") as f:
+    with open(os.path.join(OUT, f"calibration_{'_'.join(OBS)}.json"), "w") as f:
         json.dump(jgran.json_safe(out), f, indent=1)
 
 

@@ -16,3 +16,4 @@ run w40_g2.25_frictionless --gamma 2.25 --wall-friction 0
 run w20_g2.25 --gamma 2.25 --width 20              # aspect 0.5
 run w80_g2.25 --gamma 2.25 --width 80              # aspect 2
 run w40_g2.25_frictionless_all --gamma 2.25 --wall-friction 0 --plate-friction 0   # no wall friction anywhere
+run w20_tall_g2.25 --gamma 2.25 --width 20 --layers 40 --height 60   # aspect 0.5 of the bed: a vertically long container

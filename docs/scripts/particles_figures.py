@@ -37,7 +37,11 @@ def summary(ds):
     z = ds["z"].values
     bed = float(np.sum(prof * 1.0) / max(prof.max(), 1e-12))  # bed height (cells) of a bed at its peak density
     w = wall_flow(ds)
+    top = float(z[np.flatnonzero(prof >= 0.2 * prof.max())[-1]] + 0.5)  # the bed's top: the last row above 20 % of the peak
+    psi = ds["psi"].values
+    amp_bed = float(np.abs(psi[:, ds["z_corner"].values <= top]).max())  # the dilute top's noise left out
     return {
+        "bed_top_cells": top, "amplitude_bed": amp_bed,
         "gamma": float(a["gamma"]), "width_d": float(a["dem_width"]), "height_d": float(a["dem_height"]),
         "wall_friction": float(a["dem_wall_friction"]), "grains": int(a["dem_n_grains"]),
         "amplitude": float(a["amplitude"]), "rolls_25pct": [{"sense": r.sense, "x": r.x, "z": r.z, "peak": r.peak} for r in rolls],
@@ -52,6 +56,9 @@ def main():
     os.makedirs(OUT, exist_ok=True)
     files = sorted(glob.glob(os.path.join(DATA, "*.nc")))
     files = [f for f in files if "_cell4" not in f]
+    order = ["w40_g1.5", "w40_g2", "w40_g2.25", "w40_g2.5", "w40_g3", "w40_g4", "w40_g2.25_frictionless",
+             "w40_g2.25_frictionless_all", "w20_g2.25", "w20_tall_g2.25", "w80_g2.25"]
+    files.sort(key=lambda f: order.index(os.path.basename(f)[:-3]) if os.path.basename(f)[:-3] in order else 99)
     out = {}
     n = len(files)
     cols = 3
@@ -68,21 +75,27 @@ def main():
         ax.axis("off")
     fig.tight_layout()
     save_png(fig, os.path.join(OUT, "mean_flows.png"), dpi=70)
-    g = sorted((v["gamma"], v["amplitude"]) for k, v in out.items() if k.startswith("w40_g") and "frictionless" not in k)
-    fig, ax = plt.subplots(figsize=(4.5, 3.4))
-    ax.plot(*zip(*g), "o-", label="DEM, 40 d box, frictional walls")
+    g = sorted((v["gamma"], v["amplitude_bed"], -0.5 * (v["jz_wall_left"] + v["jz_wall_right"]))
+               for k, v in out.items() if k.startswith("w40_g") and "frictionless" not in k)
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(8.5, 3.4))
+    ax.plot([a for a, _, _ in g], [b for _, b, _ in g], "o-", label="DEM, 40 d box, frictional walls")
+    bx.plot([a for a, _, _ in g], [c for _, _, c in g], "o-", label="DEM, 40 d box, frictional walls")
     for k, v in out.items():
         if "frictionless" in k:
-            ax.plot(v["gamma"], v["amplitude"], "s", label="frictionless walls")
+            lab = "frictionless side walls and lid" if k.endswith("frictionless") else "frictionless walls and plate"
+            ax.plot(v["gamma"], v["amplitude_bed"], "s", label=lab)
+            bx.plot(v["gamma"], -0.5 * (v["jz_wall_left"] + v["jz_wall_right"]), "s", label=lab)
     ax.set_xlabel("Γ")
-    ax.set_ylabel("max|ψ| (model units)")
+    ax.set_ylabel("max|ψ| in the bed (model units)")
+    bx.set_xlabel("Γ")
+    bx.set_ylabel("downward flux at the walls, −jz (model units)")
     ax.legend(fontsize=7)
     fig.tight_layout()
     save_png(fig, os.path.join(OUT, "amplitude.png"), dpi=100)
     with open(os.path.join(OUT, "summary.json"), "w") as f:
         json.dump(out, f, indent=1)
     for k, v in out.items():
-        print(f"{k:28s} G={v['gamma']:<5g} amp={v['amplitude']:.4f} rolls={len(v['rolls_25pct'])} down={v['down_at_walls']} "
+        print(f"{k:28s} G={v['gamma']:<5g} amp={v['amplitude']:.4f} amp_bed={v['amplitude_bed']:.4f} rolls={len(v['rolls_25pct'])} down={v['down_at_walls']} "
               f"jz(L,M,R)=({v['jz_wall_left']:+.4f},{v['jz_middle']:+.4f},{v['jz_wall_right']:+.4f}) bed={v['bed_height_cells']:.1f} "
               f"rho_peak={v['rho_peak']:.3f}@{v['z_rho_peak']:.1f} T={v['T_model_bed']:.4f} "
               + " ".join(f"{r['sense'][:5]}({r['x']:.0f},{r['z']:.0f})" for r in v["rolls_25pct"]))
