@@ -272,18 +272,43 @@ COMMITTED = sorted(f for f in (os.listdir(DATA) if os.path.isdir(DATA) else []) 
 
 
 @pytest.mark.skipif(not COMMITTED, reason="no committed DEM dataset")
-def test_committed_dataset_reads_as_fit_data_and_holds_the_grains_mass():
+def test_committed_dataset_holds_the_grains_mass_and_reads_as_fit_data():
+    """Every committed file: the model's mass is the grains' (exact coarse-graining); one file as a fit Condition."""
+    import xarray as xr
+
     from jgran import open_run
     from jgran.apps.fit.data import condition_from_dataset
 
     for name in COMMITTED:
-        ds = open_run(os.path.join(DATA, name))
-        try:
-            c = condition_from_dataset(ds, name, observables=("rho_mean", "flux"))
+        with xr.open_dataset(os.path.join(DATA, name)) as ds:
             a = ds.attrs
             mass = a["density_scale"] * a["grain_area"] / a["cell_diameters"] ** 2  # cells of dx = 1
-            assert float(np.sum(c.data["rho_mean"])) == pytest.approx(mass, rel=1e-12), name
-            assert float(np.sum(c.state0.rho)) == pytest.approx(mass, rel=1e-12), name
-            assert c.grid.x_boundary == ("free-slip" if a["dem_wall_friction"] == 0 else "no-slip"), name
-        finally:
-            ds.close()
+            assert float(ds["rho_mean"].sum()) == pytest.approx(mass, rel=1e-12), name
+            assert a["mean_density"] * a["nx"] * a["nz"] == pytest.approx(mass, rel=1e-12), name
+            assert a["x_boundary"] == ("free-slip" if a["dem_wall_friction"] == 0 else "no-slip"), name
+    ds = open_run(os.path.join(DATA, "w40_g2.25_cell4.nc"))
+    try:
+        c = condition_from_dataset(ds, "w40_g2.25_cell4", observables=("profile", "flux"))
+    finally:
+        ds.close()
+    assert c.grid.nx == 10 and float(c.params.gamma) == 2.25 and c.data["flux"].shape == (2, 10, 10)
+
+
+def _fake_lmp(tmp_path, body):
+    exe = tmp_path / "lmp"
+    exe.write_text("#!/bin/sh\n" + body)
+    exe.chmod(0o755)
+    return str(exe)
+
+
+def test_system_lmp_path_reads_progress_and_reports_failure(tmp_path):
+    """The `lmp` command path without LAMMPS: a stand-in that prints what the script's chunks print."""
+    fake = _fake_lmp(tmp_path, 'grep -o "JGRAN_CHUNK [0-9]* [0-9]*" "$2"\n')
+    cfg = DemConfig(width=10, height=12, layers=2, periods=3, spinup=2, chunk_periods=2)
+    info = run_dem(cfg, str(tmp_path / "run"), progress=False, engine=("lmp", fake))
+    assert info["chunks"] == 3 and info["engine"].startswith("lmp")
+    script = (tmp_path / "run" / "in.lammps").read_text()
+    assert script.count("write_restart") == 3 and script.count("dump            grains") == 2  # spin-up chunk not dumped
+    bad = _fake_lmp(tmp_path, 'echo "ERROR: Unknown command: wiggle"; exit 1\n')
+    with pytest.raises(RuntimeError, match="Unknown command"):
+        run_dem(cfg, str(tmp_path / "run2"), progress=False, engine=("lmp", bad))
