@@ -312,3 +312,19 @@ def test_system_lmp_path_reads_progress_and_reports_failure(tmp_path):
     bad = _fake_lmp(tmp_path, 'echo "ERROR: Unknown command: wiggle"; exit 1\n')
     with pytest.raises(RuntimeError, match="Unknown command"):
         run_dem(cfg, str(tmp_path / "run2"), progress=False, engine=("lmp", bad))
+
+
+@pytest.mark.slow
+def test_jgran_fit_reads_the_committed_dem_data(tmp_path):
+    """`jgran fit --data` on a committed observation file: a few steps of beta, rho_c lower the loss."""
+    import json
+
+    from jgran.cli import main
+
+    out = tmp_path / "fit.json"
+    rc = main(["fit", "--data", os.path.join(DATA, "w40_g2.25_cell4.nc"), "--params", "beta,rho_c", "--observables", "profile",
+               "--adam-steps", "4", "--lm-steps", "0", "--no-plot", "--quiet", "--out", str(out)])
+    assert rc == 0
+    res = json.loads(out.read_text())
+    history = res["loss_history"]
+    assert history[-1] < history[0]
