@@ -113,6 +113,7 @@ nav:
       - 1. Fixed bed and bouncing: notebooks/01_fixed_bed_and_bouncing.ipynb
       - 2. Convection rolls: notebooks/02_convection_rolls.ipynb
       - 3. Aspect ratio and laws: notebooks/03_aspect_ratio_and_laws.ipynb
+      - 4. Model B against particles: notebooks/04_particles.ipynb
   - API reference:
       - api/index.md
       - Model: api/model.md
