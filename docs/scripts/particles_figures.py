@@ -77,7 +77,20 @@ def main():
     save_png(fig, os.path.join(OUT, "mean_flows.png"), dpi=70)
     g = sorted((v["gamma"], v["amplitude_bed"], -0.5 * (v["jz_wall_left"] + v["jz_wall_right"]))
                for k, v in out.items() if k.startswith("w40_g") and "frictionless" not in k)
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(8.5, 3.4))
+    fig, (ax, bx, cx) = plt.subplots(1, 3, figsize=(12.5, 3.4))
+    cal_path = os.path.join(OUT, "calibration_profile.json")
+    if os.path.exists(cal_path):  # the fitted model against the DEM, both on the 4-d cells of the fit
+        with open(cal_path) as f:
+            cal = json.load(f)
+        pts = sorted((out.get(k, {}).get("gamma", float("nan")), r["fitted"]["amp_dem"], r["fitted"]["amp_model"])
+                     for k, r in cal["runs"].items() if k.startswith("w40_g") and "frictionless" not in k and "error" not in r["fitted"])
+        cx.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label="DEM")
+        cx.plot([p[0] for p in pts], [p[2] for p in pts], "s--", label="model B, fitted (rolls of the opposite sense)")
+        cx.set_xlabel("Γ")
+        cx.set_ylabel("max|ψ|, 4-d cells (model units)")
+        cx.legend(fontsize=7)
+    else:
+        cx.axis("off")
     ax.plot([a for a, _, _ in g], [b for _, b, _ in g], "o-", label="DEM, 40 d box, frictional walls")
     bx.plot([a for a, _, _ in g], [c for _, _, c in g], "o-", label="DEM, 40 d box, frictional walls")
     for k, v in out.items():
