@@ -321,7 +321,8 @@ def run_dem(cfg: DemConfig, out: str, resume: bool = False, progress: bool = Tru
         raise ValueError(f"--out {out}: holds a run already; --resume {out} continues it, or choose another folder")
     if resume and first >= len(plan):
         return {"engine": kind, "seconds": 0.0, "chunks": 0}
-    write_inputs(cfg, out) if not resume else None
+    if not resume:
+        write_inputs(cfg, out)
     restart = os.path.join(out, f"restart.{first - 1:04d}") if first else None
     t0 = time.perf_counter()
     bar = tqdm(total=sum(n for _, n, _ in plan), initial=sum(n for _, n, _ in plan[:first]), unit="period",
