@@ -107,6 +107,7 @@ nav:
       - Sweeps and bifurcation diagrams: sweep.md
       - Regime maps: regimes.md
       - Fits of the mean-speed law: fit.md
+      - Model B against particles (DEM): particles.md
       - The robust scheme: robust-scheme.md
       - Implicit viscosity and drag (IMEX): imex.md
       - float64 and float32: precision.md
@@ -121,6 +122,7 @@ nav:
       - 1. Fixed bed and bouncing: notebooks/01_fixed_bed_and_bouncing.ipynb
       - 2. Convection rolls: notebooks/02_convection_rolls.ipynb
       - 3. Aspect ratio and laws: notebooks/03_aspect_ratio_and_laws.ipynb
+      - 4. Model B against particles: notebooks/04_particles.ipynb
   - API reference:
       - api/index.md
       - Model: api/model.md
