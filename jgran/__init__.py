@@ -10,6 +10,7 @@ Floquet analysis, files and pictures. The subpackages are the layers they come f
     theory/     the paper's analytic results: the fixed-bed ODE, section III, Appendix B
     files/      the run and sweep file formats (writer and reader side by side)
     plots/      pictures and movies
+    particles/  a particle simulation of the bed (LAMMPS) and its coarse-graining into model fields
     apps/       sweeps, fits, the paper's reproduction, studies
     cli/        the command line: parse, call one of the above, write
 

@@ -7,7 +7,7 @@ import pathlib
 
 import jgran
 
-ORDER = ("core", "integrate", "analysis", "theory", "files", "plots", "apps", "cli")  # bottom to top
+ORDER = ("core", "integrate", "analysis", "theory", "files", "plots", "particles", "apps", "cli")  # bottom to top
 ROOT = pathlib.Path(jgran.__file__).parent
 
 

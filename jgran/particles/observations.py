@@ -46,8 +46,13 @@ def observation_dataset(fields: CoarseFields, *, gamma: float, omega_dem: float,
     attributes describing the particle run (stored with a `dem_` prefix), `fit_periods` and
     `average_periods`: how long the fit integrates the model and over how many periods it averages.
     """
-    import jgran
-    from jgran import CutoffLaw, Grid, Params
+    from ..analysis.diagnostics import find_rolls, streamfunction
+    from ..core.grid import Grid
+    from ..core.laws import CutoffLaw, default_numbers
+    from ..core.params import Params
+    from ..core.state import initial_state
+    from ..files.io import grid_attrs, params_attrs
+    from ..integrate.solve import choose_steps_per_period
 
     if not gamma >= 0:
         raise ValueError(f"gamma = {gamma}: must be >= 0")
@@ -58,7 +63,8 @@ def observation_dataset(fields: CoarseFields, *, gamma: float, omega_dem: float,
     g = fields.grid
     if abs(g.dx - g.dz) > 1e-12 * g.dx:
         raise ValueError(f"cells {g.dx} x {g.dz} grain lengths: the observation file needs square cells")
-    m = {"tau": 1.0, "mu": 1.0, "te": 2.0, "rho_c": 0.501, "beta": 2 / 3}
+    m = {k: v for k, v in default_numbers(Params).items() if k in ("tau", "mu", "te")}  # the paper's defaults
+    m.update({k: v for k, v in default_numbers(CutoffLaw).items() if k in ("rho_c", "beta")})
     m.update(model or {})
     cell = g.dx / diameter  # cell size in grain diameters
     speed_unit = cell * diameter * omega_dem / omega_model  # one model speed unit in grain units
@@ -68,10 +74,10 @@ def observation_dataset(fields: CoarseFields, *, gamma: float, omega_dem: float,
     grid = Grid(nx=g.nx, nz=g.nz, dx=1.0, x_boundary=x_boundary)
     params = Params(gamma=float(gamma), omega=float(omega_model), tau=m["tau"], mu=m["mu"], te=m["te"],
                     law=CutoffLaw(rho_c=m["rho_c"], beta=m["beta"]))
-    state0 = jgran.initial_state(grid, float(rho.mean()), 1e-3, 0)
-    spp, _ = jgran.choose_steps_per_period(method, params, grid, state0)
-    psi = np.asarray(jgran.streamfunction(face_flux_x(jx), grid))
-    rolls = jgran.find_rolls(psi, grid)
+    state0 = initial_state(grid, float(rho.mean()), 1e-3, 0)
+    spp, _ = choose_steps_per_period(method, params, grid, state0)
+    psi = np.asarray(streamfunction(face_flux_x(jx), grid))
+    rolls = find_rolls(psi, grid)
     K = fields.phi_phase.shape[0]
     phase_c = 0.5 * (fields.phase_edges[1:] + fields.phase_edges[:-1])
     coords = {
@@ -102,8 +108,8 @@ def observation_dataset(fields: CoarseFields, *, gamma: float, omega_dem: float,
     ds["phi_mean"].attrs = {"long_name": "area fraction of grains (exact disc-cell overlaps)"}
     ds["temperature"].attrs = {"long_name": "granular temperature per degree of freedom about the phase-resolved mean flow, model units"}
     ds["temperature_grains"].attrs = {"long_name": "granular temperature, grain units (d g)"}
-    ds.attrs.update(jgran.io.params_attrs(params))
-    ds.attrs.update(jgran.io.grid_attrs(grid))
+    ds.attrs.update(params_attrs(params))
+    ds.attrs.update(grid_attrs(grid))
     ds.attrs.update({
         "method": method, "dt": 2 * math.pi / omega_model / spp, "periods": int(fit_periods),
         "average_periods": int(average_periods), "mean_density": float(rho.mean()), "noise": 1e-3, "seed": 0,
@@ -124,6 +130,6 @@ def observation_dataset(fields: CoarseFields, *, gamma: float, omega_dem: float,
 
 def write_observation(ds: xr.Dataset, path) -> None:
     """Write the observation file atomically (`jgran.files.io.write_dataset`)."""
-    import jgran
+    from ..files.io import write_dataset
 
-    jgran.write_dataset(ds, path)
+    write_dataset(ds, path)
