@@ -334,7 +334,8 @@ def test_an_undetermined_parameter_has_no_uncertainty_and_strict_json():
     """A zero column of J (the loss does not change with the parameter): no '± 0', null in the JSON."""
     from types import SimpleNamespace
 
-    from jgran.apps.fit.optimise import _gauss_newton, json_safe
+    from jgran.apps.fit.optimise import _gauss_newton
+    from jgran.files.io import json_safe
 
     J = np.stack([np.linspace(1.0, 2.0, 10), np.zeros(10)], axis=1)
     r = np.linspace(-1e-3, 1e-3, 10)
@@ -399,3 +400,110 @@ def test_float32_fit_converges(small_files):
     assert res.precision == "float32"
     assert res.converged, res.message
     assert abs(res.values["beta"] - TRUTH["beta"]) < 1e-4, res.values
+
+
+# ----------------------------------------------------------------------------- issue 32 item 3, issue 35 items 4, 5, 9
+
+
+def test_forward_jacobian_equals_central_differences(problem):
+    """The exact Jacobian (forward mode through diffrax's ForwardMode: p tangents in one program) against
+    central differences (h = 1e-5), the test reference: equal to 1e-6 of the largest entry, and each
+    column to 1e-6 of its own size (beta, rho_c and one Gamma per file: four columns)."""
+    u = problem.to_u({"beta": 0.6, "rho_c": 0.52, "gamma": [2.25, 1.5]})
+    r, J, ok = problem.jacobian(u)
+    r_fd, J_fd, ok_fd = problem.jacobian(u, "fd")
+    assert ok and ok_fd and J.shape == (problem.n_residuals, 4)
+    np.testing.assert_allclose(r, r_fd, rtol=0, atol=1e-14)
+    assert np.max(np.abs(J - J_fd)) <= 1e-6 * np.max(np.abs(J))
+    col = np.max(np.abs(J), axis=0)
+    assert np.all(np.max(np.abs(J - J_fd), axis=0) <= 1e-6 * col), np.max(np.abs(J - J_fd), axis=0) / col
+    # and 2 J^T r is the reverse-mode gradient of r.r
+    _, g, _ = problem.value_and_grad(u)
+    np.testing.assert_allclose(2 * J.T @ r, g, rtol=1e-10)
+
+
+class _Toy(__import__("equinox").Module):
+    """r(u) = (u - 3, (u - 3) / 10) whose 'solve' fails (ok False: infinite residuals) above u = 1.5."""
+
+    def __call__(self, u):
+        import jax.numpy as jnp
+
+        r = jnp.stack([u[0] - 3.0, 0.1 * (u[0] - 3.0)])
+        ok = u[0] < 1.5
+        return jnp.where(ok, r, jnp.inf), (ok, [])
+
+
+class _ToyProblem:
+    n_jacobian = 0
+
+    def model(self, adjoint="forward"):
+        return _Toy()
+
+    def jacobian(self, u, method="forward"):
+        from jgran.apps.fit.problem import jacobian_forward
+
+        r, J, ok, _ = jacobian_forward(_Toy(), jnp.asarray(u, dtype=float))
+        return np.array(r), np.array(J), bool(ok)
+
+    def values(self, u):
+        return {"x": float(u[0])}
+
+
+def test_a_failed_solve_rejects_the_step():
+    """optimistix's trust region rejects a trial whose solve fails (infinite residuals): the Gauss-Newton
+    step to u = 3 lands where the model fails, is rejected, and the refinement goes on from the last good
+    point with shorter steps; the failure is never accepted."""
+    from jgran.apps.fit.lm import levenberg_marquardt
+
+    out = levenberg_marquardt(_ToyProblem(), np.array([0.0]), max_trials=12)
+    assert 0 < out.accepted < out.trials, (out.accepted, out.trials)
+    assert 0.0 < out.u[0] < 1.5 and np.isfinite(out.loss) and out.loss < 1.01 * 9.0
+    # and in the model: the failure is infinite residuals, not NaN (a rejected step, not a NaN Jacobian)
+    r, J, ok = _ToyProblem().jacobian(np.array([2.0]))
+    assert not ok and np.all(np.isinf(r)) and np.all(J == 0)
+
+
+def test_a_spline_fit_moves_and_the_loss_at_the_files_values_is_the_files_law(small_files, tmp_path):
+    """Issue 35 items 4 and 5. From the straight line (V0(0) of the files' law falling to 0 at the last
+    knot: that drop at its floor 1e-6, softplus saturated), LM made 0 accepted steps in 10 trials and
+    printed the start as the learned law: Marquardt's scaling divided the steps by a column norm of
+    1e-6 (now floored at 1e-2 of the largest). And `loss_at_file_values` was the loss at that start, not
+    the files' own law's: noise-free files, so the files' law fits them to rounding."""
+    from jgran import SplineLaw
+
+    x = np.linspace(0.0, 0.6, 5)
+    v0 = float(np.asarray(load_conditions(small_files[:1], ("rho_mean",))[0].params.law(jnp.asarray(0.0))))
+    start = SplineLaw.from_values(x, v0 * (1.0 - x / 0.6))
+    res = fit(small_files, ["knots"], law=start, adam_steps=0, lm_steps=10)
+    assert res.moved and res.lm_steps > 0, res.message
+    assert res.loss < 0.5 * res.loss_history[0]
+    assert res.loss_at_file_values < 1e-20 < res.loss_history[0]
+    d = res.to_dict()
+    assert d["moved_from_start"] is True and d["evaluations"]["jacobian"] >= res.lm_trials
+
+
+def test_a_fit_that_does_not_move_says_so(small_files, monkeypatch):
+    """A result that equals its start is not printed as a fit: one warning line, moved_from_start false."""
+    import jgran.apps.fit.optimise as opt
+    from jgran.apps.fit.lm import LMOutcome
+
+    real = opt.levenberg_marquardt
+
+    def stuck(problem, u, **kw):
+        out = real(problem, u, **{**kw, "max_trials": 0})
+        return LMOutcome(out.u, out.r, out.J, out.loss, 0, 10, False, "iteration limit reached")
+
+    monkeypatch.setattr(opt, "levenberg_marquardt", stuck)
+    res = fit(small_files, ("beta",), {"beta": 0.6}, adam_steps=0)
+    assert not res.moved and not res.converged and res.message.startswith("not moved"), res.message
+    assert res.to_dict()["moved_from_start"] is False
+    assert sum("did not move from its start" in w for w in res.warnings) == 1
+
+
+def test_cli_refuses_a_negative_knot(small_files, tmp_path, capsys):
+    """Issue 35 item 9: --knots=-0.2,0.3,0.6 was accepted (densities are >= 0); refused in one line."""
+    out = tmp_path / "f.json"
+    code = cli_main(["fit", "--data", small_files[0], "--law", "spline", "--knots=-0.2,0.3,0.6", "--params", "knots",
+                     "--out", str(out), "--no-plot"])
+    err = capsys.readouterr().err
+    assert code == 2 and "< 0" in err and err.count("\n") == 1 and not out.exists(), err

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 import time
@@ -55,7 +54,10 @@ def add_parser(subparsers):
     g.add_argument("--adam-steps", type=int, default=100, help="at most this many Adam steps (default %(default)s; 0 for none)")
     g.add_argument("--lr", type=finite_float, default=0.05, help="Adam learning rate in the transformed parameters (default %(default)s)")
     g.add_argument("--lm-steps", type=int, default=20, help="at most this many Levenberg-Marquardt steps (default %(default)s; 0 for none)")
-    g.add_argument("--jacobian", choices=("fd", "reverse"), default="fd", help="Jacobian of the refinement and covariance (default %(default)s)")
+    g.add_argument("--jacobian", choices=("forward", "reverse", "fd"), default="forward",
+                   help="Jacobian at the accepted points (stopping tests, covariance, GCV): forward (exact, forward mode "
+                   "through the solve), reverse (exact, one reverse pass per residual) or fd (central differences) "
+                   "(default %(default)s)")
     g.add_argument("--checkpoints", type=positive_int, default=None, help="reverse-mode checkpoints (default: ~sqrt(2 x steps), equinox's choice)")
     g = p.add_argument_group("synthetic tests and output")
     g.add_argument("--add-noise", type=finite_float, default=0.0, metavar="REL", help="add Gaussian noise of REL x RMS to each observable (default none)")
@@ -139,16 +141,16 @@ def _main(args) -> int:
 
         truth = _file_laws(conditions)
         law = make_spline(args, default_law=conditions[0].params.law)
+        if law.rho_knots[0] < 0:
+            raise ValueError(f"--knots {args.knots}: a knot at rho = {law.rho_knots[0]:g} < 0; densities are >= 0 (V0 is "
+                             "constant below the first knot): start the knots at 0 or above")
         from ..core.params import NUMBERS as _numbers
 
         wrong = [n for n in names if n not in _numbers and n not in ("knots", "law.knots") and not n.startswith("knots.")]
         if wrong:
             raise ValueError(f"--params {','.join(wrong)}: with --law spline the law's numbers are its knots (--params "
                              "knots); the model's own numbers (gamma, tau, ...) may be fitted beside them")
-        import equinox as eqx
-
-        conditions = [dataclasses.replace(c, params=eqx.tree_at(lambda p: p.law, c.params, law)) for c in conditions]
-    laws = {type(c.params.law).__name__ for c in conditions}
+    laws = {type(c.params.law).__name__ for c in conditions} if law is None else {type(law).__name__}
     from ..core.params import NUMBERS
 
     shared_law_numbers = [n for n in names if n not in per_file and n not in NUMBERS]
@@ -183,6 +185,7 @@ def _main(args) -> int:
             noise_seed=args.noise_seed,
             callback=progress,
             smoothness=smoothness,
+            law=law,
         )
     return _write(args, result, start, plot_path, log, truth)
 
@@ -235,7 +238,7 @@ class _IterationLog:
     def _line(self, obj):
         import json
 
-        from ..apps.fit.optimise import json_safe
+        from ..files.io import json_safe
 
         if self.f is None:
             os.makedirs(os.path.dirname(os.path.abspath(self.path)), exist_ok=True)
@@ -282,7 +285,7 @@ def _write(args, result, start, plot_path, log, truth=()) -> int:
     import json
 
     from ..apps.fit import peak_rss_mb, plot_fit, summary_lines
-    from ..apps.fit.optimise import json_safe
+    from ..files.io import json_safe
     from ..files.io import atomic_write
     from .common import warn
 
@@ -317,9 +320,11 @@ def _write(args, result, start, plot_path, log, truth=()) -> int:
         print(line)
     spline = result.extra.get("spline")
     if spline is not None:
-        print(f"learned V0 (smoothness weight {spline['lambda']:.3g} by {spline['rule']}, {spline['trace_h']:.2f} effective "
-              "parameters): " + ", ".join(f"V0({x:g}) = {v:.4g} ± {s:.2g}" for x, v, s in
-                                          zip(spline["rho_knots"], spline["values"], spline["sigma"])))
+        from ..core.laws import SPLINE_FLOOR
+
+        print(f"{'learned V0' if result.moved else 'V0 NOT LEARNED (the start; the fit did not move)'} (smoothness weight {spline['lambda']:.3g} by {spline['rule']}, {spline['trace_h']:.2f} effective "
+              "parameters): " + ", ".join(f"V0({x:g}) = 0 (at its bound)" if v < SPLINE_FLOOR else f"V0({x:g}) = {v:.4g} ± {s:.2g}"
+                                          for x, v, s in zip(spline["rho_knots"], spline["values"], spline["sigma"])))
     if args.profile:
         c = out["cost"]
         print(

@@ -1,12 +1,12 @@
 """The Levenberg-Marquardt refinement of a fit: optimistix's `LevenbergMarquardt` (damped
-Gauss-Newton steps solved by lineax's QR, trust-region acceptance), stepped one iteration at a
-time from the host so that each accepted step is logged and the fit's own stopping tests apply.
+Gauss-Newton steps solved by lineax's QR, trust-region acceptance) on the fit's residuals, a pure
+JAX function of u (`FitProblem.model`), its Jacobian by forward mode (optimistix's `jac="fwd"`:
+p tangents through diffrax's `ForwardMode`, in the one compiled step).
 
-The residuals and their Jacobian stay the problem's host-side evaluations (one batched solve per
-group; the Jacobian by central differences or by reverse passes, `FitProblem.jacobian`): they
-reach optimistix through a `jax.pure_callback` under a `jax.custom_jvp` whose tangent map is
-J @ t, so optimistix's linearisation of the residuals costs one host call, and no forward-mode
-derivative ever goes through diffrax's checkpointed adjoint (which has no JVP).
+The solver is stepped through its public interface (`init`, `step`, `terminate`, each jitted once
+per problem size), one trial at a time, so that each accepted step is logged and the fit's own
+statistical stopping tests apply. A failed solve gives infinite residuals, and optimistix's trust
+region rejects the step.
 """
 
 from __future__ import annotations
@@ -19,6 +19,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
+
+from .problem import jacobian_forward
 
 INITIAL_DAMPING = 1e-3
 """The first damping, relative to diag(J^T J) at the start (Marquardt's scaling of the variables)."""
@@ -35,9 +37,18 @@ def working_eps(dtype=None) -> float:
     """Machine epsilon of the precision the solves run in (`jnp.zeros(()).dtype` by default)."""
     return float(jnp.finfo(jnp.zeros(()).dtype if dtype is None else dtype).eps)
 
-MIN_STEP_SIZE = 1e-10
-"""The trust region (optimistix's step size, 1/damping) below which no step lowers the loss."""
 
+COLUMN_FLOOR = 1e-2
+"""Marquardt's scaling divides each parameter by its column norm |dr/du_j|; a column below COLUMN_FLOOR
+times the largest is scaled as if it were that large. Without the floor a nearly flat direction (a knot
+whose softplus is saturated, a knot few cells see) got its trial steps amplified by the inverse of a
+1e-6 column: a first step of 1e5 in u, rejected, and ten trials were not enough to shrink the trust
+region back (issue 35 item 4). The floor is the minimum of the damping matrix of Transtrum and Sethna
+(2012) for sloppy models."""
+
+MAX_REJECTIONS = 17
+"""Trials rejected in a row after which no step lowers the loss: optimistix's trust region shrinks by
+4 at each (`ClassicalTrustRegion`), so 17 take it below 1e-10 of its size at the last accepted step."""
 
 @dataclasses.dataclass
 class LMOutcome:
@@ -54,150 +65,119 @@ class LMOutcome:
     message: str
 
 
-class _HostResiduals:
-    """The problem's residuals r and Jacobian dr/du at the scaled variables y = u / scale (host side).
-
-    Failed solves give infinite residuals (optimistix's trust region rejects the step). Every
-    evaluation is kept by the bytes of y, so the refinement reads u, r and dr/du at an accepted
-    point back without evaluating them again.
-    """
-
-    def __init__(self, problem, method, scale, dtype):
-        self.problem, self.method, self.scale = problem, method, np.asarray(scale, dtype=float)
-        self.dtype = dtype
-        self.seen = {}
-
-    def __call__(self, y):
-        """(r, dr/dy) as optimistix gets them."""
-        u, r, J, ok = self.at(y)
-        if not ok:
-            return np.full(r.shape, np.inf, self.dtype), np.zeros(J.shape, self.dtype)
-        return r.astype(self.dtype), (J * self.scale).astype(self.dtype)
-
-    def at(self, y):
-        """(u, r, dr/du, ok) at y (evaluated once)."""
-        y = np.asarray(y, dtype=float)
-        key = y.tobytes()
-        if key not in self.seen:
-            u = y * self.scale
-            r, J, ok = self.problem.jacobian(u, self.method)
-            ok = bool(ok) and bool(np.all(np.isfinite(r))) and bool(np.all(np.isfinite(J)))
-            self.seen[key] = (u, r, J, ok)
-        return self.seen[key]
-
-
-_ACTIVE: list = [None]  # the _HostResiduals of the refinement under way (one at a time per process)
-
-
-def _active_host(y):
-    return _ACTIVE[0](y)
-
-
-@dataclasses.dataclass(frozen=True)
-class _Residuals:
-    """The residuals as a JAX function of y for optimistix: a `pure_callback` to the active host,
-    under a `custom_jvp` whose tangent map is J @ t. Equal for equal shapes, so that every
-    refinement of one problem size shares one compiled optimistix step."""
-
-    n_res: int
-    p: int
-    dtype: str
-
-    def __call__(self, y, args):
-        shapes = (jax.ShapeDtypeStruct((self.n_res,), self.dtype), jax.ShapeDtypeStruct((self.n_res, self.p), self.dtype))
-
-        @jax.custom_jvp
-        def residual(y):
-            return jax.pure_callback(_active_host, shapes, y)[0]
-
-        @residual.defjvp
-        def _jvp(primals, tangents):
-            r, J = jax.pure_callback(_active_host, shapes, primals[0])
-            return r, J @ tangents[0]
-
-        return residual(y), None
-
-
 _SOLVER = optx.LevenbergMarquardt(rtol=1e-12, atol=1e-12)
+_OPTIONS = {"jac": "fwd"}
 
 
-_INITIAL_STATES: dict = {}
+@eqx.filter_custom_jvp
+def _exact(y, args):
+    """(r, dr/dy) at the scaled variables y = u / scale, from one forward-mode program through the solve
+    (`FitProblem.jacobian`'s own, `jacobian_forward`: traced once, whoever calls it)."""
+    model, scale = args
+    r, J, _, _ = jacobian_forward(model, y * scale)
+    return r, J * scale
 
 
-def _initial_state(fn, y):
-    """optimistix's initial state at y; the first one of each problem size is kept and reused
-    (with y put in), because its static part (a traced linear operator, compared by identity)
-    would otherwise make `_step` compile again for every refinement."""
-    f_struct = jax.ShapeDtypeStruct((fn.n_res,), fn.dtype)
-    if fn not in _INITIAL_STATES:
-        _INITIAL_STATES[fn] = _SOLVER.init(fn, y, None, {}, f_struct, None, frozenset())
-    if not hasattr(_INITIAL_STATES[fn], "y_eval"):  # another optimistix's state: a fresh one (and a compile)
-        return _SOLVER.init(fn, y, None, {}, f_struct, None, frozenset())
-    return eqx.tree_at(lambda s: s.y_eval, _INITIAL_STATES[fn], y)
+@_exact.def_jvp
+def _exact_jvp(primals, tangents):
+    """The residuals' tangent map is their exact Jacobian, already computed: optimistix's linearisation
+    then costs no second pass through the solve."""
+    y, args = primals
+    r, Jy = _exact(y, args)
+    t_y = tangents[0]
+    return (r, Jy), (None if t_y is None else Jy @ t_y, None)
+
+
+def _residuals(y, args):
+    """The residuals as optimistix takes them; aux: (y, r, dr/dy) there, so that the host reads the
+    Jacobian of an accepted point without evaluating it again."""
+    r, Jy = _exact(y, args)
+    return r, (y, r, Jy)
 
 
 @eqx.filter_jit
-def _step(fn, y, state):
-    return _SOLVER.step(fn, y, None, {}, state, frozenset())
+def _init(args, y):
+    f_struct, aux_struct = jax.eval_shape(lambda: _residuals(y, args))
+    return _SOLVER.init(_residuals, y, args, _OPTIONS, f_struct, aux_struct, frozenset())
 
 
-def levenberg_marquardt(problem, u, *, method="fd", max_trials=20, tol=1e-2, record=None, record_start=False) -> LMOutcome:
+@eqx.filter_jit
+def _step(args, y, state):
+    y, state, aux = _SOLVER.step(_residuals, y, args, _OPTIONS, state, frozenset())
+    done, result = _SOLVER.terminate(_residuals, y, args, _OPTIONS, state, frozenset())
+    return y, state, aux, done, result
+
+
+def levenberg_marquardt(problem, u, *, method="forward", max_trials=20, tol=1e-2, record=None, record_start=False, r=None, J=None) -> LMOutcome:
     """Refine u by optimistix's Levenberg-Marquardt; at most `max_trials` trial points.
 
     Stops, converged, where the loss is at rounding level (noise-free data at the truth:
     `ROUNDING` N eps^2), where an accepted step moves every parameter by less than `tol` of its
     standard error or lowers the loss by less than `tol`^2 residual variances (or 1e-14 of
-    itself), where optimistix's own Cauchy test (rtol = atol = 1e-12) holds, or where the trust
-    region has shrunk below `MIN_STEP_SIZE` (no step lowers the loss). `record("lm", it, loss, u)`
-    is called after each accepted step (and `record("start", 0, loss, u)` first if `record_start`).
-    Raises ValueError where the model fails at u itself.
+    itself), where optimistix's own Cauchy test (rtol = atol = 1e-12) holds, or where
+    `MAX_REJECTIONS` trials in a row were rejected (no step lowers the loss).
+    `record("lm", it, loss, u)` is called after each accepted step (and `record("start", 0, loss, u)`
+    first if `record_start`). Raises ValueError where the model fails at u itself. `r`, `J`: the
+    residuals and Jacobian at u, if the caller has them. `method`: how the Jacobian at each accepted
+    point (for the stopping tests, the covariance and GCV) is computed (`FitProblem.jacobian`:
+    forward, reverse or fd); optimistix's own steps always use forward mode.
 
     The first damping is `INITIAL_DAMPING` times diag(J^T J) (Marquardt's scaling, by a fixed
     change of variables y = u / scale); optimistix then adapts it by its trust-region ratio.
     """
     u = np.asarray(u, dtype=float)
-    r, J, ok = problem.jacobian(u, method)
+    ok = True
+    if r is None or J is None:
+        r, J, ok = problem.jacobian(u, method)
     if not (ok and np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
         raise ValueError(f"the model fails at {problem.values(u)}: choose other --init values")
     # Marquardt's scaling, fixed at the start: y = u / scale gives J_y^T J_y the diagonal 1 / INITIAL_DAMPING,
     # so that optimistix's first damping (1) is INITIAL_DAMPING times diag(J^T J) in u
     col = np.sqrt(np.sum(J * J, axis=0))
+    col = np.maximum(col, COLUMN_FLOOR * np.max(col, initial=0.0))
     scale = 1.0 / (np.sqrt(INITIAL_DAMPING) * np.where(col > 0, col, 1.0))
-    host = _HostResiduals(problem, method, scale, jnp.asarray(u).dtype)
-    y = jnp.asarray(u / scale)
-    host.seen[np.asarray(y, dtype=float).tobytes()] = (u, r, J, True)  # evaluated above: optimistix's first call reads it
-    fn = _Residuals(problem.n_residuals, len(u), str(y.dtype))
-    state = _initial_state(fn, y)
-    _ACTIVE[0] = host
-    try:
-        return _iterate(host, fn, y, state, u, r, J, max_trials, tol, record, record_start)
-    finally:
-        _ACTIVE[0] = None
-
-
-def _iterate(host, fn, y, state, u, r, J, max_trials, tol, record, record_start) -> LMOutcome:
-    """The refinement's loop (see `levenberg_marquardt`)."""
-    y, state, _ = _step(fn, y, state)  # takes the start (always accepted), proposes a step
+    dtype = jnp.zeros(()).dtype
+    args = (problem.model("forward"), jnp.asarray(scale, dtype))
+    y = jnp.asarray(u / scale, dtype)
+    state = _init(args, y)
+    y, state, _, _, _ = _step(args, y, state)  # takes the start (always accepted), proposes a step
     out = LMOutcome(u, r, J, float(r @ r), 0, 0, False, "iteration limit reached")
     n_res, p = len(r), len(u)
     if record is not None and record_start:
         record("start", 0, out.loss, u)
-    eps = working_eps(host.dtype)  # the solves' precision: float32's rounding is 5e8 times float64's
+    eps = working_eps(dtype)  # the solves' precision: float32's rounding is 5e8 times float64's
     rounding_loss = ROUNDING * n_res * eps**2  # residuals are relative to the data's scale
+    seen = {}  # y (bytes) -> (r, J in u) of the points optimistix evaluated, from its aux
+
+    def at(y):
+        """r and dr/du at an accepted y: optimistix's own evaluation (its aux), or one more if it has none."""
+        key = np.asarray(y).tobytes()
+        if key not in seen:
+            problem.n_jacobian += 1
+            r_, Jy = _exact(y, args)
+            seen[key] = (np.array(r_, dtype=float), np.asarray(Jy, dtype=float) / scale)
+        return seen[key]
+
+    rejected = 0
     while True:
         if out.loss <= rounding_loss:
             out.converged, out.message = True, "converged (the model matches the data to rounding)"
             break
         if out.trials >= max_trials:
             break
-        if float(state.search_state.step_size) < MIN_STEP_SIZE:
+        if rejected >= MAX_REJECTIONS:
             out.converged, out.message = True, "converged (no step lowers the loss)"
             break
-        y, state, _ = _step(fn, y, state)
+        y_before = y
+        y, state, aux, done, _ = _step(args, y, state)
         out.trials += 1
-        if int(state.num_accepted_steps) - 1 == out.accepted:
-            continue  # rejected: optimistix shrank the trust region
-        u_new, r_new, J_new, _ = host.at(y)
+        seen[np.asarray(aux[0]).tobytes()] = (np.array(aux[1], dtype=float), np.asarray(aux[2], dtype=float) / scale)
+        if bool(jnp.all(y == y_before)):
+            rejected += 1  # optimistix shrank the trust region
+            continue
+        rejected = 0
+        u_new = np.asarray(y, dtype=float) * scale
+        r_new, J_new = at(y) if method == "forward" else problem.jacobian(u_new, method)[:2]
         loss_new = float(r_new @ r_new)
         small = _negligible(u_new - out.u, out.J, out.loss, loss_new, n_res, p, tol, eps)
         out.u, out.r, out.J, out.loss, out.accepted = u_new, r_new, J_new, loss_new, out.accepted + 1
@@ -206,7 +186,7 @@ def _iterate(host, fn, y, state, u, r, J, max_trials, tol, record, record_start)
         if small and out.loss > rounding_loss:
             out.converged, out.message = True, "converged (Levenberg-Marquardt step below tolerance)"
             break
-        if bool(state.terminate) and out.loss > rounding_loss:
+        if bool(done) and out.loss > rounding_loss:
             out.converged, out.message = True, "converged (optimistix's Cauchy test: step and residual change at rounding)"
             break
     if max_trials == 0:

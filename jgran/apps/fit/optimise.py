@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from ...files.io import json_safe
 from .data import Condition, check_observables, add_noise, load_conditions
 from .lm import levenberg_marquardt
 from .problem import FitProblem
@@ -55,6 +56,8 @@ class FitResult:
     conditions: list
     jacobian_condition: float
     lm_trials: int = 0
+    n_jacobian: int = 0
+    moved: bool = True
     model: list = dataclasses.field(default_factory=list, repr=False)
     model_initial: list = dataclasses.field(default_factory=list, repr=False)
     warnings: list = dataclasses.field(default_factory=list)
@@ -68,8 +71,9 @@ class FitResult:
     extra: dict = dataclasses.field(default_factory=dict)  # e.g. "spline": the learned law (apps.fit.spline.posterior)
 
     def to_dict(self) -> dict:
-        """JSON-ready summary (no arrays of model fields); a number that is not finite (an
-        undetermined uncertainty, a correlation with it) is null, so the file is strict JSON."""
+        """JSON-ready summary (no arrays of model fields), strict JSON by `jgran.files.io.json_safe`, the
+        rule of every jgran file: a number not computed (an undetermined uncertainty, a correlation
+        with it) is null, an infinite one "inf"."""
         return json_safe({
             "parameters": list(self.names),
             "labels": self.labels,
@@ -84,7 +88,8 @@ class FitResult:
             "value_history": self.value_history,
             "iterations": {"adam": self.adam_steps, "levenberg_marquardt": self.lm_steps,
                            "levenberg_marquardt_trials": self.lm_trials},
-            "evaluations": {"gradient": self.n_gradient, "forward": self.n_forward},
+            "evaluations": {"gradient": self.n_gradient, "forward": self.n_forward, "jacobian": self.n_jacobian},
+            "moved_from_start": self.moved,
             "residual_variance": self.residual_variance,
             "n_residuals": self.n_residuals,
             "converged": self.converged,
@@ -104,21 +109,6 @@ class FitResult:
             "precision": self.precision,
             **{k: v for k, v in self.extra.items()},
         })
-
-
-def json_safe(o):
-    """A copy for strict JSON (`allow_nan=False`): NumPy to Python, non-finite numbers to None."""
-    if isinstance(o, dict):
-        return {str(k): json_safe(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple, np.ndarray)):
-        return [json_safe(v) for v in (o.tolist() if isinstance(o, np.ndarray) else o)]
-    if isinstance(o, (bool, np.bool_)):
-        return bool(o)
-    if isinstance(o, (int, np.integer)):
-        return int(o)
-    if isinstance(o, (float, np.floating)):
-        return float(o) if math.isfinite(o) else None
-    return o
 
 
 MISFIT_FLOOR = 1e-3
@@ -148,7 +138,7 @@ def fit(
     adam_rtol: float = 1e-2,
     lm_steps: int = 20,
     lm_tol: float = 1e-2,
-    jacobian: str = "fd",
+    jacobian: str = "forward",
     checkpoints: int | None = None,
     probe_periods: int | None = None,
     noise: float = 0.0,
@@ -175,9 +165,10 @@ def fit(
       points; stops when the loss is at rounding level, or an accepted step moves every parameter
       by less than `lm_tol` of its standard error, or lowers the loss by less than `lm_tol`^2
       residual variances (both statistically negligible); see `jgran.apps.fit.lm`.
-    - `jacobian`: for the refinement and the covariance, "fd" (central differences along the p
-      directions of u: 2 p forward solves, relative accuracy ~1e-6) or "reverse" (exact, one
-      reverse pass per residual: N / p times dearer, see docs/fit.md).
+    - `jacobian`: the Jacobian at the accepted points (stopping tests, covariance, GCV): "forward"
+      (exact, forward mode through the solve: p tangents in one compiled program), "reverse" (exact,
+      one reverse pass per residual, N / p times dearer) or "fd" (central differences, a reference).
+      optimistix's own steps always take the forward-mode Jacobian.
     - `checkpoints`: reverse-mode checkpoints (diffrax `RecursiveCheckpointAdjoint`; None:
       the default, about sqrt(2 n) for n steps; memory grows with it, see docs/fit.md).
     - `noise`, `noise_seed`: add Gaussian noise (relative to each observable's RMS) to the
@@ -199,6 +190,7 @@ def fit(
         observables = (observables,)
     check_observables(observables)
     conditions = _conditions(data, observables, probe_periods, checkpoints, noise, noise_seed)
+    file_conditions = conditions  # with the files' own laws: for the loss at the files' values
     if law is not None:
         import equinox as eqx
 
@@ -228,13 +220,22 @@ def fit(
     if prior is not None and prior.rule == "gcv":  # the first weight: GCV of the linearisation at the start
         from .spline import choose_lambda
 
-        r0, J0, _ = problem.jacobian(u, jacobian)
+        r0, J0, ok0 = problem.jacobian(u, jacobian)
+        if not ok0:
+            raise ValueError(f"the model fails at the initial values {problem.values(u)}: choose other --init values")
         prior.lam, _ = choose_lambda(prior, u, r0, J0, problem.n_data)
         prior.history.append({"lambda": prior.lam, "at": "start"})
+        problem.set_prior(prior)  # the model's rows at the new weight
+        r0[problem.n_data:], J0[problem.n_data:] = prior(u)  # the same, without another solve
+    else:
+        r0 = J0 = None
+    u0 = u
     u, n_adam = _adam(problem, u, path, adam_steps, learning_rate, adam_patience, adam_rtol)
+    if not np.array_equal(u, u0):
+        r0 = J0 = None
     lm = levenberg_marquardt(problem, u, method=jacobian, max_trials=lm_steps, tol=lm_tol, record=path.record,
-                             record_start=not path.history)
-    lm_accepted, lm_trials, curve = lm.accepted, lm.trials, None
+                             record_start=not path.history, r=r0, J=J0)
+    lm_accepted, lm_trials, lm_rounds, curve = lm.accepted, lm.trials, 1, None
     if prior is not None and prior.rule == "gcv":
         from .spline import MAX_LAMBDA_ROUNDS, choose_lambda
 
@@ -244,8 +245,12 @@ def fit(
             if abs(math.log10(lam / prior.lam)) <= 0.5:
                 break
             prior.lam = lam
-            lm = levenberg_marquardt(problem, lm.u, method=jacobian, max_trials=lm_steps, tol=lm_tol, record=path.record)
-            lm_accepted, lm_trials = lm_accepted + lm.accepted, lm_trials + lm.trials
+            problem.set_prior(prior)
+            r1, J1 = lm.r.copy(), lm.J.copy()
+            r1[problem.n_data:], J1[problem.n_data:] = prior(lm.u)
+            lm = levenberg_marquardt(problem, lm.u, method=jacobian, max_trials=lm_steps, tol=lm_tol, record=path.record,
+                                     r=r1, J=J1)
+            lm_accepted, lm_trials, lm_rounds = lm_accepted + lm.accepted, lm_trials + lm.trials, lm_rounds + 1
         else:
             warn.append(f"the GCV weight of the smoothness prior did not settle in {MAX_LAMBDA_ROUNDS} rounds "
                         f"(last {prior.lam:.3g}); the fit is at that weight")
@@ -265,16 +270,20 @@ def fit(
             warn.append(f"{', '.join(at_bound)}: the drop of V0 there is at its bound 0 (the data ask for V0 to stay flat); "
                         "its knot value is fixed by its neighbours")
     _, _, model = problem.residuals(u)
-    try:  # for synthetic data: the loss at the truth (not known when `law` replaced the files' own)
-        file_loss = math.nan if law is not None else problem.loss(problem.to_u(problem.initial_values()))
-    except ValueError:  # a stored value outside the transform's domain (e.g. smoothing = 0 under log)
-        file_loss = math.nan
+    file_loss = _loss_at_file_values(problem, file_conditions, law)
     warn.extend(problem.stability_warnings(u))
     weight = sum(problem.weights[k] for k in problem.observables) * len(conditions)  # the loss is a sum over both
     data_loss = float(lm.r[:problem.n_data] @ lm.r[:problem.n_data])  # without the prior's rows
     misfit = math.sqrt(data_loss / weight) if weight > 0 and math.isfinite(data_loss) else math.nan
     limit = max(MISFIT_FLOOR, 3.0 * float(noise if data_noise is None else data_noise))
     converged, message = lm.converged, lm.message
+    moved = not np.array_equal(u, u0)
+    if not moved and lm_trials > 0:  # a result that is its start is not a fit (issue 35 item 4)
+        if not converged:
+            message = (f"not moved: the result is the start (no step accepted in {lm_trials} Levenberg-Marquardt "
+                       f"trials); {lm.message}")
+        warn.append(f"the fit did not move from its start: the values printed are the start values, not fitted ones "
+                    f"(no step of {lm_trials} lowered the loss); try more --lm-steps, Adam steps or another start")
     if gn["undetermined"]:
         converged = False
         message = (f"not converged: {', '.join(gn['undetermined'])} undetermined by these data (the loss does not change "
@@ -299,6 +308,7 @@ def fit(
         correlation=gn["correlation"], covariance=gn["covariance"], initial={k: start_values[k] for k in problem.names},
         loss=lm.loss, loss_history=path.history, phase_history=path.phases, value_history=path.values,
         adam_steps=n_adam, lm_steps=lm_accepted, lm_trials=lm_trials, n_gradient=problem.n_gradient,
+        n_jacobian=problem.n_jacobian + lm_trials + lm_rounds, moved=moved,
         n_forward=problem.n_forward, residual_variance=gn["s2"], n_residuals=len(lm.r), converged=converged,
         message=message, wall_time_s=time.perf_counter() - start, peak_rss_mb=peak_rss_mb(),
         transforms=problem.transforms, observables=problem.observables, weights=problem.weights,
@@ -307,6 +317,19 @@ def fit(
         warnings=warn, loss_at_file_values=file_loss, u=u, problem=problem, misfit=misfit, misfit_limit=limit,
         undetermined=gn["undetermined"], precision=str(jnp.zeros(()).dtype), extra=extra,
     )
+
+
+def _loss_at_file_values(problem, file_conditions, law) -> float:
+    """The loss of the files' own laws at the numbers stored in them (for synthetic data: the loss at
+    the truth). Where `law` replaced the files' laws, that is the data's part of the loss (the
+    smoothness prior has no meaning for another law), from one more solve of the files' models."""
+    try:
+        if law is None:
+            return problem.loss(problem.to_u(problem.initial_values()))
+        own = FitProblem(file_conditions, ("gamma",), problem.weights, per_condition=("gamma",), scales=problem.scales)
+        return own.loss(own.to_u(own.initial_values()))
+    except ValueError:  # a stored value outside the transform's domain (e.g. smoothing = 0 under log)
+        return math.nan
 
 
 def _conditions(data, observables, probe_periods, checkpoints, noise, noise_seed) -> list[Condition]:

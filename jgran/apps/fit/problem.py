@@ -63,6 +63,8 @@ def _observe(sol, grid, spec: _Spec) -> dict:
 
 
 def _residuals(params_b, state0_b, grid, config, t0, spec, data, fac):
+    """The weighted residuals of one group at `params_b` (one batched solve), its success and the
+    model's observables."""
     sol = solve_batch(state0_b, params_b, grid, config, t0)
     obs = _observe(sol, grid, spec)
     parts = []
@@ -74,26 +76,99 @@ def _residuals(params_b, state0_b, grid, config, t0, spec, data, fac):
     return r, (ok, obs)
 
 
+def _place(params_b, theta, where):
+    """`params_b` with the fitted numbers put in: each floating leaf x becomes theta[idx] where `sel`,
+    and stays x elsewhere (`where`: one (sel, idx) pair of x's shape per leaf, None for other leaves).
+    Which names are fitted is data here, not structure: one compile serves any choice of them
+    (with the same number p of entries of u)."""
+    leaves, tree = jax.tree_util.tree_flatten(params_b)
+    out = [x if w is None else jnp.where(w[0], theta[w[1]], x) for x, w in zip(leaves, where)]
+    return jax.tree_util.tree_unflatten(tree, out)
+
+
+class _Model(eqx.Module):
+    """The residuals of a fit as one pure JAX function of u (`__call__`): the transforms
+    theta = exp(u) (log) or u (identity), the per-file slots, one batched solve per group, and the
+    smoothness prior's rows; a failed solve gives infinite residuals. Autodiff does the chain rule:
+    `jax.jacfwd` of it is the exact Jacobian (p tangents, diffrax `ForwardMode`), `jax.grad` of r.r
+    the gradient (reverse mode, `RecursiveCheckpointAdjoint`)."""
+
+    log: jax.Array  # (p,) bool: which entries of u are log-transformed
+    groups: tuple  # per group: (params_b, where, state0_b, grid, config, t0, spec, data, fac)
+    prior: object  # None, or (q_fixed, sel, idx, D, sqrt_lam, rho_knots) of the spline's smoothness prior
+
+    def theta(self, u):
+        return jnp.where(self.log, jnp.exp(u), u)
+
+    def __call__(self, u):
+        theta = self.theta(u)
+        rs, ok, obs = [], jnp.array(True), []
+        for params_b, where, state0_b, grid, config, t0, spec, data, fac in self.groups:
+            r, (ok_g, o) = _residuals(_place(params_b, theta, where), state0_b, grid, config, t0, spec, data, fac)
+            rs.append(r)
+            ok = ok & ok_g
+            obs.append(o)
+        if self.prior is not None:
+            rs.append(prior_rows(u, *self.prior))
+        r = jnp.concatenate(rs)
+        ok = ok & jnp.all(jnp.isfinite(r))
+        return jnp.where(ok, r, jnp.inf), (ok, obs)
+
+
+def prior_rows(u, q_fixed, sel, idx, D, sqrt_lam, rho_knots):
+    """sqrt(lambda) h^2 D2 v(u): the smoothness prior's rows (see `jgran.apps.fit.spline`), in JAX."""
+    from ...core.laws import SplineLaw
+
+    q = jnp.where(sel, u[idx], q_fixed)
+    v = SplineLaw(rho_knots, tuple(q[i] for i in range(len(rho_knots)))).values
+    return sqrt_lam * (D @ v)
+
+
 @eqx.filter_jit
-def _forward(params_b, state0_b, grid, config, t0, spec, data, fac):
-    r, (ok, obs) = _residuals(params_b, state0_b, grid, config, t0, spec, data, fac)
+def evaluate(model, u):
+    """`model(u)` as one jitted call: its trace is kept, so that the programs built on it (the
+    forward-mode Jacobian, optimistix's linearisation, vmaps) transform that one trace of the solve
+    instead of tracing diffrax again."""
+    return model(u)
+
+
+@eqx.filter_jit
+def _forward(model, u):
+    r, (ok, obs) = evaluate(model, u)
     return r, ok, obs
 
 
-_ONE, _ZERO = np.float64(1.0), np.float64(0.0)  # arrays, not Python floats: filter_jit keeps those static
+@eqx.filter_jit
+def _value_and_grad(model, u):
+    """r.r and its gradient in u, one reverse pass (the model's configs use the checkpointed adjoint)."""
+
+    def loss(u):
+        r, (ok, _) = evaluate(model, u)
+        return r @ r, ok
+
+    (val, ok), g = jax.value_and_grad(loss, has_aux=True)(u)
+    return val, g, ok
 
 
 @eqx.filter_jit
-def _pullback(params_b, state0_b, grid, config, t0, spec, data, fac, cot, a):
-    """Residuals r and the vector-Jacobian product (cot + 2 a r)^T dr/dparams in one reverse pass.
+def _vjp(model, u, cot):
+    r, pull, (ok, _) = jax.vjp(lambda v: evaluate(model, v), u, has_aux=True)
+    return r, pull(cot)[0], ok
 
-    a = 1, cot = 0 gives the gradient of r.r; a = 0, cot = e_i one row of the
-    Jacobian: one compiled function for both, whatever leaves are fitted.
-    """
-    fn = lambda p: _residuals(p, state0_b, grid, config, t0, spec, data, fac)  # noqa: E731
-    r, vjp, (ok, _) = jax.vjp(fn, params_b, has_aux=True)
-    (g,) = vjp(cot + 2.0 * a * r)
-    return r, ok, g
+
+@eqx.filter_jit
+def jacobian_forward(model, u):
+    """(r, J = dr/du, ok, model observables) by forward mode: p tangents in one program (the model's
+    configs use diffrax's `ForwardMode`)."""
+    J, (r, (ok, obs)) = jax.jacfwd(lambda v: (lambda r, aux: (r, (r, aux)))(*evaluate(model, v)), has_aux=True)(u)
+    return r, jnp.where(ok, J, 0.0), ok, obs
+
+
+@eqx.filter_jit
+def _jacobian_rev(model, u):
+    """(r, J, ok) by reverse mode: one pass per residual (a test reference; N / p times dearer)."""
+    J, (r, ok) = jax.jacrev(lambda v: (lambda r, aux: (r, (r, aux[0])))(*evaluate(model, v)), has_aux=True)(u)
+    return r, jnp.where(ok, J, 0.0), ok
 
 
 # ----------------------------------------------------------------------------------------------
@@ -231,15 +306,18 @@ class FitProblem:
         self.scales = dict(scales or {})
         self.groups = self._make_groups()
         self.n_data = sum(g.n_res for g in self.groups)
-        self.prior = prior
-        self.n_residuals = self.n_data + (0 if prior is None else len(prior(np.zeros(len(self._slots)))[0]))
+        self._wheres = [self._where(g) for g in self.groups]
+        self._models = {}
+        self.set_prior(prior)
         self.n_forward = 0
         self.n_gradient = 0
+        self.n_jacobian = 0
 
     def set_prior(self, prior) -> None:
         """Attach (or, with None, drop) the extra residual rows `prior` (see the class)."""
         self.prior = prior
-        self.n_residuals = self.n_data + (0 if prior is None else len(prior(np.zeros(len(self._slots)))[0]))
+        self.n_residuals = self.n_data + (0 if prior is None else prior.n_rows)
+        self._models = {}
 
     # --- layout -------------------------------------------------------------------------------
 
@@ -323,49 +401,47 @@ class FitProblem:
             out[n] = vals if n in self.per_condition else vals[0]
         return out
 
-    def _params_b(self, group, theta):
-        p = group.params_b
-        for j, get in enumerate(self.getters):
-            col = np.asarray(get(p), dtype=float).copy()
-            for x, (jj, ci) in zip(theta, self._slots):
-                if jj != j:
-                    continue
-                if ci is None:
-                    col[...] = x
-                elif ci in group.members:
-                    col[group.members.index(ci)] = x
-            p = eqx.tree_at(get, p, jnp.asarray(col))
-        return p
-
-    def _args(self, group, theta):
-        return (self._params_b(group, theta), group.state0_b, group.grid, group.config, group.t0, group.spec, group.data, group.fac)
-
-    def _to_u_grad(self, group, g_params, u):
-        """Chain rule on the host: d/du from a Params-shaped cotangent with the batch axis."""
-        out = np.zeros(len(self._slots))
+    def _where(self, group):
+        """Per leaf of the group's params_b: (sel, idx) of its shape (which entries of u it takes), or
+        None for a leaf that is not a floating array (see `_place`)."""
+        leaves = jax.tree_util.tree_leaves(group.params_b)
+        where = [None if not jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating) else
+                 (np.zeros(np.shape(x), bool), np.zeros(np.shape(x), np.int32)) for x in leaves]
         for s, (j, ci) in enumerate(self._slots):
-            col = np.asarray(self.getters[j](g_params), dtype=float)
+            leaf = self.getters[j](group.params_b)
+            i = next(k for k, x in enumerate(leaves) if x is leaf)
+            sel, idx = where[i]
             if ci is None:
-                out[s] = col.sum()
+                sel[...], idx[...] = True, s
             elif ci in group.members:
-                out[s] = col[group.members.index(ci)]
-        return out * self.dtheta_du(u)
+                b = group.members.index(ci)
+                sel[b], idx[b] = True, s
+        return tuple(w if w is None else (jnp.asarray(w[0]), jnp.asarray(w[1])) for w in where)
+
+    def model(self, adjoint: str = "checkpoint") -> _Model:
+        """The residuals as a pure JAX function of u (`_Model`); `adjoint`: the solves' diffrax
+        adjoint ("checkpoint" for reverse mode, "forward" for jvp / jacfwd)."""
+        key = (adjoint, None if self.prior is None else self.prior.lam)
+        if self._models.get(adjoint, (None, None))[0] != key:
+            groups = tuple((g.params_b, self._wheres[gi], g.state0_b, g.grid, dataclasses.replace(g.config, adjoint=adjoint),
+                            g.t0, g.spec, g.data, g.fac) for gi, g in enumerate(self.groups))
+            log = jnp.asarray([self.transforms[self.names[j]] == "log" for j, _ in self._slots])
+            prior = None if self.prior is None else self.prior.jax_args()
+            self._models[adjoint] = (key, _Model(log, groups, prior))
+        return self._models[adjoint][1]
+
+    def _params_b(self, group, theta):
+        """The group's batched Params with the fitted values `theta` put in (host side, eagerly)."""
+        return _place(group.params_b, jnp.asarray(theta), self._wheres[self.groups.index(group)])
 
     # --- evaluations --------------------------------------------------------------------------
 
     def residuals(self, u):
         """(r, ok, model observables per group): one batched forward solve per group."""
-        theta = self.physical(u)
-        rs, oks, obs = [], True, []
-        for g in self.groups:
-            r, ok, o = _forward(*self._args(g, theta))
-            rs.append(np.asarray(r))
-            oks = oks and bool(ok)
-            obs.append({k: np.asarray(v) for k, v in o.items()})
+        r, ok, obs = _forward(self.model("forward"), jnp.asarray(u, dtype=float))  # the trace the Jacobian shares
         self.n_forward += 1
-        if self.prior is not None:
-            rs.append(self.prior(u)[0])
-        return np.concatenate(rs), oks, obs
+        obs = [{k: np.asarray(v) for k, v in o.items()} for o in obs]
+        return np.asarray(r), bool(ok), obs
 
     def loss(self, u) -> float:
         """r . r (inf where a solve failed)."""
@@ -373,65 +449,37 @@ class FitProblem:
         return float(r @ r) if ok else math.inf
 
     def value_and_grad(self, u):
-        """(loss, dloss/du, ok): one reverse pass per group."""
-        theta = self.physical(u)
-        total, grad, oks = 0.0, np.zeros(len(self._slots)), True
-        for g in self.groups:
-            cot = jnp.zeros(g.n_res)
-            r, ok, gp = _pullback(*self._args(g, theta), cot, _ONE)
-            r = np.asarray(r)
-            total += float(r @ r)
-            grad += self._to_u_grad(g, gp, u)
-            oks = oks and bool(ok)
+        """(loss, dloss/du, ok): one reverse pass (all groups, the prior included)."""
+        val, g, ok = _value_and_grad(self.model(), jnp.asarray(u, dtype=float))
         self.n_gradient += 1
-        if self.prior is not None:
-            r_p, J_p = self.prior(u)
-            total += float(r_p @ r_p)
-            grad += 2.0 * J_p.T @ r_p
-        if not (oks and np.isfinite(total) and np.all(np.isfinite(grad))):
-            return math.inf, grad, False
-        return total, grad, True
+        val, g = float(val), np.asarray(g)
+        if not (bool(ok) and np.isfinite(val) and np.all(np.isfinite(g))):
+            return math.inf, g, False
+        return val, g, True
 
     def vjp(self, u, cot):
-        """(r, cot^T dr/du): one reverse pass per group (`cot` in the layout of the residuals)."""
-        theta = self.physical(u)
-        cot = np.asarray(cot, dtype=float)
-        out, rs, at = np.zeros(len(self._slots)), [], 0
-        for g in self.groups:
-            r, _, gp = _pullback(*self._args(g, theta), jnp.asarray(cot[at:at + g.n_res]), _ZERO)
-            out += self._to_u_grad(g, gp, u)
-            rs.append(np.asarray(r))
-            at += g.n_res
+        """(r, cot^T dr/du): one reverse pass (`cot` in the layout of the residuals)."""
+        r, g, _ = _vjp(self.model(), jnp.asarray(u, dtype=float), jnp.asarray(cot, dtype=float))
         self.n_gradient += 1
-        if self.prior is not None:
-            r_p, J_p = self.prior(u)
-            out += J_p.T @ cot[at:]
-            rs.append(r_p)
-        return np.concatenate(rs), out
+        return np.asarray(r), np.asarray(g)
 
-    def jacobian(self, u, method: str = "fd"):
-        """(r, J = dr/du, ok). `reverse`: one reverse pass per residual (exact);
-        `fd`: central differences along each of the p directions (2 p forward solves)."""
+    def jacobian(self, u, method: str = "forward"):
+        """(r, J = dr/du, ok). `forward` (default): exact, by forward mode through the solve (p tangents
+        in one compiled program); `reverse`: exact, one reverse pass per residual (N of them, a
+        reference); `fd`: central differences along each of the p directions (2 p forward solves, a
+        test reference)."""
+        u = jnp.asarray(u, dtype=float)
         if method == "fd":
-            return self._jacobian_fd(u)
-        if method != "reverse":
-            raise ValueError(f"jacobian method {method!r}: choose reverse or fd")
-        theta = self.physical(u)
-        rows, rs, oks = [], [], True
-        for g in self.groups:
-            args = self._args(g, theta)
-            for i in range(g.n_res):
-                cot = jnp.zeros(g.n_res).at[i].set(1.0)
-                r, ok, gp = _pullback(*args, cot, _ZERO)
-                rows.append(self._to_u_grad(g, gp, u))
-                oks = oks and bool(ok)
-            rs.append(np.asarray(r))
-            self.n_gradient += g.n_res
-        if self.prior is not None:
-            r_p, J_p = self.prior(u)
-            rs.append(r_p)
-            rows.extend(J_p)
-        return np.concatenate(rs), np.asarray(rows), oks
+            return self._jacobian_fd(np.asarray(u))
+        if method == "forward":
+            r, J, ok, _ = jacobian_forward(self.model("forward"), u)
+            self.n_jacobian += 1
+        elif method == "reverse":
+            r, J, ok = _jacobian_rev(self.model(), u)
+            self.n_gradient += self.n_residuals
+        else:
+            raise ValueError(f"jacobian method {method!r}: choose forward, reverse or fd")
+        return np.array(r), np.array(J), bool(ok)
 
     def _jacobian_fd(self, u, h=None):
         """Central differences with the step h = 1e-5 in float64, scaled as eps^(1/3) (the balance of
@@ -450,37 +498,30 @@ class FitProblem:
             rm, okm, _ = self.residuals(u - e)
             ok = ok and okp and okm
             cols.append((rp - rm) / (2 * e[s]))
-        J = np.stack(cols, axis=1)
-        if self.prior is not None:  # the prior's rows exactly, not by differences
-            J[self.n_data:] = self.prior(u)[1]
-        return r0, J, ok
+        return r0, np.stack(cols, axis=1), ok
 
     def cost(self, u, repeats: int = 3) -> dict:
-        """Wall and CPU seconds of one forward loss and one gradient (compiled), their ratio, and the
-        compiled temporary memory of each (XLA's memory analysis, all groups summed)."""
-        theta = self.physical(u)
-        out = {"forward_s": 0.0, "gradient_s": 0.0, "forward_cpu_s": 0.0, "gradient_cpu_s": 0.0,
-               "forward_temp_bytes": 0, "gradient_temp_bytes": 0}
-        for g in self.groups:
-            args = self._args(g, theta)
-            cot = jnp.zeros(g.n_res)
-            for key, fn, extra in (("forward", _forward, ()), ("gradient", _pullback, (cot, _ONE))):
-                jax.block_until_ready(fn(*args, *extra))  # compile
-                walls, cpus = [], []
-                for _ in range(repeats):
-                    w0, c0 = time.perf_counter(), time.process_time()
-                    jax.block_until_ready(fn(*args, *extra))
-                    walls.append(time.perf_counter() - w0)
-                    cpus.append(time.process_time() - c0)
-                out[f"{key}_s"] += min(walls)
-                out[f"{key}_cpu_s"] += min(cpus)
-                try:
-                    ma = fn.lower(*args, *extra).compile().compiled.memory_analysis()
-                    out[f"{key}_temp_bytes"] += int(ma.temp_size_in_bytes)
-                except Exception:  # memory analysis is backend dependent
-                    out[f"{key}_temp_bytes"] = None
+        """Wall and CPU seconds of one forward loss, one gradient and one forward-mode Jacobian
+        (compiled), their ratios, and the compiled temporary memory of each (XLA's memory analysis)."""
+        u = jnp.asarray(u, dtype=float)
+        out = {}
+        for key, fn, model in (("forward", _forward, self.model()), ("gradient", _value_and_grad, self.model()),
+                               ("jacobian", jacobian_forward, self.model("forward"))):
+            jax.block_until_ready(fn(model, u))  # compile
+            walls, cpus = [], []
+            for _ in range(repeats):
+                w0, c0 = time.perf_counter(), time.process_time()
+                jax.block_until_ready(fn(model, u))
+                walls.append(time.perf_counter() - w0)
+                cpus.append(time.process_time() - c0)
+            out[f"{key}_s"], out[f"{key}_cpu_s"] = min(walls), min(cpus)
+            try:
+                out[f"{key}_temp_bytes"] = int(fn.lower(model, u).compile().compiled.memory_analysis().temp_size_in_bytes)
+            except Exception:  # memory analysis is backend dependent
+                out[f"{key}_temp_bytes"] = None
         out["gradient_over_forward"] = out["gradient_s"] / out["forward_s"]
         out["gradient_over_forward_cpu"] = out["gradient_cpu_s"] / max(out["forward_cpu_s"], 1e-12)
+        out["jacobian_over_forward"] = out["jacobian_s"] / out["forward_s"]
         return out
 
     def stability_warnings(self, u) -> list[str]:

@@ -67,10 +67,6 @@ def _sigmoid(q):
     return 0.5 * (1.0 + np.tanh(0.5 * q))
 
 
-def _softplus(q):
-    return np.logaddexp(0.0, q)
-
-
 def second_differences(rho_knots) -> np.ndarray:
     """h^2 D2: the (K - 2) x K matrix of second divided differences of values at `rho_knots`, times the
     squared mean spacing (exactly v_{k-1} - 2 v_k + v_{k+1} on evenly spaced knots)."""
@@ -104,6 +100,11 @@ class SmoothnessPrior:
         self.D = second_differences(self.rho_knots)
         self.history = []  # (lambda, where chosen) per round
 
+    @property
+    def n_rows(self) -> int:
+        """The number of residual rows the prior adds (K - 2)."""
+        return self.D.shape[0]
+
     def q(self, u) -> np.ndarray:
         q = self.q_fixed.copy()
         for k, s in self.slots.items():
@@ -111,8 +112,21 @@ class SmoothnessPrior:
         return q
 
     def values(self, u) -> np.ndarray:
-        """The knot values v(u)."""
-        return np.cumsum(_softplus(self.q(u))[::-1])[::-1]
+        """The knot values v(u) (the law's own `SplineLaw.values`)."""
+        return np.asarray(SplineLaw(self.rho_knots, tuple(float(x) for x in self.q(np.asarray(u, dtype=float)))).values)
+
+    def jax_args(self) -> tuple:
+        """What the fit's pure JAX residuals need for the rows sqrt(lam) h^2 D2 v(u)
+        (`jgran.apps.fit.problem.prior_rows`): the fixed q, which knots u sets and from which entry,
+        D, sqrt(lam), the knot positions."""
+        import jax.numpy as jnp
+
+        k = len(self.q_fixed)
+        sel, idx = np.zeros(k, bool), np.zeros(k, np.int32)
+        for kk, s in self.slots.items():
+            sel[kk], idx[kk] = True, s
+        return (jnp.asarray(self.q_fixed), jnp.asarray(sel), jnp.asarray(idx), jnp.asarray(self.D),
+                jnp.asarray(math.sqrt(self.lam)), self.rho_knots)
 
     def dvalues_du(self, u) -> np.ndarray:
         """G = dv/du (K x len(u))."""
@@ -303,16 +317,19 @@ def plot_spline_fit(result, path, truth=None, visited=None, title=None) -> None:
         top = float(np.max(v + 2 * sig)) if len(v) else 1.0
         ax.bar(edges[:-1], 0.25 * top * h / max(h.max(), 1), width=np.diff(edges), align="edge", color="0.7",
                zorder=1, label="histogram of rho (scaled)")
-    ax.fill_between(rho, v - 2 * sig, v + 2 * sig, color="C0", alpha=0.3, zorder=2, label="±2σ (Gauss-Newton)")
+    # V0 >= 0 by construction (monotone, positive spline): the Gaussian band is cut at 0, not drawn below it
+    ax.fill_between(rho, np.maximum(v - 2 * sig, 0.0), v + 2 * sig, color="C0", alpha=0.3, zorder=2,
+                    label="±2σ (Gauss-Newton, cut at V0 = 0)")
     ax.plot(rho, v, "C0-", zorder=3, label="fitted spline")
-    ax.errorbar(x, post["values"], yerr=2 * np.asarray(post["sigma"]), fmt="o", color="C0", ms=3, capsize=2, zorder=3)
+    vk, sk = np.asarray(post["values"]), np.asarray(post["sigma"])
+    ax.errorbar(x, vk, yerr=[np.minimum(2 * sk, vk), 2 * sk], fmt="o", color="C0", ms=3, capsize=2, zorder=3)
     for lab, law in ([("truth", truth)] if callable(truth) else (truth or [])):
         import jax.numpy as jnp
 
         ax.plot(rho, np.asarray(law(jnp.asarray(rho))), "k--", lw=1.2, zorder=4, label=lab)
     ax.set_xlabel(r"$\rho$")
     ax.set_ylabel(r"$V_0(\rho)$")
-    ax.set_ylim(bottom=min(0.0, float(np.min(v - 2 * sig))), top=1.15 * float(np.max(v + 2 * sig)))
+    ax.set_ylim(bottom=0.0, top=1.15 * float(np.max(v + 2 * sig)))
     ax.set_title(title or f"learned V0: K = {len(x)} knots, λ = {post['lambda']:.2g} ({post['rule']}), "
                  f"tr H = {post['trace_h']:.1f}", fontsize=9)
     ax.legend(fontsize=7, loc="upper right")
