@@ -85,16 +85,6 @@ def test_gradient_matches_finite_differences(problem):
     np.testing.assert_allclose(gs, [g2[0], g2[1], g2[2] + g2[3]], rtol=1e-12)
 
 
-def test_vjp_matches_fd_jacobian(problem):
-    """One reverse pass c^T J against the finite-difference Jacobian (the refinement's default)."""
-    u = problem.to_u({"beta": 0.6, "rho_c": 0.52, "gamma": [2.25, 1.5]})
-    r, J, ok = problem.jacobian(u, "fd")
-    c = np.random.default_rng(0).standard_normal(len(r))
-    r2, jtc = problem.vjp(u, c)
-    np.testing.assert_array_equal(r, r2)
-    np.testing.assert_allclose(jtc, J.T @ c, rtol=1e-4)
-
-
 @pytest.fixture(scope="module")
 def longtail_problem(run_files):
     """alpha and beta of the long-tail law (eq. 5): a file's model with the law replaced."""

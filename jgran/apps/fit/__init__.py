@@ -7,9 +7,9 @@ periods, so that the model is integrated exactly as the data were. The
 conditions that share a grid and a solver configuration are solved together
 in one batched call of `jgran.integrate.solve.solve_batch` (the batched solve that the
 sweep uses). Leaves that differ between the files, or are fitted one per
-file, carry the batch axis; the others stay shared scalars. The fitted names
-only decide where the host puts the values, so one compiled function serves
-any choice of them.
+file, carry the batch axis; the others stay shared scalars. Which names are
+fitted is data (which entry of u each leaf takes), so one compiled function
+serves any choice of them with the same number of entries.
 
 The loss is a weighted sum of squares,
 
@@ -26,17 +26,17 @@ Gauss-Newton covariance
 
     Cov_u = s^2 (J^T J)^-1,   s^2 = r.r / (N - p),   Cov_theta = D Cov_u D,  D = d theta / d u.
 
-Gradients are reverse mode through diffrax's `RecursiveCheckpointAdjoint`
-(`SolverConfig.checkpoints`). The Jacobian J = dr/du of the refinement is by
-default central differences along the p directions of u (2 p forward solves);
-the exact one costs a reverse pass per residual (N of them), because forward
-mode cannot pass the adjoint's custom_vjp. See docs/fit.md.
+The residuals are one pure JAX function of u (`FitProblem.model`: transforms, per-file slots,
+batched solves, the prior's rows): Adam's gradient is reverse mode through diffrax's
+`RecursiveCheckpointAdjoint` (`SolverConfig.checkpoints`); the Jacobian J = dr/du of the refinement
+and the covariance is forward mode (`jax.jacfwd` through diffrax's `ForwardMode`: p tangents in one
+compiled program), exact, and optimistix's LM runs on the function itself. See docs/fit.md.
 
 The package, by concern:
 
 - `data`: `Condition`, `condition_from_dataset`, `load_conditions`, `add_noise`, `OBSERVABLES`, `fittable`;
-- `problem`: `FitProblem` (residuals, gradient, vector-Jacobian products, Jacobian, cost);
-- `lm`: the Levenberg-Marquardt refinement (optimistix, stepped from the host);
+- `problem`: `FitProblem` (the residuals as a JAX function, gradient, Jacobian, cost);
+- `lm`: the Levenberg-Marquardt refinement (optimistix on the JAX residuals, stepped through its public API);
 - `optimise`: `fit`, `FitResult`, Adam, the Gauss-Newton covariance;
 - `report`: `plot_fit` and the text summary;
 - `spline`: learning V0(rho) with a `SplineLaw`: the smoothness prior, its GCV weight, the band per

@@ -1,10 +1,11 @@
-"""The problem of a fit: the weighted residuals of the conditions as a function of the
-unconstrained vector u, with their gradient, vector-Jacobian products and Jacobian.
+"""The problem of a fit: the weighted residuals of the conditions as one pure JAX function of the
+unconstrained vector u (`FitProblem.model`), with its gradient (reverse mode) and Jacobian (forward
+mode).
 
-The conditions that share a grid and a solver configuration are one group, solved in one
-batched call of `jgran.integrate.solve.solve_batch`. The compiled pieces are module-level functions of the
-group's arrays, so that problems of one structure share the compile; the fitted names only decide
-where the host puts the values.
+The conditions that share a grid and a solver configuration are one group, solved in one batched
+call of `jgran.integrate.solve.solve_batch`. The compiled pieces are module-level functions of the
+model, so that problems of one structure share the compile; which names are fitted is data (which
+entry of u each leaf takes), so any choice of them with the same number p of entries shares it too.
 """
 
 from __future__ import annotations
@@ -148,12 +149,6 @@ def _value_and_grad(model, u):
 
     (val, ok), g = jax.value_and_grad(loss, has_aux=True)(u)
     return val, g, ok
-
-
-@eqx.filter_jit
-def _vjp(model, u, cot):
-    r, pull, (ok, _) = jax.vjp(lambda v: evaluate(model, v), u, has_aux=True)
-    return r, pull(cot)[0], ok
 
 
 @eqx.filter_jit
@@ -456,12 +451,6 @@ class FitProblem:
         if not (bool(ok) and np.isfinite(val) and np.all(np.isfinite(g))):
             return math.inf, g, False
         return val, g, True
-
-    def vjp(self, u, cot):
-        """(r, cot^T dr/du): one reverse pass (`cot` in the layout of the residuals)."""
-        r, g, _ = _vjp(self.model(), jnp.asarray(u, dtype=float), jnp.asarray(cot, dtype=float))
-        self.n_gradient += 1
-        return np.asarray(r), np.asarray(g)
 
     def jacobian(self, u, method: str = "forward"):
         """(r, J = dr/du, ok). `forward` (default): exact, by forward mode through the solve (p tangents
