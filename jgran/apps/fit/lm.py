@@ -147,48 +147,54 @@ def levenberg_marquardt(problem, u, *, method="forward", max_trials=20, tol=1e-2
         record("start", 0, out.loss, u)
     eps = working_eps(dtype)  # the solves' precision: float32's rounding is 5e8 times float64's
     rounding_loss = ROUNDING * n_res * eps**2  # residuals are relative to the data's scale
-    seen = {}  # y (bytes) -> (r, J in u) of the points optimistix evaluated, from its aux
 
-    def at(y):
-        """r and dr/du at an accepted y: optimistix's own evaluation (its aux), or one more if it has none."""
-        key = np.asarray(y).tobytes()
-        if key not in seen:
-            problem.n_jacobian += 1
-            r_, Jy = _exact(y, args)
-            seen[key] = (np.array(r_, dtype=float), np.asarray(Jy, dtype=float) / scale)
-        return seen[key]
-
-    rejected = 0
-    while True:
-        if out.loss <= rounding_loss:
-            out.converged, out.message = True, "converged (the model matches the data to rounding)"
-            break
-        if out.trials >= max_trials:
-            break
-        if rejected >= MAX_REJECTIONS:
-            out.converged, out.message = True, "converged (no step lowers the loss)"
-            break
-        y_before = y
-        y, state, aux, done, _ = _step(args, y, state)
-        out.trials += 1
-        seen[np.asarray(aux[0]).tobytes()] = (np.array(aux[1], dtype=float), np.asarray(aux[2], dtype=float) / scale)
-        if bool(jnp.all(y == y_before)):
-            rejected += 1  # optimistix shrank the trust region
-            continue
-        rejected = 0
-        u_new = np.asarray(y, dtype=float) * scale
-        r_new, J_new = at(y) if method == "forward" else problem.jacobian(u_new, method)[:2]
+    def accept(y_new, r_new, J_new, done) -> bool:
+        """Take an accepted point (logged); whether the refinement stops there."""
+        u_new = np.asarray(y_new, dtype=float) * scale
+        if method != "forward":
+            r_new, J_new = problem.jacobian(u_new, method)[:2]
         loss_new = float(r_new @ r_new)
         small = _negligible(u_new - out.u, out.J, out.loss, loss_new, n_res, p, tol, eps)
         out.u, out.r, out.J, out.loss, out.accepted = u_new, r_new, J_new, loss_new, out.accepted + 1
         if record is not None:
             record("lm", out.accepted, loss_new, u_new)
-        if small and out.loss > rounding_loss:
+        if out.loss <= rounding_loss:
+            out.converged, out.message = True, "converged (the model matches the data to rounding)"
+        elif small:
             out.converged, out.message = True, "converged (Levenberg-Marquardt step below tolerance)"
-            break
-        if bool(done) and out.loss > rounding_loss:
+        elif done:
             out.converged, out.message = True, "converged (optimistix's Cauchy test: step and residual change at rounding)"
+        return out.converged
+
+    # optimistix's step returns the aux of the point it started from: r and J of an accepted point come
+    # with the next trial, so each acceptance is taken one trial late (`pending`), at no extra solve
+    rejected, pending = 0, None
+    while True:
+        if out.loss <= rounding_loss:  # at the start (an accepted point at rounding stops in `accept`)
+            out.converged, out.message = True, "converged (the model matches the data to rounding)"
             break
+        if out.trials >= max_trials or rejected >= MAX_REJECTIONS:
+            if pending is not None:  # its r and J by one more evaluation (no trial)
+                problem.n_jacobian += 1
+                r_p, Jy = _exact(pending[0], args)
+                if accept(pending[0], np.array(r_p, dtype=float), np.asarray(Jy, dtype=float) / scale, pending[1]):
+                    break
+                pending = None
+                continue
+            if rejected >= MAX_REJECTIONS:
+                out.converged, out.message = True, "converged (no step lowers the loss)"
+            break
+        y_before = y
+        y, state, aux, done, _ = _step(args, y, state)
+        out.trials += 1
+        if pending is not None:  # aux is at the pending point (where this step started)
+            if accept(pending[0], np.array(aux[1], dtype=float), np.asarray(aux[2], dtype=float) / scale, pending[1]):
+                break
+            pending = None
+        if bool(jnp.all(y == y_before)):
+            rejected += 1  # optimistix shrank the trust region
+        else:
+            rejected, pending = 0, (y, bool(done))
     if max_trials == 0:
         out.message = "no Levenberg-Marquardt refinement asked for"
     return out
