@@ -397,11 +397,11 @@ def test_float32_fit_converges(small_files):
 
 def test_forward_jacobian_equals_central_differences(problem):
     """The exact Jacobian (forward mode through diffrax's ForwardMode: p tangents in one program) against
-    central differences (h = 1e-5), the test reference: equal to 1e-6 of the largest entry, and each
+    central differences (h = 2e-6), the test reference: equal to 1e-6 of the largest entry, and each
     column to 1e-6 of its own size (beta, rho_c and one Gamma per file: four columns)."""
     u = problem.to_u({"beta": 0.6, "rho_c": 0.52, "gamma": [2.25, 1.5]})
     r, J, ok = problem.jacobian(u)
-    r_fd, J_fd, ok_fd = problem.jacobian(u, "fd")
+    r_fd, J_fd, ok_fd = problem._jacobian_fd(u, h=2e-6)  # h^2 truncation: 1.6e-6 of J at the default 1e-5
     assert ok and ok_fd and J.shape == (problem.n_residuals, 4)
     np.testing.assert_allclose(r, r_fd, rtol=0, atol=1e-14)
     assert np.max(np.abs(J - J_fd)) <= 1e-6 * np.max(np.abs(J))

@@ -178,7 +178,8 @@ def _tiny_conditions(law):
 
 
 def test_gradient_wrt_knots_through_the_solve():
-    """d loss / d q_k by the reverse pass through diffrax against central differences (prior included)."""
+    """d loss / d q_k by the reverse pass through diffrax against central differences (prior included);
+    the forward-mode Jacobian of the refinement against central differences (issue 32 item 3)."""
     from jgran.apps.fit import FitProblem
     from jgran.apps.fit.spline import SmoothnessPrior
 
@@ -198,3 +199,11 @@ def test_gradient_wrt_knots_through_the_solve():
     fd_p = np.array([(prob.prior(u + h * e)[0] @ prob.prior(u + h * e)[0] - prob.prior(u - h * e)[0] @ prob.prior(u - h * e)[0])
                      / (2 * h) for e in np.eye(len(u))])
     np.testing.assert_allclose(2 * J_p.T @ r_p, fd_p, rtol=1e-6, atol=1e-12)
+    # the refinement's Jacobian (forward mode through the solve, the prior's rows in the same JAX
+    # function) against central differences to 1e-6, and 2 J^T r against the reverse-mode gradient
+    r, J, ok = prob.jacobian(u)
+    r_fd, J_fd, _ = prob._jacobian_fd(u, h=2e-6)
+    assert ok and J.shape == (prob.n_residuals, len(u))
+    assert np.max(np.abs(J - J_fd)) <= 1e-6 * np.max(np.abs(J)), np.max(np.abs(J - J_fd)) / np.max(np.abs(J))
+    np.testing.assert_allclose(J[prob.n_data:], J_p, rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(2 * J.T @ r, g, rtol=1e-9, atol=1e-12 * np.max(np.abs(g)))
