@@ -147,6 +147,15 @@ class SmoothnessPrior:
         u = np.asarray(u, dtype=float)
         return self.D @ self.values(u), self.D @ self.dvalues_du(u)
 
+    def free(self, u, J_d, L):
+        """J_d and L with the columns of the knots whose drop is at its bound 0 (`at_bound`) set to 0:
+        such a knot is held by the bound, not a parameter of the posterior (its column is 1e-7 of the
+        others', and tiny over tiny would count it as a whole effective parameter in tr H)."""
+        bound = [s for s in self.slots.values() if self.at_bound(u, s)]
+        J_d, L = np.array(J_d, dtype=float), np.array(L, dtype=float)
+        J_d[:, bound], L[:, bound] = 0.0, 0.0
+        return J_d, L
+
     def __call__(self, u):
         c, L = self.unweighted(u)
         w = math.sqrt(self.lam)
@@ -217,6 +226,7 @@ def choose_lambda(prior: SmoothnessPrior, u, r, J, n_data):
     (data rows first). Returns (lambda, curve dict)."""
     r_d, J_d = np.asarray(r[:n_data]), np.asarray(J[:n_data])
     c, L = prior.unweighted(u)
+    J_d, L = prior.free(u, J_d, L)
     scale = lambda_scale(J_d, L)
     lams = LAMBDA_GRID * scale
     g, tr, fit = gcv_curve(J_d, r_d, L, c, lams)
@@ -230,6 +240,7 @@ def posterior(prior: SmoothnessPrior, u, r, J, n_data) -> dict:
     parameters tr H, from the regularised problem's r and J at the fitted u."""
     r_d, J_d = np.asarray(r[:n_data]), np.asarray(J[:n_data])
     c, L = prior.unweighted(u)
+    J_d, L = prior.free(u, J_d, L)
     JtJ = J_d.T @ J_d
     A = JtJ + prior.lam * L.T @ L
     Ainv = np.linalg.pinv(A)
