@@ -496,4 +496,4 @@ def test_cli_refuses_a_negative_knot(small_files, tmp_path, capsys):
     code = cli_main(["fit", "--data", small_files[0], "--law", "spline", "--knots=-0.2,0.3,0.6", "--params", "knots",
                      "--out", str(out), "--no-plot"])
     err = capsys.readouterr().err
-    assert code == 2 and "< 0" in err and err.count("\n") == 1 and not out.exists(), err
+    assert code == 2 and "none may be negative" in err and err.count("\n") == 1 and not out.exists(), err

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from .problem import jacobian_forward
+from .problem import EPS64, jacobian_forward, working_eps  # noqa: F401  (working_eps: also lm's name)
 
 INITIAL_DAMPING = 1e-3
 """The first damping, relative to diag(J^T J) at the start (Marquardt's scaling of the variables)."""
@@ -30,12 +30,6 @@ ROUNDING = 1e4
 dtype, float32 or float64) is rounding: the model matches the data (noise-free data at the truth),
 and no step can lower it any more."""
 
-EPS64 = float(np.finfo(np.float64).eps)  # the reference the tolerances are scaled from (working_eps / EPS64)
-
-
-def working_eps(dtype=None) -> float:
-    """Machine epsilon of the precision the solves run in (`jnp.zeros(()).dtype` by default)."""
-    return float(jnp.finfo(jnp.zeros(()).dtype if dtype is None else dtype).eps)
 
 
 COLUMN_FLOOR = 1e-2

@@ -151,6 +151,14 @@ def _value_and_grad(model, u):
     return val, g, ok
 
 
+EPS64 = float(np.finfo(np.float64).eps)  # the reference the tolerances are scaled from (working_eps / EPS64)
+
+
+def working_eps(dtype=None) -> float:
+    """Machine epsilon of the precision the solves run in (`jnp.zeros(()).dtype` by default)."""
+    return float(jnp.finfo(jnp.zeros(()).dtype if dtype is None else dtype).eps)
+
+
 @eqx.filter_jit
 def jacobian_forward(model, u):
     """(r, J = dr/du, ok, model observables) by forward mode: p tangents in one program (the model's
@@ -474,7 +482,6 @@ class FitProblem:
         """Central differences with the step h = 1e-5 in float64, scaled as eps^(1/3) (the balance of
         truncation and rounding) in float32: 8e-3 there, where 1e-5 would leave 1% rounding error."""
         if h is None:
-            from .lm import EPS64, working_eps
 
             h = 1e-5 * (working_eps() / EPS64) ** (1.0 / 3.0)
         u = np.asarray(u, dtype=float)
