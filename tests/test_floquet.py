@@ -60,8 +60,8 @@ def test_flattening_is_ravel_pytree(pm):
 
 @pytest.mark.parametrize("method", ["rk3", "ssprk3", "imex-ssp3"])
 def test_period_map_is_jgran_solve(method, pm, periodic, request):
-    """The fori_loop of stepper.fixed_step in the period map is jgran.integrate.solve's run (LoopedBosh3 for rk3,
-    LoopedSSPRK3 in Shu-Osher form for ssprk3: equal to rounding; the same imex_step for imex-ssp3), step for step."""
+    """The period map is jgran.integrate.solve over one period: P applied k times is a run of k periods
+    (to rounding: the programs differ), and `iterate` is P applied k times."""
     params, _ = periodic
     if method == "rk3":
         y0, ys = request.getfixturevalue("direct")
@@ -80,40 +80,32 @@ def test_period_map_is_jgran_solve(method, pm, periodic, request):
     np.testing.assert_allclose(np.asarray(pmm.iterate(y0, params, 3)), ys[3], rtol=0, atol=1e-13)
 
 
-def test_one_tableau_per_method():
-    """stepper.TABLEAUX is the one definition: diffrax's Bosh3, the looped solvers' constants and
-    the Shu-Osher weights of LoopedSSPRK3 all agree with it, and rk_step has each method's
-    stability polynomial."""
+def test_looped_solvers_constants():
+    """LoopedBosh3's registers are diffrax.Bosh3's tableau, bitwise; LoopedSSPRK3's Shu-Osher weights give
+    SSP RK3's Butcher form (to rounding); one step of each on y' = lam y is its stability polynomial."""
     import diffrax
 
     from jgran.integrate import stepper
-    from jgran.integrate.stepper import TABLEAUX, rk_step
 
-    rk3 = TABLEAUX["rk3"]
     bt = diffrax.Bosh3.tableau
-    np.testing.assert_array_equal(np.asarray(rk3.c[1:]), bt.c[:2])
-    for row, ref in zip(rk3.a[1:], bt.a_lower[:2]):
-        np.testing.assert_array_equal(np.asarray(row), ref)
-    np.testing.assert_array_equal(np.asarray(rk3.b), bt.b_sol[:3])
+    np.testing.assert_array_equal(stepper._C, np.append(bt.c[:2], 1.0))
+    assert (stepper._A1, stepper._B1) == (bt.a_lower[0][0], bt.b_sol[0])
+    assert bt.a_lower[1][0] == 0.0 and stepper._A[0] == bt.a_lower[1][1]
+    np.testing.assert_array_equal(stepper._W, np.append(bt.b_sol[1:3], 0.0))
     assert bt.b_sol[3] == 0.0
-    # LoopedBosh3's registers: bitwise the literals they replaced
-    assert (stepper._B1, stepper._A1) == (2.0 / 9.0, 0.5)
-    np.testing.assert_array_equal(stepper._W, [1.0 / 3.0, 4.0 / 9.0, 0.0])
-    np.testing.assert_array_equal(stepper._A, [0.75, 0.0, 0.0])
-    np.testing.assert_array_equal(stepper._C, [0.5, 0.75, 1.0])
-    # LoopedSSPRK3's Shu-Osher weights give TABLEAUX["ssprk3"] (to rounding)
-    ssp, al = TABLEAUX["ssprk3"], stepper._SSP_ALPHA
-    np.testing.assert_array_equal(stepper._SSP_C, ssp.c)
+    al = stepper._SSP_ALPHA
+    np.testing.assert_array_equal(stepper._SSP_C, [0.0, 1.0, 0.5])
     a2 = (1 - al[1]) * np.ones(2)
-    np.testing.assert_allclose(a2, ssp.a[2], rtol=1e-15, atol=0)
-    np.testing.assert_allclose((1 - al[2]) * np.array([a2[0], a2[1], 1.0]), ssp.b, rtol=1e-15, atol=0)
-    assert ssp.a[1] == (1.0,) and al[0] == 0.0
-    # y' = lam y: one step is the stability polynomial
+    np.testing.assert_allclose(a2, [0.25, 0.25], rtol=1e-15, atol=0)
+    np.testing.assert_allclose((1 - al[2]) * np.array([a2[0], a2[1], 1.0]), [1 / 6, 1 / 6, 2 / 3], rtol=1e-15, atol=0)
+    assert al[0] == 0.0
     z = -0.3
+    term = diffrax.ODETerm(lambda t, y, args: -0.6 * y)
     for name, poly in (("euler", 1 + z), ("rk3", 1 + z + z**2 / 2 + z**3 / 6), ("ssprk3", 1 + z + z**2 / 2 + z**3 / 6)):
-        y1 = rk_step(lambda t, y: -0.6 * y, 0.0, jnp.asarray(1.0), 0.5, name)
+        solver = stepper.SOLVERS[name]()
+        y0 = jnp.asarray(1.0)
+        y1 = solver.step(term, 0.0, 0.5, y0, None, solver.init(term, 0.0, 0.5, y0, None), False)[0]
         assert abs(float(y1) - poly) < 1e-15, name
-        assert float(rk_step(lambda t, y: -0.6 * y, 0.0, jnp.asarray(1.0), 0.5, TABLEAUX[name])) == float(y1)
 
 
 def test_flat_name_is_the_package():

@@ -15,14 +15,15 @@ from jax.flatten_util import ravel_pytree
 
 from jgran.core import implicit
 from jgran.core.grid import Grid
+from jgran.core.linear import linear_velocities
 from jgran.core.laws import LongTailLaw
-from jgran.core.model import rhs, z_mean
+from jgran.core.model import nonlinear, rhs, z_mean
 from jgran.core.params import Params
 from jgran.core.state import State, initial_state
 from jgran.integrate.batch import batch_axes
-from jgran.integrate.solve import (Integrals, SolverConfig, planned_steps, simulate, solve_batch, solve_jit,
-                                   vector_field)
-from jgran.integrate.stepper import IMEX_SOLVERS, IMEX_TABLEAUX, imex_step, rk_step
+from jgran.integrate.solve import (Integrals, SolverConfig, model_term, planned_steps, simulate, solve_batch, solve_jit,
+                                   SOLVERS)
+from jgran.integrate.stepper import IMEX_SOLVERS, IMEX_TABLEAUX, imex_step
 from jgran.integrate.timestep import stability_limit
 
 # every wall kind: (grid keywords, slip lengths)
@@ -58,7 +59,7 @@ def test_solve_is_the_dense_solve_of_the_same_matrix(name):
     g, p = _setup(name)
     rx, rz = _random_velocities(g)
     flat, unravel = ravel_pytree((rx, rz))
-    L = np.asarray(jax.jit(jax.jacfwd(lambda f: ravel_pytree(implicit.apply(*unravel(f), p, g))[0]))(flat))
+    L = np.asarray(jax.jit(jax.jacfwd(lambda f: ravel_pytree(linear_velocities(*unravel(f), p, g))[0]))(flat))
     c = 0.37
     ref = np.linalg.solve(np.eye(L.shape[0]) - c * L, np.asarray(flat))
     for dense in (False, True):
@@ -67,8 +68,9 @@ def test_solve_is_the_dense_solve_of_the_same_matrix(name):
 
 
 @pytest.mark.parametrize("name", ["slip-each", "periodic", "upwind-slip"])
-def test_apply_is_the_right_hand_sides_linear_part(name):
-    """rhs - L holds no mu at all, and its vz part changes with tau only by V(rho, t) / tau."""
+def test_the_right_hand_side_is_nonlinear_plus_linear(name):
+    """rhs = nonlinear + L (L = `jgran.core.linear`, the operator `implicit.solve` inverts); the
+    nonlinear part holds no mu at all, and its vz part changes with tau only by V(rho, t) / tau."""
     g, p = _setup(name, 8, 8)
     s = initial_state(g, 0.35, 0.05, 1)
     rx, rz = _random_velocities(g, 3)
@@ -80,15 +82,19 @@ def test_apply_is_the_right_hand_sides_linear_part(name):
 
     @jax.jit
     def split(q):
-        d = rhs(0.7, s, q, g)
-        lx, lz = implicit.apply(s.vx, s.vz, q, g)
-        return d.vx - lx, d.vz - lz
+        d = nonlinear(0.7, s, q, g)
+        return d.vx, d.vz
 
     def explicit(mu, tau):
         q = Params(mu=mu, tau=tau, side_slip=p.side_slip, plate_slip=p.plate_slip, lid_slip=p.lid_slip)
         return split(q) + (q,)
 
     ex1, ez1, q = explicit(1.3, 0.8)
+    d, n = rhs(0.7, s, q, g), nonlinear(0.7, s, q, g)
+    lx, lz = linear_velocities(s.vx, s.vz, q, g)
+    np.testing.assert_array_equal(d.rho, n.rho)
+    np.testing.assert_array_equal(d.vx, n.vx + lx)
+    np.testing.assert_array_equal(d.vz, n.vz + lz)
     ex0, ez0, _ = explicit(0.0, 0.8)
     np.testing.assert_allclose(ex1, ex0, atol=1e-12)
     np.testing.assert_allclose(ez1, ez0, atol=1e-12)
@@ -142,16 +148,12 @@ def order_runs():
 
     def run(method, n):
         h = span / n
+        sol = diffrax.diffeqsolve(model_term(method), SOLVERS[method](), 0.0, span, h, y0, args=(p, g, h),
+                                  stepsize_controller=diffrax.ConstantStepSize(), saveat=diffrax.SaveAt(t1=True),
+                                  max_steps=n, throw=False)
+        return jax.tree_util.tree_map(lambda a: a[-1], sol.ys[0])
 
-        def body(k, y):
-            f = lambda t, yy: vector_field(t, yy, (p, g, h))  # noqa: E731
-            if method in IMEX_TABLEAUX:
-                return imex_step(f, k * h, y, h, method, p, g)
-            return rk_step(f, k * h, y, h, method)
-
-        return jax.lax.fori_loop(0, n, body, y0)[0]
-
-    run = jax.jit(run, static_argnums=0)
+    run = jax.jit(run, static_argnums=(0, 1))
     ref = run("rk3", 2048)
     out = {m: [run(m, n) for n in (16, 32, 64, 128)] for m in IMEX_TABLEAUX}
     return s0, ref, out
@@ -229,7 +231,7 @@ def test_grad_and_jvp_of_imex_steps_match_finite_differences():
     @jax.jit
     def steps(s, x):
         p = Params(mu=x[0], tau=x[1], side_slip=x[2], plate_slip=x[3], lid_slip=x[3])
-        f = lambda t, y: rhs(t, y, p, g)  # noqa: E731
+        f = lambda t, y: nonlinear(t, y, p, g)  # noqa: E731
         return jax.lax.fori_loop(0, 4, lambda k, y: imex_step(f, k * 0.4, y, 0.4, "imex-ssp3", p, g), s)
 
     def energy(x):
@@ -314,7 +316,7 @@ def test_imex_ssp3_keeps_rho_positive_for_any_state():
     g = Grid(9, 7, scheme="upwind")
     p = Params(gamma=5.0, te=0.5, law=LongTailLaw(alpha=5.1, beta=0.5))
     solver = IMEX_SOLVERS["imex-ssp3"]()
-    step = jax.jit(lambda y0, h: solver.step(diffrax.ODETerm(vector_field), 0.3, 0.3 + h, y0, (p, g, h), None, False)[0])
+    step = jax.jit(lambda y0, h: solver.step(model_term("imex-ssp3"), 0.3, 0.3 + h, y0, (p, g, h), None, False)[0])
     for seed, dt in itertools.product(range(3), (0.1, 2.0)):
         k1, k2, k3 = jax.random.split(jax.random.PRNGKey(seed), 3)
         rho = jnp.exp(jax.random.uniform(k1, (g.nx, g.nz), minval=-70.0, maxval=1.0))

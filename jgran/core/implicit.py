@@ -2,9 +2,8 @@
 
     L(vx) = mu lap vx,        L(vz) = mu lap vz - vz / tau,
 
-the 5-point Laplacian with each wall's ghost condition (`jgran.core.boundaries`), exactly
-as both schemes' right-hand sides build it (periodic in x: the centred scheme's Fourier
-d^2/dx^2, the upwind scheme's periodic 3-point stencil). V(rho, t)/tau and everything else
+the operator of `jgran.core.linear` (its one definition, which both schemes' right-hand
+sides add to their nonlinear part), here inverted. V(rho, t)/tau and everything else
 stays explicit. L is separable: on each field it is mu (A_x / dx^2 (x) I + I (x) A_z / dz^2)
 (minus 1/tau for vz), with A_x, A_z symmetric 1-D matrices:
 
@@ -32,9 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.lax.linalg import tridiagonal_solve
 
-from ..core import spectral
-from ..core.boundaries import plate_lid_factors, side_factors, with_ghosts, with_wall_faces
-from ..core.model import second_difference
+from ..core.boundaries import plate_lid_factors, side_factors
 
 
 # ------------------------------------------------------------------------- the 1-D matrices (unit spacing)
@@ -165,28 +162,6 @@ def _axes(params, grid, dense=None, split=True):
     vx_z = _direction("ghost", m_vx[1], lo, hi, **kw)
     vz_z = _direction("dirichlet", m_vz[1], **kw)
     return (vx_x, vx_z), (vz_x, vz_z)
-
-
-# ------------------------------------------------------------------------- applying L
-
-
-def _d2x(v, grid, factors=None):
-    """d^2 v / dx^2 of a field on x-faces (factors None) or cell centres in x (ghost factors)."""
-    if grid.periodic:
-        if grid.spectral_x:
-            return spectral.d2dx2(v, grid.dx)
-        return (jnp.roll(v, -1, 0) - 2 * v + jnp.roll(v, 1, 0)) / grid.dx**2
-    padded = with_wall_faces(v, 0) if factors is None else with_ghosts(v, 0, factors)
-    return second_difference(padded, grid.dx, 0)
-
-
-def apply(vx, vz, params, grid):
-    """(L vx, L vz): the viscous and drag terms of the right-hand side, as `jgran.core.model.rhs` and
-    `jgran.core.upwind.rhs` compute them (before the periodic scheme's dealiasing, which leaves
-    a field in its band unchanged)."""
-    lvx = params.mu * (_d2x(vx, grid) + second_difference(with_ghosts(vx, 1, plate_lid_factors(grid, params)), grid.dz, 1))
-    lvz = params.mu * (_d2x(vz, grid, side_factors(grid, params)) + second_difference(with_wall_faces(vz, 1), grid.dz, 1))
-    return lvx, lvz - vz / params.tau
 
 
 # ------------------------------------------------------------------------- inverting I - c L

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 from ..core import spectral
 from ..core.boundaries import plate_lid_factors, side_factors, with_ghosts, with_wall_faces
 from ..core.grid import Grid
+from ..core.linear import with_linear
 from ..core.params import Params
 from ..core.state import State
 from ..core.stencils import centred_difference, second_difference, x_mean, z_mean  # noqa: F401  (model's, as before)
@@ -77,24 +78,30 @@ def pressure_z(state: State, params: Params, grid: Grid):
     return -params.te / z_mean(state.rho) * (state.rho[:, 1:] - state.rho[:, :-1]) / grid.dz
 
 
-def relaxation(t, state: State, params: Params):
-    """(V(rho, t) - vz)/tau on interior z-faces, V0 taken at the face density."""
-    v = params.law(z_mean(state.rho)) * params.forcing(t)
-    return (v - state.vz) / params.tau
+def forcing_drive(t, state: State, params: Params):
+    """V(rho, t)/tau on interior z-faces, V0 taken at the face density (the drag -vz/tau is linear)."""
+    return params.law(z_mean(state.rho)) * params.forcing(t) / params.tau
 
 
 def rhs(t, state: State, params: Params, grid: Grid, dt=None) -> State:
-    """Time derivative of the state, d(rho, vx, vz)/dt, by the grid's scheme.
+    """Time derivative of the state, d(rho, vx, vz)/dt, by the grid's scheme: `nonlinear` plus the
+    linear part L (viscosity and drag, `jgran.core.linear`).
 
     `dt`: the integrator's step, used by the upwind scheme's positivity limiter
     (`jgran.core.upwind`); the centred scheme ignores it.
     """
+    return with_linear(nonlinear(t, state, params, grid, dt), state, params, grid)
+
+
+def nonlinear(t, state: State, params: Params, grid: Grid, dt=None) -> State:
+    """The right-hand side without its linear part L (`jgran.core.linear`): mass flux, advection,
+    pressure and the forcing's drive V/tau, by the grid's scheme (IMEX methods step it explicitly)."""
     if grid.scheme == "upwind":
         from ..core import upwind
 
-        return upwind.rhs(t, state, params, grid, dt)
+        return upwind.nonlinear(t, state, params, grid, dt)
     if grid.periodic:
-        return rhs_periodic(t, state, params, grid)
+        return nonlinear_periodic(t, state, params, grid)
     vx_walls = with_wall_faces(state.vx, axis=0)  # (nx+1, nz): zero normal velocity on the side walls
     vz_walls = with_wall_faces(state.vz, axis=1)  # (nx, nz+1): zero on the plate and the lid
     vx_ghosts = with_ghosts(state.vx, axis=1, factors=plate_lid_factors(grid, params))  # tangential at plate and lid
@@ -109,7 +116,6 @@ def rhs(t, state: State, params: Params, grid: Grid, dt=None) -> State:
         -state.vx * centred_difference(vx_walls, grid.dx, axis=0)
         - vz_on_x * centred_difference(vx_ghosts, grid.dz, axis=1)
         + pressure_x(state, params, grid)
-        + params.mu * (second_difference(vx_walls, grid.dx, 0) + second_difference(vx_ghosts, grid.dz, 1))
     )
 
     # vz equation on interior z-faces; vx brought there by a 4-point average.
@@ -118,21 +124,20 @@ def rhs(t, state: State, params: Params, grid: Grid, dt=None) -> State:
         -vx_on_z * centred_difference(vz_ghosts, grid.dx, axis=0)
         - state.vz * centred_difference(vz_walls, grid.dz, axis=1)
         + pressure_z(state, params, grid)
-        + relaxation(t, state, params)
-        + params.mu * (second_difference(vz_ghosts, grid.dx, 0) + second_difference(vz_walls, grid.dz, 1))
+        + forcing_drive(t, state, params)
     )
     return State(rho=drho, vx=dvx, vz=dvz)
 
 
-def rhs_periodic(t, state: State, params: Params, grid: Grid) -> State:
-    """The right-hand side in a laterally periodic box: Fourier pseudo-spectral in x,
-    the same staggered finite volumes in z (plate and lid walls).
+def nonlinear_periodic(t, state: State, params: Params, grid: Grid) -> State:
+    """`nonlinear` in a laterally periodic box: Fourier pseudo-spectral in x, the same staggered
+    finite volumes in z (plate and lid walls).
 
     Centre <-> face moves along x are exact spectral half-cell shifts
-    (`jgran.core.spectral`). The state lives in the 2/3-rule band: every derivative
-    is projected onto it (the nonlinear terms are thereby dealiased, and no mode
-    above the band is left frozen), and `solve` projects the initial state. The
-    mass flux's x divergence has no k = 0 part, so mass is conserved to rounding.
+    (`jgran.core.spectral`). The state lives in the 2/3-rule band: every nonlinear tendency
+    is projected onto it (dealiased; L keeps a field of the band in it), and `solve`
+    projects the initial state. The mass flux's x divergence has no k = 0 part, so mass
+    is conserved to rounding.
     """
     dx, dz = grid.dx, grid.dz
     rho, vx, vz = state.rho, state.vx, state.vz
@@ -145,20 +150,16 @@ def rhs_periodic(t, state: State, params: Params, grid: Grid) -> State:
     drho = -spectral.ddx(fx, dx, -0.5) - (fz[:, 1:] - fz[:, :-1]) / dz
 
     vz_on_x = spectral.shift(z_mean(vz_walls), 0.5, dx)
-    nonlinear_x = (
+    dvx = (
         -vx * spectral.ddx(vx, dx)
         - vz_on_x * centred_difference(vx_ghosts, dz, axis=1)
         - params.te / rho_xf * spectral.ddx(rho, dx, 0.5)
     )
-    dvx = spectral.dealias(nonlinear_x + params.mu * (spectral.d2dx2(vx, dx) + second_difference(vx_ghosts, dz, 1)))
-
     vx_on_z = z_mean(spectral.shift(vx, -0.5, dx))
-    nonlinear_z = (
+    dvz = (
         -vx_on_z * spectral.ddx(vz, dx)
         - vz * centred_difference(vz_walls, dz, axis=1)
         + pressure_z(state, params, grid)
-        + params.law(z_mean(rho)) * params.forcing(t) / params.tau
+        + forcing_drive(t, state, params)
     )
-    linear_z = -vz / params.tau + params.mu * (spectral.d2dx2(vz, dx) + second_difference(vz_walls, dz, 1))
-    dvz = spectral.dealias(nonlinear_z + linear_z)
-    return State(rho=spectral.dealias(drho), vx=dvx, vz=dvz)
+    return State(rho=spectral.dealias(drho), vx=spectral.dealias(dvx), vz=spectral.dealias(dvz))

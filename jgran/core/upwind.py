@@ -39,7 +39,7 @@ docs/robust-scheme.md:
 4. **V0 at the geometric-mean face density** rho_f above (the midpoint value of
    an exponential profile; 2nd order like the arithmetic mean elsewhere).
 
-Viscosity (5-point Laplacian with the wall ghosts) is the centred scheme's.
+Viscosity and drag (the linear part, `jgran.core.linear`) are the centred scheme's.
 Laterally periodic boxes use the same finite volumes with periodic neighbours
 (not the centred scheme's Fourier treatment).
 """
@@ -49,9 +49,10 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ..core.boundaries import plate_lid_factors, side_factors, with_ghosts, with_wall_faces
+from ..core.boundaries import plate_lid_factors, side_factors, with_wall_faces
 from ..core.grid import Grid
-from ..core.stencils import second_difference, x_mean, z_mean
+from ..core.linear import with_linear
+from ..core.stencils import x_mean, z_mean
 from ..core.params import Params
 from ..core.state import State
 
@@ -242,11 +243,18 @@ def _capped(dl, h, v_star, params: Params):
 
 
 def rhs(t, state: State, params: Params, grid: Grid, dt=None) -> State:
-    """Time derivative of the state, d(rho, vx, vz)/dt, of the upwind scheme.
+    """Time derivative of the state, d(rho, vx, vz)/dt, of the upwind scheme: `nonlinear` plus the
+    linear part (viscosity and drag, `jgran.core.linear`).
 
     `dt`: the step of the integrator, for the positivity limiter of the mass
     flux (None: no limiter; `jgran.integrate.solve` passes it for fixed steps).
     """
+    return with_linear(nonlinear(t, state, params, grid, dt), state, params, grid)
+
+
+def nonlinear(t, state: State, params: Params, grid: Grid, dt=None) -> State:
+    """The upwind scheme's right-hand side without its linear part: mass flux, advection, pressure
+    and the forcing's drive V/tau (`dt` as in `rhs`)."""
     rho, vx, vz = state.rho, state.vx, state.vz
     dx, dz, per = grid.dx, grid.dz, grid.periodic
     lnr = log_density(rho)
@@ -270,27 +278,21 @@ def rhs(t, state: State, params: Params, grid: Grid, dt=None) -> State:
         vz_on_x = 0.5 * (vz_c + _roll(vz_c, -1, 0))
         vx_on_z = z_mean(0.5 * (vx + _roll(vx, 1, 0)))
         vz_xside = _pad(vz, 0, "periodic")
-        visc_x_vx = (_roll(vx, -1, 0) - 2 * vx + _roll(vx, 1, 0)) / dx**2
-        visc_x_vz = (_roll(vz, -1, 0) - 2 * vz + _roll(vz, 1, 0)) / dx**2
     else:
         vz_on_x = x_mean(vz_c)
         vx_on_z = z_mean(x_mean(vx_walls))
         vz_xside = _pad_wall(vz, 0, side_factors(grid, params))
-        visc_x_vx = second_difference(vx_walls, dx, 0)
-        visc_x_vz = second_difference(with_ghosts(vz, 0, side_factors(grid, params)), dx, 0)
     vx_zside = _pad_wall(vx, 1, plate_lid_factors(grid, params))
 
     dvx = (
         -vx * upwind_difference(_pad_normal(vx, 0, per), vx, dx, 0)
         - vz_on_x * upwind_difference(vx_zside, vz_on_x, dz, 1)
         - params.te * dlx / dx
-        + params.mu * (visc_x_vx + second_difference(with_ghosts(vx, 1, plate_lid_factors(grid, params)), dz, 1))
     )
     dvz = (
         -vx_on_z * upwind_difference(vz_xside, vx_on_z, dx, 0)
         - vz * upwind_difference(_pad_normal(vz, 1), vz, dz, 1)
         - params.te * dlz / dz
-        + (v0_face * params.forcing(t) - vz) / params.tau
-        + params.mu * (visc_x_vz + second_difference(vz_walls, dz, 1))
+        + v0_face * params.forcing(t) / params.tau
     )
     return State(rho=drho, vx=dvx, vz=dvz)

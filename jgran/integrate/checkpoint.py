@@ -46,7 +46,7 @@ from ..integrate.solve import (
     SolverConfig,
     SOLVERS,
     solve_jit,
-    vector_field,
+    model_term,
     plan,
 )
 from ..core.state import State, check_state
@@ -418,7 +418,7 @@ def initial_carry(state0: State, params: Params, grid: Grid, config: SolverConfi
     integrals = jax.tree_util.tree_map(jnp.zeros_like, Integrals(state0.rho, state0.vx, state0.vz))
     t0 = jnp.asarray(t0, dtype=state0.rho.dtype)
     solver_state = SOLVERS[config.method]().init(
-        diffrax.ODETerm(vector_field), t0, t0 + params.period, (state0, integrals), (params, grid)
+        model_term(config.method), t0, t0 + params.period, (state0, integrals), (params, grid)
     )
     return Carry(integrals=integrals, solver_state=solver_state)
 

@@ -25,12 +25,12 @@ import numpy as np
 
 from ..core import spectral
 from ..core.grid import Grid
-from ..core.model import face_fluxes, rhs
+from ..core.model import face_fluxes, nonlinear, rhs
 from ..core.params import Params, check_params
 from ..core.state import State, check_state
 from .health import BlowUpError, blowup_advice, check_blowup, check_solution, where_in_box  # noqa: F401  (jgran.integrate.solve's, as before)
 from .batch import batch_axes, batch_size, members_mesh, split_over  # noqa: F401  (batch_axes: jgran.integrate.solve's)
-from ..integrate.stepper import METHODS, SOLVERS, diffeqsolve  # noqa: F401  (the method registry; jgran.integrate.solve's, as before)
+from ..integrate.stepper import METHODS, SOLVERS, diffeqsolve, model_terms  # noqa: F401  (the method registry; jgran.integrate.solve's, as before)
 from ..integrate.timestep import advective_limit, describe_limit, stability_limit
 
 SAFETY = 0.9
@@ -91,31 +91,48 @@ class SolverConfig:
     max_steps: int = 1_000_000
     progress: bool = False
     checkpoints: int | None = None  # reverse-mode checkpoints (RecursiveCheckpointAdjoint); None: diffrax chooses
-    # how derivatives pass through the solve: "checkpoint" (reverse mode, jax.grad) or "forward"
-    # (diffrax.ForwardMode: jax.jvp / jax.jacfwd, p tangents in one program, no reverse pass)
+    # how derivatives pass through the solve: "checkpoint" (reverse mode, jax.grad), "forward"
+    # (diffrax.ForwardMode: jax.jvp / jax.jacfwd, p tangents in one program, no reverse pass) or
+    # "direct" (diffrax.DirectAdjoint, fixed steps: a bounded loop, so both modes and the transpose of
+    # a jvp, which jax.scipy's GMRES traces, go through: Floquet's period map and continuation)
     adjoint: str = "checkpoint"
 
     def __post_init__(self):
-        if self.adjoint not in ("checkpoint", "forward"):
-            raise ValueError(f"SolverConfig.adjoint must be 'checkpoint' or 'forward', not {self.adjoint!r}")
+        if self.adjoint not in ("checkpoint", "forward", "direct"):
+            raise ValueError(f"SolverConfig.adjoint must be 'checkpoint', 'forward' or 'direct', not {self.adjoint!r}")
 
     def diffrax_adjoint(self):
         """The diffrax adjoint this configuration asks for."""
         if self.adjoint == "forward":
             return diffrax.ForwardMode()
+        if self.adjoint == "direct":
+            return diffrax.DirectAdjoint()
         return diffrax.RecursiveCheckpointAdjoint(checkpoints=self.checkpoints)
 
 
-def vector_field(t, y, args):
-    """d/dt of (state, integrals); `args` = (params, grid) or (params, grid, dt), dt the fixed step
-    (the upwind scheme's positivity limiter needs it)."""
-    state, _ = y
-    params, grid = args[:2]
-    dt = args[2] if len(args) > 2 else None
-    d = rhs(t, state, params, grid, dt)
-    jx, jz = face_fluxes(state, grid, dt)
-    flux = Integrals(rho=state.rho, jx=jx, jz=jz)
-    return d, flux
+def _augmented(part):
+    """d/dt of (state, integrals) with `part` (`rhs` or `nonlinear`) for the state; `args` = (params,
+    grid) or (params, grid, dt), dt the fixed step (the upwind scheme's positivity limiter needs it)."""
+
+    def field(t, y, args):
+        state, _ = y
+        params, grid = args[:2]
+        dt = args[2] if len(args) > 2 else None
+        jx, jz = face_fluxes(state, grid, dt)
+        return part(t, state, params, grid, dt), Integrals(rho=state.rho, jx=jx, jz=jz)
+
+    return field
+
+
+vector_field = _augmented(rhs)
+vector_field.__doc__ = "d/dt of (state, integrals); `args` = (params, grid) or (params, grid, dt), dt the fixed step."
+nonlinear_field = _augmented(nonlinear)
+nonlinear_field.__doc__ = "`vector_field` without the linear part of the state's tendency (IMEX methods' explicit part)."
+
+
+def model_term(method: str):
+    """The diffrax term of `solve` for `method` (`jgran.integrate.stepper.model_terms`)."""
+    return model_terms(method, vector_field, nonlinear_field)
 
 
 def cell_values(state: State, grid: Grid, i: int, j: int) -> dict:
@@ -177,7 +194,7 @@ def solve(
     subs.append(diffrax.SubSaveAt(t1=True, fn=lambda t, y, args: y[1]))  # final integrals, exact
     meter = diffrax.TqdmProgressMeter(refresh_steps=200) if config.progress else diffrax.NoProgressMeter()
     sol = diffeqsolve(
-        diffrax.ODETerm(vector_field),
+        model_term(config.method),
         SOLVERS[config.method](),
         t_start,
         t_end,
@@ -235,6 +252,33 @@ def _progress_tick(done, total):
         _BAR.pop("bar", None)
 
 
+def _fixed_steps(term, solver, y, solver_state, args, step_ts, subs, adjoint):
+    """One `diffeqsolve` over the given step times (`StepTo`), saving `subs` and the solver state."""
+    return diffeqsolve(
+        term, solver, step_ts[0], step_ts[-1], None, y, args=args,
+        saveat=diffrax.SaveAt(subs=subs, solver_state=True), solver_state=solver_state,
+        stepsize_controller=diffrax.StepTo(ts=step_ts), max_steps=step_ts.shape[0] - 1, throw=False, adjoint=adjoint,
+    )
+
+
+def step_states(state0: State, params: Params, grid: Grid, config: SolverConfig, t0=0.0) -> State:
+    """The states at every fixed step of `config.periods` periods from `state0` at `t0`, the start
+    included (leading axis: the steps, periods * steps_per_period + 1): `solve`'s steps, each saved."""
+    spp = config.steps_per_period
+    if spp <= 0:
+        raise ValueError("step_states needs fixed steps (steps_per_period > 0)")
+    period = params.period
+    t0 = jnp.asarray(t0, dtype=state0.rho.dtype)
+    term, solver = model_term(config.method), SOLVERS[config.method]()
+    args = (params, grid, period / spp)
+    step_ts = period_times(t0, period, jnp.arange(config.periods * spp + 1), spp)
+    y0 = (state0, Integrals(*(jnp.zeros_like(a) for a in (state0.rho, state0.vx, state0.vz))))
+    subs = [diffrax.SubSaveAt(steps=True, fn=lambda t, y, a: y[0])]
+    sol = _fixed_steps(term, solver, y0, solver.init(term, step_ts[0], step_ts[1], y0, args), args, step_ts, subs,
+                       config.diffrax_adjoint())
+    return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), state0, sol.ys[0])
+
+
 def _solve_segments(y0, solver_state, params: Params, grid: Grid, config: SolverConfig, t0, start) -> Solution:
     """Fixed steps, saved as a `lax.scan` over segments of K periods (K the gcd of the
     schedule), one `diffeqsolve` per segment that keeps only its end (`SaveAt(t1)`).
@@ -253,7 +297,7 @@ def _solve_segments(y0, solver_state, params: Params, grid: Grid, config: Solver
     save_periods = np.asarray(config.save_periods)
     every = int(np.gcd.reduce(np.append(save_periods, config.periods)))
     n_seg = config.periods // every
-    term, solver = diffrax.ODETerm(vector_field), SOLVERS[config.method]()
+    term, solver = model_term(config.method), SOLVERS[config.method]()
     args = (params, grid, period / spp)
     adjoint = config.diffrax_adjoint()
     if solver_state is None:
@@ -272,11 +316,7 @@ def _solve_segments(y0, solver_state, params: Params, grid: Grid, config: Solver
             kp = p0 * ppp + jnp.arange(1, m * ppp + 1)
             subs.append(diffrax.SubSaveAt(ts=period_times(t0, period, kp, ppp),
                                           fn=lambda t, yy, a: cell_values(yy[0], grid, i, j)))
-        sol = diffeqsolve(
-            term, solver, step_ts[0], step_ts[-1], None, y, args=args,
-            saveat=diffrax.SaveAt(subs=subs, solver_state=True), solver_state=state_s,
-            stepsize_controller=diffrax.StepTo(ts=step_ts), max_steps=m * spp, throw=False, adjoint=adjoint,
-        )
+        sol = _fixed_steps(term, solver, y, state_s, args, step_ts, subs, adjoint)
         y1 = jax.tree_util.tree_map(lambda a: a[-1], sol.ys[0])
         return y1, sol.solver_state, (sol.ys[1] if config.probe is not None else {}), sol.result
 

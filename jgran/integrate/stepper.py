@@ -1,6 +1,8 @@
-"""The fixed-step Runge-Kutta methods: one tableau each (`TABLEAUX`), a generic step
-(`rk_step`, used by Floquet's period map), and the diffrax solvers of `jgran.integrate.solve` whose
-stages run in a loop (`LoopedBosh3`, `LoopedSSPRK3`; constants derived from `TABLEAUX`).
+"""The time integrators of jgran, each a diffrax solver (`SOLVERS`), through which every caller steps
+(`jgran.integrate.solve.solve`: runs, sweeps, checkpointed pieces, Floquet's period map): the
+explicit Runge-Kutta methods with their stages in a loop (`LoopedBosh3`, `LoopedSSPRK3`) and the
+IMEX additive Runge-Kutta methods (`IMEX_TABLEAUX`), which take the model as
+`diffrax.MultiTerm(nonlinear, linear)` (`model_terms`).
 
 diffrax's `Bosh3` writes its stages out one after another; XLA on the CPU then
 compiles the right-hand side once per stage and fuses the stage combinations
@@ -61,26 +63,6 @@ def diffeqsolve(*args, **kwargs):
         return diffrax.diffeqsolve(*args, **kwargs)
 
 
-class Tableau(NamedTuple):
-    """An explicit Runge-Kutta method in Butcher form: stage times `c`, the strictly lower
-    triangular rows `a` (row i: the weights of k_0..k_{i-1} in stage i's input) and the
-    solution weights `b`. Plain Python floats, so that zero entries are skipped at trace time."""
-
-    c: tuple
-    a: tuple
-    b: tuple
-
-
-#: The fixed-step methods of `jgran.integrate.solve`, each defined once. "rk3" is Bogacki-Shampine 3(2)'s
-#: 3rd-order solution (diffrax.Bosh3, `LoopedBosh3`); "ssprk3" is Shu & Osher's SSP RK3
-#: (`LoopedSSPRK3`, which steps in the equivalent Shu-Osher form `_SSP_ALPHA`, equal to rounding).
-TABLEAUX = {
-    "euler": Tableau(c=(0.0,), a=((),), b=(1.0,)),
-    "rk3": Tableau(c=(0.0, 0.5, 0.75), a=((), (0.5,), (0.0, 0.75)), b=(2.0 / 9.0, 1.0 / 3.0, 4.0 / 9.0)),
-    "ssprk3": Tableau(c=(0.0, 1.0, 0.5), a=((), (1.0,), (0.25, 0.25)), b=(1.0 / 6.0, 1.0 / 6.0, 2.0 / 3.0)),
-}
-
-
 def _axpy(y, h, ks, coeffs):
     """y + h sum_j coeffs[j] ks[j] over pytrees, terms with a zero coefficient left out."""
     out = y
@@ -90,34 +72,18 @@ def _axpy(y, h, ks, coeffs):
     return out
 
 
-def rk_step(f, t, y, h, tableau):
-    """One explicit Runge-Kutta step of `f(t, y)` (any pytree y) from (t, y) with step h.
-
-    `tableau` is a `Tableau` or a name in `TABLEAUX`. The stages are unrolled at trace time
-    (a Python loop), so the step is plain JAX: `jax.jvp`, `vmap` and a `lax.fori_loop` over
-    steps go through it (Floquet's period map, `jgran.analysis.floquet`, is built from it).
-    """
-    c, a, b = TABLEAUX[tableau] if isinstance(tableau, str) else tableau
-    ks = []
-    for stage in range(len(c)):
-        ks.append(f(t + c[stage] * h, _axpy(y, h, ks, a[stage])))
-    return _axpy(y, h, ks, b)
-
-
-# LoopedBosh3's constants, derived from TABLEAUX["rk3"] (the same floats as the literals they
-# replaced: tests/test_floquet.py checks them).
-_RK3 = TABLEAUX["rk3"]
-_C = np.array([_RK3.c[1], _RK3.c[2], 1.0])  # times of the three new stages (the last: FSAL k4 at t1)
+# LoopedBosh3's constants: Bogacki-Shampine's c = (0, 1/2, 3/4), a21 = 1/2, a32 = 3/4 (a31 = 0),
+# b = (2/9, 1/3, 4/9), the same floats as diffrax.Bosh3's tableau (tests/test_floquet.py checks them).
+_C = np.array([0.5, 0.75, 1.0])  # times of the three new stages (the last: FSAL k4 at t1)
 # Two running registers, both written from the stage just computed (so XLA fuses each update
 # into the right-hand side's output): acc = y0 + dt sum_j b_j k_j (y1 once complete) and Y,
 # the next stage's input. After stage i: acc += dt W[i] k_i; Y = y0 + dt A[i] k_i, or acc
 # itself after the last weighted stage (Bosh3's y1 is the input of its FSAL stage k4):
 #   Y2 = y0 + dt/2 k1,  Y3 = y0 + 3dt/4 k2,  y1 = y0 + dt (2/9 k1 + 1/3 k2 + 4/9 k3).
-# (rk3's a[2][0] is 0: Y3 depends on k2 only, which is what lets one register hold it.)
-assert _RK3.a[2][0] == 0.0
-_B1, _A1 = _RK3.b[0], _RK3.a[1][0]
-_W = np.array([_RK3.b[1], _RK3.b[2], 0.0])
-_A = np.array([_RK3.a[2][1], 0.0, 0.0])
+# (a31 = 0: Y3 depends on k2 only, which is what lets one register hold it.)
+_B1, _A1 = 2.0 / 9.0, 0.5
+_W = np.array([1.0 / 3.0, 4.0 / 9.0, 0.0])
+_A = np.array([0.75, 0.0, 0.0])
 _Y_IS_ACC = 1  # after stage 1 (k3) the next input is y1 = acc
 
 
@@ -217,12 +183,11 @@ class LoopedSSPRK3(_StatelessFixedStep):
         return y1, None, dict(y0=y0, y1=y1), None, diffrax.RESULTS.successful
 
 
-# Shu-Osher form of TABLEAUX["ssprk3"]: its Butcher rows follow from these weights (a[2] = (1 -
-# alpha[1]) (1, 1), b = (1 - alpha[2]) (a[2], 1)) only to rounding (1 - 1/3 != 2/3 in floats), so
-# the weights stay literal; tests/test_floquet.py checks them against the tableau.
+# Shu-Osher's SSP RK3 (Butcher form c = (0, 1, 1/2), a = (1; 1/4, 1/4), b = (1/6, 1/6, 2/3),
+# which these weights give to rounding; tests/test_floquet.py checks them).
 _SSP_BETA = np.array([1.0, 0.25, 2.0 / 3.0])  # weight of the Euler step in each Shu-Osher stage
 _SSP_ALPHA = 1 - _SSP_BETA  # weight of y0 (1/3 to one ulp: so that the two sum to 1 exactly)
-_SSP_C = np.array(TABLEAUX["ssprk3"].c)  # stage times
+_SSP_C = np.array([0.0, 1.0, 0.5])  # stage times
 
 
 # ----------------------------------------------------------------------------------------------
@@ -322,13 +287,17 @@ def _stiffly_accurate(tab: IMEXTableau) -> bool:
     return tab.b[-1] == 0.0 and tuple(tab.a[-1]) == tuple(tab.b[:-1]) and tuple(tab.a_hat[-1]) == tuple(tab.b_hat)
 
 
-def imex_step(f, t, y, h, tableau, params, grid):
-    """One IMEX step of y' = f(t, y) = E + L, L the linear part of `jgran.core.implicit` acting on
-    the velocities of y (a State, or a tuple whose first item is the State: the integrals of
-    `jgran.integrate.solve` ride along, explicit). E = f - L (f: the full right-hand side every caller
-    already has). Stages unrolled at trace time (plain JAX: vmap, grad, jvp go through).
+def imex_step(n, t, y, h, tableau, params, grid):
+    """One IMEX step of y' = N(t, y) + L y: N = `n(t, y)` explicit (the nonlinear part of the model,
+    `jgran.core.model.nonlinear`, with whatever rides along in y), L the linear part of
+    `jgran.core.linear` acting on the velocities of y (a State, or a tuple whose first item is
+    the State: the integrals of `jgran.integrate.solve` ride along, explicit), implicit, inverted
+    exactly by `jgran.core.implicit.solve`. Each stage evaluates N once where the method uses its
+    explicit part and L once (from the solve itself where the stage has one) where it uses its
+    implicit part. Stages unrolled at trace time (plain JAX: vmap, grad, jvp go through).
     """
     from ..core import implicit
+    from ..core.linear import linear_velocities
 
     tab = IMEX_TABLEAUX[tableau] if isinstance(tableau, str) else tableau
     expl, impl = _needed(tab)
@@ -355,16 +324,11 @@ def imex_step(f, t, y, h, tableau, params, grid):
         y_stage = with_state(r, type(st)(rho=st.rho, vx=vx, vz=vz))
         if i == len(tab.c) - 1 and _stiffly_accurate(tab):
             return y_stage
-        if lv is None and (impl[i] or expl[i]):
-            lv = implicit.apply(vx, vz, params, grid)
+        if lv is None and impl[i]:
+            lv = linear_velocities(vx, vz, params, grid)
         ls.append(lv if impl[i] else None)
-        if expl[i]:
-            fi = f(t + tab.c[i] * h, y_stage)
-            d = state_of(fi)
-            d = type(d)(rho=d.rho, vx=d.vx - lv[0], vz=d.vz - lv[1])
-            es.append(with_state(fi, d))
-        else:
-            es.append(tmap(jnp.zeros_like, y))  # never weighted (its coefficients are zero)
+        # never weighted where unused (its coefficients are zero)
+        es.append(n(t + tab.c[i] * h, y_stage) if expl[i] else tmap(jnp.zeros_like, y))
     out = _axpy(y, h, es, tab.b)
     st = state_of(out)
     vx, vz = st.vx, st.vz
@@ -374,14 +338,37 @@ def imex_step(f, t, y, h, tableau, params, grid):
     return with_state(out, type(st)(rho=st.rho, vx=vx, vz=vz))
 
 
+def linear_field(t, y, args):
+    """The linear part L of model B as a diffrax vector field on y (a State, or a tuple whose first
+    item is the State and whose other items get zero); `args` = (params, grid, ...)."""
+    from ..core.linear import linear_velocities
+
+    params, grid = args[0], args[1]
+    st = y[0] if isinstance(y, tuple) else y
+    lvx, lvz = linear_velocities(st.vx, st.vz, params, grid)
+    ly = type(st)(rho=jnp.zeros_like(st.rho), vx=lvx, vz=lvz)
+    return (ly,) + jax.tree_util.tree_map(jnp.zeros_like, tuple(y[1:])) if isinstance(y, tuple) else ly
+
+
+def model_terms(method: str, field, nonlinear_field):
+    """The diffrax term of `SOLVERS[method]`: `ODETerm(field)` (the whole right-hand side) for an
+    explicit method; `MultiTerm(ODETerm(nonlinear_field), ODETerm(linear_field))` for an IMEX one,
+    `nonlinear_field` the same vector field without its linear part (the same signature as `field`)."""
+    if method in IMEX_TABLEAUX:
+        return diffrax.MultiTerm(diffrax.ODETerm(nonlinear_field), diffrax.ODETerm(linear_field))
+    return diffrax.ODETerm(field)
+
+
 class IMEXSolver(_StatelessFixedStep):
     """A fixed-step IMEX method of `IMEX_TABLEAUX` as a diffrax solver (subclasses name the tableau).
 
-    The term is the full vector field of `jgran.integrate.solve` (or any caller's), `args` =
-    (params, grid, ...): the implicit operator is built from them (`jgran.core.implicit`).
-    No solver state is carried (no first-same-as-last stage); dense output is linear.
+    The terms are `MultiTerm(nonlinear, linear)` (`model_terms`), `args` = (params, grid, ...):
+    the nonlinear term's vector field is stepped explicitly, the linear one (`linear_field`)
+    implicitly, by the operator of (params, grid) (`jgran.core.implicit`). No solver state is
+    carried (no first-same-as-last stage); dense output is linear.
     """
 
+    term_structure: ClassVar = diffrax.MultiTerm[tuple[diffrax.AbstractTerm, diffrax.AbstractTerm]]
     method: ClassVar[str] = ""
 
     def order(self, terms):
@@ -390,7 +377,8 @@ class IMEXSolver(_StatelessFixedStep):
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
         del solver_state, made_jump
         params, grid = args[0], args[1]
-        y1 = imex_step(lambda t, y: terms.vf(t, y, args), t0, y0, t1 - t0, self.method, params, grid)
+        explicit = terms.terms[0]
+        y1 = imex_step(lambda t, y: explicit.vf(t, y, args), t0, y0, t1 - t0, self.method, params, grid)
         return y1, None, dict(y0=y0, y1=y1), None, diffrax.RESULTS.successful
 
 
@@ -412,17 +400,6 @@ class IMEXARS232(IMEXSolver):
 
 IMEX_SOLVERS = {"imex-ars232": IMEXARS232, "imex-ark324": IMEXARK324, "imex-ars443": IMEXARS443, "imex-ssp3": IMEXSSP3}
 
-
-def fixed_step(f, t, y, h, method: str, params, grid):
-    """One step of the fixed-step method `method` (a name in `TABLEAUX` or `IMEX_TABLEAUX`) of
-    y' = f(t, y): `rk_step`, or `imex_step` with the implicit operator of (params, grid)."""
-    if method in IMEX_TABLEAUX:
-        return imex_step(f, t, y, h, method, params, grid)
-    return rk_step(f, t, y, h, method)
-
-
-FIXED_STEP_METHODS = (*TABLEAUX, *IMEX_TABLEAUX)
-"""The fixed-step methods that `fixed_step` takes (Floquet's period map)."""
 
 #: The methods of `jgran.integrate.solve`, each name with its diffrax solver (one registry, here below
 #: `solve` and `health`, which both step with it). rk3 is Bogacki-Shampine with its stages in a loop:

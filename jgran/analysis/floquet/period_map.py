@@ -1,7 +1,7 @@
-"""The period map of model B: one forcing period of the fixed-step integrator of `jgran.integrate.solve`,
-as a `lax.fori_loop` of `jgran.integrate.stepper.fixed_step` (the explicit tableaux of `TABLEAUX`
-through `rk_step`, the IMEX ones of `IMEX_TABLEAUX` through `imex_step`), on the flattened state,
-with its forward-mode Jacobian-vector products, the mirror and the projections."""
+"""The period map of model B: `jgran.integrate.solve.solve` over one forcing period (fixed steps,
+`adjoint="direct"`: `jax.jvp`, `jax.vjp` and the transpose of a jvp that GMRES traces all go
+through it), on the flattened state, with its forward-mode Jacobian-vector products, the mirror
+and the projections."""
 
 from __future__ import annotations
 
@@ -10,48 +10,37 @@ import jax.numpy as jnp
 import numpy as np
 
 from ...core.grid import Grid
-from ...core.model import face_fluxes, rhs
 from ...core.params import Params
 from ...core.state import State
-from ...integrate.solve import period_times
-from ...integrate.stepper import FIXED_STEP_METHODS, fixed_step
+from ...integrate.solve import Carry, Integrals, SolverConfig, solve, step_states
+from ...integrate.stepper import METHODS as _SOLVE_METHODS
 
-METHODS = FIXED_STEP_METHODS
+METHODS = tuple(m for m in _SOLVE_METHODS if m != "tsit5")
 """The fixed-step methods of `jgran.integrate.solve` that the period map can use (explicit and IMEX)."""
 
-def _augmented_rhs(t, y, params, grid, h=None):
-    """rhs and face fluxes of the grid's scheme; `h`, the step, feeds the upwind scheme's positivity limiter."""
-    state, _ = y
-    d = rhs(t, state, params, grid, h)
-    jx, jz = face_fluxes(state, grid, h)  # the scheme's own face fluxes (walled or periodic box)
-    flux = (state.rho, jx, jz)
-    return d, flux
+
+def _config(method: str, steps_per_period: int, periods: int = 1) -> SolverConfig:
+    return SolverConfig(method=method, periods=int(periods), steps_per_period=int(steps_per_period),
+                        save_periods=(int(periods),), probe=None, adjoint="direct")
 
 
 def integrate_periods(state: State, params: Params, grid: Grid, steps_per_period: int, periods: int = 1,
                       method: str = "rk3", t0=0.0):
     """Integrate `periods` forcing periods with fixed steps; returns (final state, integrals).
 
-    The integrals are the time integrals over the whole interval of rho and of
-    the interior-face mass fluxes (as `jgran.integrate.solve.Integrals`), as a tuple
-    ``(rho, jx, jz)``. The steps are those of ``jgran.integrate.solve.solve`` with
-    ``SolverConfig(method, periods, steps_per_period)``: t_k = t0 + k T / spp.
+    `jgran.integrate.solve.solve` with ``SolverConfig(method, periods, steps_per_period,
+    adjoint="direct")`` from `state` as given (a periodic box's state is not projected onto
+    its band first: `band` does that where wanted). The integrals are the time integrals over
+    the whole interval of rho and of the interior-face mass fluxes, as a tuple ``(rho, jx, jz)``.
     """
     if method not in METHODS:
         raise ValueError(f"method = {method!r}: choose one of {', '.join(METHODS)}")
-    period = params.period
-    h = period / steps_per_period
-    n = int(periods) * int(steps_per_period)
-    zeros = (jnp.zeros_like(state.rho), jnp.zeros_like(state.vx), jnp.zeros_like(state.vz))
-
-    def f(t, y):
-        return _augmented_rhs(t, y, params, grid, h)
-
-    def body(k, y):
-        return fixed_step(f, period_times(t0, period, k, steps_per_period), y, h, method, params, grid)  # jgran.integrate.solve's step times
-
-    final, integ = jax.lax.fori_loop(0, n, body, (state, zeros))
-    return final, integ
+    zeros = Integrals(*(jnp.zeros_like(a) for a in (state.rho, state.vx, state.vz)))
+    sol = solve(state, params, grid, _config(method, steps_per_period, periods), t0,
+                carry=Carry(integrals=zeros, solver_state=None))  # a carry: starts from `state` unprojected
+    last = lambda a: a[-1]  # noqa: E731
+    final = jax.tree_util.tree_map(last, sol.state)
+    return final, (last(sol.integrals.rho), last(sol.integrals.jx), last(sol.integrals.jz))
 
 
 def flatten_state(state: State):
@@ -123,22 +112,8 @@ def _jvp_integrals(y, params, grid, v, spp, method):
 
 
 def _iterate(y, params, grid, periods, spp, method):
-    """`periods` (traced) periods: one compile for every spin-up length."""
-    period = params.period
-    h = period / spp
-    zeros = (jnp.zeros(grid.shapes["rho"]), jnp.zeros(grid.shapes["vx"]), jnp.zeros(grid.shapes["vz"]))
-
-    def f(t, yy):
-        return _augmented_rhs(t, yy, params, grid, h)
-
-    def one_period(_, carry):
-        def body(k, c):
-            return fixed_step(f, period_times(0.0, period, k, spp), c, h, method, params, grid)
-
-        return jax.lax.fori_loop(0, spp, body, carry)
-
-    s, _ = jax.lax.fori_loop(0, periods, one_period, (unflatten_state(y, grid), zeros))
-    return flatten_state(s)
+    """`periods` (traced) periods, each the period map: one compile for every spin-up length."""
+    return jax.lax.fori_loop(0, periods, lambda _, u: _pmap(u, params, grid, spp, method), y)
 
 
 def _monodromy(y, params, grid, u, ab, spp, method):
@@ -147,20 +122,7 @@ def _monodromy(y, params, grid, u, ab, spp, method):
 
 
 def _trajectory(y, params, grid, spp, method):
-    period = params.period
-    h = period / spp
-    state = unflatten_state(y, grid)
-    zeros = (jnp.zeros_like(state.rho), jnp.zeros_like(state.vx), jnp.zeros_like(state.vz))
-
-    def f(t, yy):
-        return _augmented_rhs(t, yy, params, grid, h)
-
-    def body(carry, k):
-        new = fixed_step(f, period_times(0.0, period, k, spp), carry, h, method, params, grid)
-        return new, new[0]
-
-    _, states = jax.lax.scan(body, (state, zeros), jnp.arange(spp))
-    return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), state, states)
+    return step_states(unflatten_state(y, grid), params, grid, _config(method, spp))
 
 
 STATIC_ARGS = ("spp", "method")
@@ -185,10 +147,9 @@ class PeriodMap:
     - `grid`: the grid (its shapes and wall kinds are static).
     - `steps_per_period`: fixed steps per forcing period (keep it fixed across a
       Gamma scan so that the discretised map does not jump).
-    - `method`: a name in `METHODS`: ``"rk3"`` (Bogacki-Shampine, as
-      ``jgran.integrate.solve``'s rk3), ``"ssprk3"`` (Shu-Osher, in Butcher form: ``jgran.integrate.solve``'s to rounding),
-      ``"euler"``, or an IMEX method, ``"imex-ssp3"`` or ``"imex-ars443"`` (the same `imex_step` as the solver's,
-      so its viscous step limit is gone from the period map too).
+    - `method`: a name in `METHODS`, a fixed-step method of ``jgran.integrate.solve`` (``"rk3"``,
+      ``"ssprk3"``, ``"euler"`` or an IMEX method such as ``"imex-ssp3"``): the map is that
+      solve over one period, so it takes the very steps of a run.
 
     Vectors hold rho, then vx, then vz, each raveled (``ravel_pytree(State)``'s
     order). ``params`` is an argument of every call; the compiled functions are
