@@ -224,8 +224,7 @@ _KC_B = (1471266399579.0 / 7840856788654.0, -4482444167858.0 / 7529755066697.0,
 # Pareschi & Russo (2005) SSP3(4,3,3)'s implicit constants (their Table, to 14 digits).
 _PR_ALPHA, _PR_BETA, _PR_ETA = 0.24169426078821, 0.06042356519705, 0.12915286960590
 
-#: The IMEX methods of `jgran.integrate.solve`, by name (kept apart from `TABLEAUX`: Floquet's
-#: explicit period map does not take them).
+#: The IMEX methods of `jgran.integrate.solve`, by name.
 #:
 #: - "imex-ars443": Ascher, Ruuth & Spiteri (1997) ARS(4,4,3), order 3; the implicit part
 #:   L-stable and both parts stiffly accurate (y1 is the last stage); 4 explicit right-hand

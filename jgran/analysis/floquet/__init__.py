@@ -6,12 +6,10 @@ onset of the *discretised* PDE (the staggered grid of `jgran.core.model` and the
 fixed-step time integrator of `jgran.integrate.solve`) is computed exactly:
 
 1. The period map ``P(y)``: the state after one forcing period 2 pi / w from
-   the state ``y`` at t = 0 (phase 0 of the forcing), integrated by the same
-   fixed-step Runge-Kutta scheme as ``jgran.integrate.solve.solve`` with ``method="rk3"``
-   (Bogacki-Shampine, diffrax ``Bosh3``), ``"ssprk3"`` or ``"euler"`` (the tableaux
-   ``jgran.integrate.stepper.TABLEAUX``), with ``steps_per_period`` steps. It is a
-   ``lax.fori_loop`` of ``jgran.integrate.stepper.rk_step`` on ``jgran.core.model.rhs``,
-   so ``jax.jvp`` goes through it (forward mode). The
+   the state ``y`` at t = 0 (phase 0 of the forcing): ``jgran.integrate.solve.solve`` over
+   one period with ``steps_per_period`` fixed steps of a fixed-step method (``"rk3"``,
+   ``"ssprk3"``, ``"euler"`` or an IMEX one), the very steps of a run, with
+   ``SolverConfig(adjoint="direct")`` so that ``jax.jvp`` (forward mode) goes through it. The
    state is flattened to one vector (rho, vx, vz raveled: ``ravel_pytree``'s order).
 2. The time-periodic state: a long integration, then Newton-shooting on
    ``P(y) - y = 0`` with matrix-free GMRES (``jax.scipy.sparse.linalg.gmres``,

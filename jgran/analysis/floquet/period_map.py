@@ -75,9 +75,9 @@ _CLASSES = {"all": (1.0, 0.0), "symmetric": (0.5, 0.5), "antisymmetric": (0.5, -
 
 def band(u, grid: Grid):
     """In a laterally periodic box, the projection onto the 2/3-rule Fourier band in which the
-    pseudo-spectral scheme keeps its state (`jgran.core.spectral.project`); above the band the
-    scheme's tendencies are zero, so those components would be frozen, each a spurious
-    multiplier exactly 1. Identity in a walled box."""
+    pseudo-spectral scheme keeps its state (`jgran.core.spectral.project`); above the band only
+    the linear part (viscosity, drag) acts, so those components are not the scheme's and are
+    left out. Identity in a walled box."""
     if not grid.spectral_x:
         return u
     from ...core import spectral
