@@ -358,6 +358,21 @@ def model_terms(method: str, field, nonlinear_field):
     return diffrax.ODETerm(field)
 
 
+def _state_part(name):
+    def field(t, y, args):
+        from ..core import model
+
+        return getattr(model, name)(t, y, args[0], args[1], args[2] if len(args) > 2 else None)
+
+    return field
+
+
+def state_term(method: str):
+    """`model_terms` of model B on a bare State y: `jgran.core.model.rhs` and `nonlinear` as vector
+    fields, `args` = (params, grid) or (params, grid, dt) (dt: the fixed step, for the upwind limiter)."""
+    return model_terms(method, _state_part("rhs"), _state_part("nonlinear"))
+
+
 class IMEXSolver(_StatelessFixedStep):
     """A fixed-step IMEX method of `IMEX_TABLEAUX` as a diffrax solver (subclasses name the tableau).
 
