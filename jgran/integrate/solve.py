@@ -110,24 +110,24 @@ class SolverConfig:
         return diffrax.RecursiveCheckpointAdjoint(checkpoints=self.checkpoints)
 
 
-def _augmented(part):
-    """d/dt of (state, integrals) with `part` (`rhs` or `nonlinear`) for the state; `args` = (params,
+def _augmented(part, t, y, args):
+    """d/dt of (state, integrals), `part` (`rhs` or `nonlinear`) giving the state's; `args` = (params,
     grid) or (params, grid, dt), dt the fixed step (the upwind scheme's positivity limiter needs it)."""
-
-    def field(t, y, args):
-        state, _ = y
-        params, grid = args[:2]
-        dt = args[2] if len(args) > 2 else None
-        jx, jz = face_fluxes(state, grid, dt)
-        return part(t, state, params, grid, dt), Integrals(rho=state.rho, jx=jx, jz=jz)
-
-    return field
+    state, _ = y
+    params, grid = args[:2]
+    dt = args[2] if len(args) > 2 else None
+    jx, jz = face_fluxes(state, grid, dt)
+    return part(t, state, params, grid, dt), Integrals(rho=state.rho, jx=jx, jz=jz)
 
 
-vector_field = _augmented(rhs)
-vector_field.__doc__ = "d/dt of (state, integrals); `args` = (params, grid) or (params, grid, dt), dt the fixed step."
-nonlinear_field = _augmented(nonlinear)
-nonlinear_field.__doc__ = "`vector_field` without the linear part of the state's tendency (IMEX methods' explicit part)."
+def vector_field(t, y, args):
+    """d/dt of (state, integrals) (`_augmented` of `rhs`)."""
+    return _augmented(rhs, t, y, args)
+
+
+def nonlinear_field(t, y, args):
+    """`vector_field` without the linear part of the state's tendency: IMEX methods' explicit part."""
+    return _augmented(nonlinear, t, y, args)
 
 
 def model_term(method: str):
