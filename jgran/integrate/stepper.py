@@ -396,23 +396,9 @@ class IMEXSolver(_StatelessFixedStep):
         return y1, None, dict(y0=y0, y1=y1), None, diffrax.RESULTS.successful
 
 
-class IMEXARS443(IMEXSolver):
-    method: ClassVar[str] = "imex-ars443"
-
-
-class IMEXSSP3(IMEXSolver):
-    method: ClassVar[str] = "imex-ssp3"
-
-
-class IMEXARK324(IMEXSolver):
-    method: ClassVar[str] = "imex-ark324"
-
-
-class IMEXARS232(IMEXSolver):
-    method: ClassVar[str] = "imex-ars232"
-
-
-IMEX_SOLVERS = {"imex-ars232": IMEXARS232, "imex-ark324": IMEXARK324, "imex-ars443": IMEXARS443, "imex-ssp3": IMEXSSP3}
+#: One `IMEXSolver` subclass per tableau (`IMEX_SOLVERS["imex-ssp3"]` is the class `IMEXSSP3`, and so on).
+IMEX_SOLVERS = {m: type("IMEX" + m[5:].upper(), (IMEXSolver,), {"method": m, "__module__": __name__})
+                for m in IMEX_TABLEAUX}
 
 
 #: The methods of `jgran.integrate.solve`, each name with its diffrax solver (one registry, here below

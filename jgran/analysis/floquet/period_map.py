@@ -93,22 +93,21 @@ def project_class(u, grid, ab):
     return ab[0] * u + ab[1] * su
 
 
-def _pmap(y, params, grid, spp, method):
-    s, _ = integrate_periods(unflatten_state(y, grid), params, grid, spp, 1, method)
-    return flatten_state(s)
-
-
 def _pmap_integrals(y, params, grid, spp, method):
     s, integ = integrate_periods(unflatten_state(y, grid), params, grid, spp, 1, method)
     return flatten_state(s), integ
 
 
-def period_map_jvp(y, params, grid, v, spp, method):
-    return jax.jvp(lambda u: _pmap(u, params, grid, spp, method), (y,), (v,))[1]
+def _pmap(y, params, grid, spp, method):
+    return _pmap_integrals(y, params, grid, spp, method)[0]  # the solve carries the integrals anyway
 
 
 def _jvp_integrals(y, params, grid, v, spp, method):
     return jax.jvp(lambda u: _pmap_integrals(u, params, grid, spp, method), (y,), (v,))[1]
+
+
+def period_map_jvp(y, params, grid, v, spp, method):
+    return _jvp_integrals(y, params, grid, v, spp, method)[0]
 
 
 def _iterate(y, params, grid, periods, spp, method):
