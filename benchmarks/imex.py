@@ -8,7 +8,7 @@ side, and the default run explicit (rk3) against the IMEX methods, side by side.
 `solve`: the median of 7 interleaved rounds of one `jgran.core.model.rhs` (centred, default walls), of the exact
 implicit solve `jgran.core.implicit.solve` with its fast sine/cosine transforms, with dense
 eigenbases instead (split into even/odd halves, and whole), and with a Navier slip plate and lid (tridiagonal line solves), and of
-`implicit.apply`. `runs`: the default case (Gamma = 2.25, box 32 x 32 at dx = 32/n), the
+the linear part `jgran.core.linear.linear_velocities`. `runs`: the default case (Gamma = 2.25, box 32 x 32 at dx = 32/n), the
 planner's steps per period, the wall time of the run (compile excluded: the fastest of
 `--repeats` calls of the compiled solve, interleaved across the methods), its compile time, and the convection amplitude max|psi| of the last 4
 periods' mean flow, for rk3 and each IMEX method; the relative amplitude difference is against
@@ -29,6 +29,7 @@ def solve_section(sizes=(32, 128, 256), rounds=7) -> list[dict]:
     import numpy as np
 
     from jgran.core import implicit
+    from jgran.core.linear import linear_velocities
     from jgran.core.grid import Grid
     from jgran.core.model import rhs
     from jgran.core.params import Params
@@ -47,7 +48,7 @@ def solve_section(sizes=(32, 128, 256), rounds=7) -> list[dict]:
             "dense": (jax.jit(lambda a, b: implicit.solve(a, b, c, p, g, dense=True)), v),
             "dense_full": (jax.jit(lambda a, b: implicit.solve(a, b, c, p, g, dense=True, split=False)), v),
             "slip": (jax.jit(lambda a, b: implicit.solve(a, b, c, ps, gs)), v),
-            "apply": (jax.jit(lambda a, b: implicit.apply(a, b, p, g)), v),
+            "apply": (jax.jit(lambda a, b: linear_velocities(a, b, p, g)), v),
         }
         calls = 20 if n <= 128 else 5
         times = {k: [] for k in fns}

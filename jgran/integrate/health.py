@@ -24,9 +24,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..core.grid import Grid
-from ..core.model import rhs
 from ..core.state import State
-from .stepper import SOLVERS, diffeqsolve
+from .stepper import SOLVERS, diffeqsolve, state_term
 
 VACUUM = "vacuum: the density reached zero or below"
 NONFINITE = "non-finite state (NaN or inf)"
@@ -168,7 +167,7 @@ def _health_run(state, params, t0, grid, config):
 
         state = spectral.project(state)
     step = period / config.steps_per_period if config.steps_per_period > 0 else None  # the upwind limiter's dt
-    term = diffrax.ODETerm(lambda t, y, args: rhs(t, y, params, grid, step))
+    term = state_term(config.method)  # ODETerm(rhs), or MultiTerm(nonlinear, linear) for IMEX
     if config.steps_per_period > 0:
         n = config.periods * config.steps_per_period
         controller = diffrax.StepTo(ts=t0 + period * (np.arange(n + 1) / config.steps_per_period))

@@ -30,9 +30,9 @@ import numpy as np
 from ..core import spectral
 from ..core.boundaries import centre_vx, centre_vz
 from ..core.grid import Grid
-from ..core.model import face_fluxes, rhs
+from ..core.model import face_fluxes
 from ..core.params import Params, check_params
-from ..integrate.stepper import diffeqsolve
+from ..integrate.stepper import diffeqsolve, state_term
 from ..integrate.solve import SOLVERS, METHODS, is_batched, default_method, period_times, planned_steps
 from ..core.state import State, check_state
 
@@ -120,12 +120,6 @@ def check_movie(path, periods: int = 2, frames_per_period: int = 24, what: str =
     return suffix
 
 
-def _state_field(t, y, args):
-    """d(rho, vx, vz)/dt; `args` = (params, grid) or (params, grid, dt), as `jgran.integrate.solve` passes them."""
-    params, grid = args[:2]
-    return rhs(t, y, params, grid, args[2] if len(args) > 2 else None)
-
-
 @eqx.filter_jit
 def _integrate(state0, params, grid, method, spp, fpp, periods, start, rtol, atol):
     """Frame times and states, the mass flux at the frames (centres), the end state and diffrax's result code."""
@@ -145,7 +139,7 @@ def _integrate(state0, params, grid, method, spp, fpp, periods, start, rtol, ato
         t0, t1, dt0 = period * start, period * (start + periods), period / 64
         controller, max_steps = diffrax.PIDController(rtol=rtol, atol=atol), 1_000_000
     sol = diffeqsolve(
-        diffrax.ODETerm(_state_field), SOLVERS[method](), t0, t1, dt0, state0, args=args, saveat=saveat,
+        state_term(method), SOLVERS[method](), t0, t1, dt0, state0, args=args, saveat=saveat,
         stepsize_controller=controller, max_steps=max_steps, throw=False,
     )
     frames = sol.ys[0]
