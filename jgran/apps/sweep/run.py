@@ -5,6 +5,7 @@ the one batch runner (`jgran.integrate.batch`), failures located afterwards (`jg
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import sys
 import time
 from typing import Sequence
@@ -18,7 +19,7 @@ from jax.sharding import Mesh, PartitionSpec
 from ...analysis.diagnostics import (
     MAIN_FRACTION,
     convection_amplitude,
-    count_rolls,
+    find_rolls,
     lid_residual,
     streamfunction,
     window_mean,
@@ -28,6 +29,7 @@ from ...core.params import Params, check_params
 from ...core.state import State, check_state
 from ...integrate.batch import (
     AXIS,
+    batch_axes,
     members_mesh,
     place,
     split_over,
@@ -112,15 +114,35 @@ def _segment_summary(sol, grid, k0, k1):
 
 @eqx.filter_jit
 def _run_segment(state, params, t0, grid, config, k0, k1, mesh):
-    """Every member of a chunk over one segment (the one batch runner, vmap layout: each member
-    on its own clock t0), reduced per member; split over `mesh` (None: one device)."""
+    """Every member of a chunk over one segment (the one batch runner), reduced per member; split
+    over `mesh` (None: one device).
+
+    The layout is `solve_members`' own choice: the members as the fastest array axis (lanes) when
+    they share one clock (`params.omega` and `t0` scalars, fixed steps: `shared_leaves` makes them
+    so), else vmap, each member on its own clock t0 (one per member)."""
     dynamic, static = eqx.partition(params, eqx.is_array)
 
     def local(state, dynamic, t0, grid):
-        sol = solve_members(state, eqx.combine(dynamic, static), grid, config, t0, lanes=False)
+        sol = solve_members(state, eqx.combine(dynamic, static), grid, config, t0)
         return jax.vmap(lambda m: _segment_summary(m, grid, k0, k1))(sol)
 
-    return split_over(mesh, local, (state, dynamic, t0, grid), (0, 0, 0, None))
+    t_axis = 0 if jnp.ndim(t0) else None
+    return split_over(mesh, local, (state, dynamic, t0, grid), (0, batch_axes(dynamic), t_axis, None))
+
+
+def shared_leaves(params: Params) -> Params:
+    """The chunk's params with every member-axis leaf whose members all hold one value (bitwise) made
+    a scalar again: the members then share it, and with a shared omega one clock (the lanes layout of
+    `solve_members`, ~1.6x the vmap layout on the CPU). Host numpy in, host numpy out."""
+
+    def shrink(a):
+        if isinstance(a, np.ndarray) and a.ndim == 1 and a.size and a.dtype.itemsize in (1, 2, 4, 8):
+            bits = np.ascontiguousarray(a).view(f"u{a.dtype.itemsize}")
+            if np.all(bits == bits[0]):
+                return a[:1].reshape(())  # a 0-d array: still a traced leaf, not a compiled-in constant
+        return a
+
+    return jax.tree_util.tree_map(shrink, params)
 
 
 def device_mesh(devices=None) -> Mesh | None:
@@ -419,11 +441,14 @@ def _run_chunk(plan: _Plan, acc: _Accumulator, idx, cfg, chunk, mesh, one, bar) 
     acc.steps[idx] = cfg.steps_per_period
     s_host = pad_members(take_members(plan.bstate, idx), chunk)
     per_host = pad_members(plan.period[idx], chunk)
-    p_dev = place(pad_members(take_members(plan.bparams, idx), chunk), mesh, batch_spec, one)
+    p_host = shared_leaves(pad_members(take_members(plan.bparams, idx), chunk))
+    p_dev = jax.tree_util.tree_map(
+        lambda a: place(a, mesh, batch_spec if np.ndim(a) else shared_spec, one) if eqx.is_array(a) else a, p_host)
+    clock = per_host if np.ndim(p_host.omega) else per_host[0]  # a shared omega: one clock for all members
     s_dev = place(s_host, mesh, batch_spec, one)
     dead = np.zeros(chunk, dtype=bool)
     for k in range(plan.n_seg):
-        t0 = place(k * plan.length * per_host, mesh, batch_spec, one)
+        t0 = place(np.asarray(k * plan.length * clock), mesh, batch_spec if np.ndim(clock) else shared_spec, one)
         res = _run_segment(s_dev, p_dev, t0, grid_dev, cfg, plan.k0, plan.k1, mesh)
         bad = to_host(res["bad"]) | (to_host(res["result"]) != 0)
         acc.history[idx, k] = to_host(res["amplitude"])[:n]
@@ -477,21 +502,38 @@ def _mark_failures(plan: _Plan, acc: _Accumulator, locate_failures: bool) -> Non
         acc.history[m, k:] = np.nan
 
 
+def roll_counts(psi, ok, grid: Grid, fractions) -> list[np.ndarray]:
+    """`count_rolls(psi[m], grid, f)` of every member m for each f of `fractions` (-1 where not `ok`),
+    from one `find_rolls` per member at the smallest fraction: the rolls at a larger one are those
+    of its peaks with |peak| >= max(f max|psi|, find_rolls' 1e-6), as `find_rolls` keeps them. Its
+    flood fill (3 ms a member on 32², host Python) was run once per fraction: 2 x 64 members,
+    ~0.5 s of a sweep."""
+    lo = min(fractions)
+    out = [np.full(len(psi), -1, dtype=int) for _ in fractions]
+    for m in np.nonzero(ok)[0]:
+        p = np.asarray(psi[m], dtype=float)
+        peaks = np.abs([r.peak for r in find_rolls(p, grid, lo)])
+        amp = float(np.max(np.abs(p[:-1] if grid.periodic else p)))
+        for k, f in enumerate(fractions):
+            out[k][m] = int(np.sum(peaks >= max(f * amp, ROLL_MIN_AMPLITUDE))) if f != lo else peaks.size
+    return out
+
+
+ROLL_MIN_AMPLITUDE = inspect.signature(find_rolls).parameters["min_amplitude"].default
+
+
 def _result(plan: _Plan, acc: _Accumulator, min_fraction: float, wall_time: float, n_dev: int) -> SweepResult:
     grid, out, size = plan.grid, acc.out, plan.size
 
-    def rolls(fraction):
-        return np.array([count_rolls(out["psi"][m], grid, fraction) if acc.status[m] == FINISHED else -1
-                         for m in range(size)], dtype=int)
-
+    n_rolls, n_main = roll_counts(out["psi"], acc.status == FINISHED, grid, (min_fraction, MAIN_FRACTION))
     return SweepResult(
         names=tuple(plan.axes),
         axes=plan.axes,
         values=plan.per_member,
         shape=plan.shape,
         amplitude=out["amplitude"],
-        n_rolls=rolls(min_fraction),
-        n_main_rolls=rolls(MAIN_FRACTION),
+        n_rolls=n_rolls,
+        n_main_rolls=n_main,
         status=acc.status,
         failed_time=acc.failed_time,
         failed_after=acc.failed_after,

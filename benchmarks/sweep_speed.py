@@ -1,0 +1,150 @@
+"""`jgran sweep` against one library `solve_batch` call of the same work, side by side (issue 34, item 2-3).
+
+    python benchmarks/sweep_speed.py [--rounds 3] [--members 64] [--periods 200] [--variants a,b,...]
+                                     [--out benchmarks/sweep_speed.json]
+
+The work: 64 Γ × 32² × 200 periods, rk3 at the planned steps (26 per period), float64 and float32.
+Variants, each in a fresh process, alternated round by round (medians over the rounds):
+
+- `lib-1dev-<prec>`: one `solve_batch` call (default layout: lanes) on one CPU device (XLA's own
+  threads), compiled in a first call, then timed (`np.asarray` of the result included);
+- `lib-2dev-<prec>`: the same, split over one CPU device per core (`devices=jax.local_devices()`);
+- `libvmap-<N>dev-<prec>`: the same with every Params leaf batched (what `sweep` builds): the vmap layout;
+- `old-<N>dev-<prec>`: the CLI of the copy of jgran at `--before` (before the change);
+- `cli-<N>dev-<prec>`: `python -m jgran sweep --gamma 0.5:4.0:64 --periods 200 --no-plot --no-floor
+  --no-progress` with `JGRAN_CPU_DEVICES=<N>` (`cores` for 2) and `JGRAN_TIMINGS=1`: its `solve_s`
+  (compile excluded) and its whole wall time (`total_s`, compile from the persistent cache).
+
+Throughput: cells × members × steps / seconds. The machine load (`/proc/loadavg`) is recorded
+before and after every run. `--worker lib DEVICES PREC` runs one library variant (used internally).
+"""
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import re
+import subprocess
+import sys
+import tempfile
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+
+
+def load() -> str:
+    with open("/proc/loadavg") as f:
+        return " ".join(f.read().split()[:3])
+
+
+def worker(devices: int, prec: str, members: int, periods: int, vmap: bool = False) -> dict:
+    import jgran
+
+    if devices > 1:
+        jgran.use_cpu_cores(devices)
+    jgran.set_precision(prec)
+    import jax
+    import numpy as np
+
+    from jgran import Grid, Params
+    from jgran.apps.sweep import batched_params, batched_state, member_table
+    from jgran.integrate.solve import SolverConfig, planned_steps, solve_batch
+
+    grid = Grid(32, 32)
+    _, _, per = member_table({"gamma": np.linspace(0.5, 4.0, members)})
+    # what a user writes: only Γ batched (one clock: the lanes layout); --vmap: every leaf batched (vmap layout)
+    bp = batched_params(Params(), per, members) if vmap else Params(gamma=np.asarray(per["gamma"]))
+    bs = batched_state(grid, None, per, members, 0.35, 1e-3, 0)
+    spp, _ = planned_steps("rk3", bp, grid, bs, None, periods)
+    cfg = SolverConfig(method="rk3", periods=periods, steps_per_period=spp, save_periods=(0, periods - 4, periods))
+    devs = jax.local_devices() if devices > 1 else None
+
+    def run():
+        return np.asarray(solve_batch(bs, bp, grid, cfg, devices=devs).state.rho)
+
+    t = time.perf_counter()
+    run()
+    compile_run = time.perf_counter() - t
+    t = time.perf_counter()
+    run()
+    return {"solve_s": time.perf_counter() - t, "first_call_s": compile_run, "steps_per_period": int(spp),
+            "devices": len(jax.local_devices()), "dtype": str(bs.rho.dtype)}
+
+
+def cli(devices: str, prec: str, members: int, periods: int, tmp: str, root: str = ROOT) -> dict:
+    env = dict(os.environ, PYTHONPATH=root, JGRAN_TIMINGS="1", JGRAN_CPU_DEVICES=devices)
+    cmd = [sys.executable, "-m", "jgran", "sweep", "--gamma", f"0.5:4.0:{members}", "--periods", str(periods),
+           "--precision", prec, "--no-plot", "--no-floor", "--no-progress", "--out", os.path.join(tmp, "s.nc")]
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
+    m = re.search(r"jgran timings: (\{.*\})", p.stderr)
+    t = json.loads(m.group(1))
+    return {"solve_s": t["solve_s"], "total_s": t["total_s"], "compile_s": t["compile_s"], "timings": t}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--members", type=int, default=64)
+    ap.add_argument("--periods", type=int, default=200)
+    ap.add_argument("--variants", default="lib-1dev,lib-2dev,cli-2dev,cli-1dev")
+    ap.add_argument("--precisions", default="float64,float32")
+    ap.add_argument("--out", default=os.path.join(HERE, "sweep_speed.json"))
+    ap.add_argument("--label", default="")
+    ap.add_argument("--before", default=None, help="a copy of jgran before the change: variants old-<N>dev run its CLI")
+    ap.add_argument("--worker", nargs=2, metavar=("DEVICES", "PREC"))
+    ap.add_argument("--vmap", action="store_true", help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    if a.worker:
+        print("RESULT " + json.dumps(worker(int(a.worker[0]), a.worker[1], a.members, a.periods, a.vmap)), flush=True)
+        return
+    import jax
+    import numpy as np
+
+    tmp = tempfile.mkdtemp(prefix="jgran-sweep-speed-")
+    names = [f"{v}-{p}" for p in a.precisions.split(",") for v in a.variants.split(",")]
+    runs = {n: [] for n in names}
+    for r in range(a.rounds):
+        for n in names:
+            kind, dev, prec = n.split("-")
+            before = load()
+            if kind in ("lib", "libvmap"):
+                p = subprocess.run([sys.executable, __file__, "--worker", dev[0], prec, "--members", str(a.members),
+                                    "--periods", str(a.periods)] + (["--vmap"] if kind == "libvmap" else []),
+                                   env=dict(os.environ, PYTHONPATH=ROOT),
+                                   capture_output=True, text=True, check=True)
+                res = json.loads(p.stdout.split("RESULT ", 1)[1])
+            else:
+                res = cli("cores" if dev == "2dev" else "1", prec, a.members, a.periods, tmp,
+                          a.before if kind == "old" else ROOT)
+            res["load_before"], res["load_after"] = before, load()
+            runs[n].append(res)
+            print(r, n, f"solve {res['solve_s']:.2f} s", f"(load {before} -> {res['load_after']})", flush=True)
+    cells_steps = 32 * 32 * a.members * a.periods * 26
+    med = {n: float(np.median([x["solve_s"] for x in v])) for n, v in runs.items()}
+    summary = {n: {"median_solve_s": m, "Mcell_steps_per_s": cells_steps / m / 1e6} for n, m in med.items()}
+    for n in names:
+        if n.startswith("cli"):
+            summary[n]["median_total_s"] = float(np.median([x["total_s"] for x in runs[n]]))
+    out = {"date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), "label": a.label,
+           "machine": {"cpu": _cpu(), "cores": os.cpu_count(), "python": platform.python_version(), "jax": jax.__version__,
+                       "numpy": np.__version__},
+           "work": {"members": a.members, "periods": a.periods, "grid": "32x32", "method": "rk3", "steps_per_period": 26},
+           "rounds": a.rounds, "runs": runs, "summary": summary}
+    print(json.dumps(summary, indent=1))
+    with open(a.out, "w") as f:
+        json.dump(out, f, indent=1)
+
+
+def _cpu() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            return next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+    except (OSError, StopIteration):
+        return platform.processor()
+
+
+if __name__ == "__main__":
+    main()
