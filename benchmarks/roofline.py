@@ -146,7 +146,8 @@ def profile(scheme, method, steps_periods=2):
     grid, _, params, state_b = setup(32, 64, scheme)
     cfg = SolverConfig(method=method, periods=steps_periods, steps_per_period=26, save_periods=(0, steps_periods))
     args = (state_b, params, grid, cfg, 0.0, None, None)
-    text = _solve_batch_jit.lower(*args).compile().as_text() if hasattr(_solve_batch_jit, "lower") else ""
+    compiled = _solve_batch_jit.lower(*args).compile()
+    text = getattr(compiled, "compiled", compiled).as_text()  # equinox wraps jax's Compiled
     rep = kernel_profile(lambda *a: _solve_batch_jit(*a).state.rho, args, text, steps_periods * 26, top=400)
     groups = Counter()
     for row in rep["top"]:
@@ -156,10 +157,12 @@ def profile(scheme, method, steps_periods=2):
             g = "law: fusions with exp/log/pow"
         elif "copy" in name or "transpose" in name:
             g = "copies and transposes"
+        elif "pad" in name:
+            g = "pads (wall ghost faces, unfused)"
         elif "fusion" in name:
             g = "other fusions (stencils, stage updates, integrals)"
         else:
-            g = "other kernels (" + re.sub(r"[.\d]+$", "", name) + ")"
+            g = "the rest (small unfused ops, loop control)"
         groups[g] += row["us_per_step"]
     del np, jax
     total = rep["total_us_per_step"]
@@ -167,6 +170,34 @@ def profile(scheme, method, steps_periods=2):
             "groups_us_per_step": dict(groups.most_common()),
             "groups_share": {k: v / total for k, v in groups.most_common()} if total else {},
             "top": rep["top"][:12]}
+
+
+def vector_width(prec: str) -> dict:
+    """Which vector registers XLA's code of the step uses: compile the 32² × 64 step with
+    `--xla_dump_to` in a child process and count xmm/ymm/zmm operands and FMAs in its object files
+    (objdump). XLA emitting ymm only means the AVX2 peak is the ceiling of its code."""
+    import glob
+    import shutil
+    import subprocess
+    import tempfile
+
+    if not shutil.which("objdump"):
+        return {"note": "objdump not found"}
+    d = tempfile.mkdtemp(prefix="jgran-roofline-dump-")
+    env = dict(os.environ, XLA_FLAGS=f"--xla_dump_to={d}", PYTHONPATH=os.path.dirname(HERE))
+    code = (f"import sys; sys.path.insert(0, {HERE!r}); import jgran; jgran.set_precision({prec!r}); "
+            "from roofline import step_cost; step_cost(32, 64, 'centred', 'rk3')")
+    subprocess.run([sys.executable, "-c", code], env=env, check=True, capture_output=True)
+    objs = [f for f in glob.glob(d + "/*.o") if "jit_step" in f]
+    counts = Counter()
+    for f in objs:
+        asm = subprocess.run(["objdump", "-d", f], capture_output=True, text=True).stdout
+        for reg in ("xmm", "ymm", "zmm"):
+            counts[reg] += asm.count("%" + reg)
+        counts["fma"] += len(re.findall(r"\bvf(?:n?madd|n?msub)", asm))
+        counts["fma_zmm"] += len(re.findall(r"\bvf(?:n?madd|n?msub)\w*\s+[^\n]*zmm", asm))
+    shutil.rmtree(d, ignore_errors=True)
+    return {"precision": prec, "object_files": len(objs), **counts}
 
 
 def main():
@@ -221,6 +252,7 @@ def main():
             raise SystemExit(p.returncode)
         for r in json.loads(p.stdout.split("RESULT ", 1)[1]):
             (profiles if "profile" in r else rows).append(r.get("profile", r))
+    cpu["xla_code_registers"] = [vector_width(p) for p in a.precisions.split(",")]
     for r in rows:
         pk = (cpu["peak_gflops_avx512"] or cpu["peak_gflops_avx2"])[r["precision"]]
         r["fraction_of_peak_avx2"] = r["gflops"] / cpu["peak_gflops_avx2"][r["precision"]]

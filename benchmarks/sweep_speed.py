@@ -74,6 +74,80 @@ def worker(devices: int, prec: str, members: int, periods: int, vmap: bool = Fal
             "devices": len(jax.local_devices()), "dtype": str(bs.rho.dtype)}
 
 
+def inproc(devices: int, prec: str, members: int, periods: int, rounds: int, variants: list) -> dict:
+    """In one process (one device count, one precision): the library call, the CLI's `main` (its solve_s
+    from JGRAN_TIMINGS) and the CLI with the vmap layout (the layout before issue 34), alternated."""
+    import contextlib
+    import io
+
+    os.environ["JGRAN_TIMINGS"] = "1"
+    import jgran
+
+    if devices > 1:
+        jgran.use_cpu_cores(devices)
+    jgran.set_precision(prec)
+    import jax
+    import numpy as np
+
+    import jgran.apps.sweep.run as sweep_run
+    from jgran import Grid, Params
+    from jgran.cli import main as cli_main
+    from jgran.integrate.solve import SolverConfig, planned_steps, solve_batch
+
+    grid = Grid(32, 32)
+    gammas = np.linspace(0.5, 4.0, members)
+    bp = Params(gamma=gammas)
+    from jgran.apps.sweep import batched_state, member_table
+
+    _, _, per = member_table({"gamma": gammas})
+    bs = batched_state(grid, None, per, members, 0.35, 1e-3, 0)
+    spp, _ = planned_steps("rk3", bp, grid, bs, None, periods)
+    cfg = SolverConfig(method="rk3", periods=periods, steps_per_period=spp, save_periods=(0, periods - 4, periods))
+    devs = jax.local_devices() if devices > 1 else None
+    tmp = tempfile.mkdtemp(prefix="jgran-sweep-speed-")
+    args = ["sweep", "--gamma", f"0.5:4.0:{members}", "--periods", str(periods), "--precision", prec, "--no-plot",
+            "--no-floor", "--no-progress", "--out", os.path.join(tmp, "s.nc")]
+    shared = sweep_run.shared_leaves
+
+    def run(v):
+        if v == "lib":
+            t = time.perf_counter()
+            np.asarray(solve_batch(bs, bp, grid, cfg, devices=devs).state.rho)
+            return time.perf_counter() - t
+        return run_cli(v)
+
+    def run_cli(v):
+        sweep_run.shared_leaves = shared if v == "cli" else (lambda p: p)
+        err = io.StringIO()
+        try:
+            with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
+                assert cli_main(args) == 0
+        finally:
+            sweep_run.shared_leaves = shared
+        return json.loads(re.search(r"jgran timings: (\{.*\})", err.getvalue()).group(1))["solve_s"]
+
+    times = {v: [] for v in variants}
+    cpu = {v: [] for v in variants}  # process CPU seconds of the whole call (CLI: parse to files written)
+    loads = []
+    for r in range(rounds + 1):  # round 0 compiles
+        for v in variants:
+            before = load()
+            c = time.process_time()
+            t = run(v)
+            c = time.process_time() - c
+            if r:
+                times[v].append(t)
+                cpu[v].append(c)
+                loads.append((before, load()))
+            print(r, devices, prec, v, f"{t:.2f} s", f"cpu {c:.2f} s", f"load {before}", file=sys.stderr, flush=True)
+    med = {v: float(np.median(x)) for v, x in times.items()}
+    med_cpu = {v: float(np.median(x)) for v, x in cpu.items()}
+    return {"devices": len(jax.local_devices()), "precision": prec, "steps_per_period": int(spp), "times_s": times,
+            "cpu_s": cpu, "median_s": med, "median_cpu_s": med_cpu, "loads": loads,
+            "cli_over_lib_throughput": med["lib"] / med["cli"] if "lib" in med and "cli" in med else None,
+            "cli_over_lib_by_cpu": med_cpu["lib"] / med_cpu["cli"] if "lib" in med_cpu and "cli" in med_cpu else None}
+
+
 def cli(devices: str, prec: str, members: int, periods: int, tmp: str, root: str = ROOT) -> dict:
     env = dict(os.environ, PYTHONPATH=root, JGRAN_TIMINGS="1", JGRAN_CPU_DEVICES=devices)
     cmd = [sys.executable, "-m", "jgran", "sweep", "--gamma", f"0.5:4.0:{members}", "--periods", str(periods),
@@ -96,7 +170,14 @@ def main() -> None:
     ap.add_argument("--before", default=None, help="a copy of jgran before the change: variants old-<N>dev run its CLI")
     ap.add_argument("--worker", nargs=2, metavar=("DEVICES", "PREC"))
     ap.add_argument("--vmap", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--inproc", nargs=2, metavar=("DEVICES", "PREC"),
+                    help="one process: lib, cli (and cli-vmap) alternated over --rounds (after a compile round)")
+    ap.add_argument("--inproc-variants", default="lib,cli,cli-vmap")
     a = ap.parse_args()
+    if a.inproc:
+        res = inproc(int(a.inproc[0]), a.inproc[1], a.members, a.periods, a.rounds, a.inproc_variants.split(","))
+        print("RESULT " + json.dumps(res), flush=True)
+        return
     if a.worker:
         print("RESULT " + json.dumps(worker(int(a.worker[0]), a.worker[1], a.members, a.periods, a.vmap)), flush=True)
         return

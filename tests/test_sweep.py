@@ -208,3 +208,48 @@ def test_members_far_apart_in_their_step_run_in_groups_of_their_own():
     common = sweep(g, Params(), {"omega": [0.25, 2.0]}, periods=4, average_periods=2, segments=2, progress=False,
                    steps_per_period=int(res.steps_per_period[0]))
     assert res.amplitude[0] == common.amplitude[0]
+
+
+# --- issue 34: the lanes layout, shared leaves, roll counts -------------------------------------
+def test_shared_leaves_makes_uniform_member_leaves_scalars():
+    from jgran.apps.sweep import batched_params
+    from jgran.apps.sweep.run import shared_leaves
+
+    s = shared_leaves(batched_params(Params(omega=1.5), {"gamma": np.array([1.0, 2.0])}, 2))
+    assert s.gamma.shape == (2,)
+    assert isinstance(s.omega, np.ndarray) and s.omega.shape == () and s.omega == 1.5  # an array leaf, not static
+    t = shared_leaves({"nan": np.array([np.nan, np.nan]), "zeros": np.array([0.0, -0.0])})
+    assert t["nan"].shape == () and np.isnan(t["nan"])  # the same bits
+    assert t["zeros"].shape == (2,)  # 0.0 and -0.0 are different bits: kept per member
+
+
+def test_lanes_layout_equals_vmap_layout(gamma_sweep, monkeypatch):
+    """A shared omega runs the members as the fastest array axis (one clock); the vmap layout (each member
+    on its own clock, as before issue 34) gives the same numbers: bitwise for the centred scheme here."""
+    import jgran.apps.sweep.run as sweep_run
+
+    monkeypatch.setattr(sweep_run, "shared_leaves", lambda p: p)  # every leaf per member: vmap
+    v = sweep(GRID, Params(), GAMMAS, **KW)
+    for name in ("amplitude", "psi", "rho_mean", "history"):
+        np.testing.assert_allclose(getattr(gamma_sweep, name), getattr(v, name), rtol=1e-13, atol=1e-18)
+    np.testing.assert_allclose(gamma_sweep.final_state.rho, v.final_state.rho, rtol=1e-13)
+    np.testing.assert_array_equal(gamma_sweep.n_rolls, v.n_rolls)
+
+
+def test_roll_counts_equal_count_rolls_per_fraction():
+    from jgran.analysis.diagnostics import count_rolls
+    from jgran.apps.sweep.run import roll_counts
+
+    rng = np.random.default_rng(3)
+    env = np.outer(np.sin(np.linspace(0, np.pi, 13)), np.sin(np.linspace(0, np.pi, 13)))
+    psi = np.array([rng.standard_normal((13, 13)) * env * 10.0 ** -rng.integers(0, 8) for _ in range(12)])
+    psi[5] = 0.0  # no flow: no rolls
+    ok = np.ones(len(psi), bool)
+    ok[2] = False
+    periodic = Grid(12, 12, x_boundary="periodic")
+    for grid in (GRID, periodic):
+        for fractions in ((0.05, 0.5), (0.5, 0.05), (0.3, 0.3)):
+            got = roll_counts(psi, ok, grid, fractions)
+            for f, counts in zip(fractions, got):
+                want = [count_rolls(p, grid, f) if o else -1 for p, o in zip(psi, ok)]
+                np.testing.assert_array_equal(counts, want)

@@ -19,6 +19,7 @@ from jax.sharding import Mesh, PartitionSpec
 from ...analysis.diagnostics import (
     MAIN_FRACTION,
     convection_amplitude,
+    _extrema,
     find_rolls,
     lid_residual,
     streamfunction,
@@ -503,19 +504,26 @@ def _mark_failures(plan: _Plan, acc: _Accumulator, locate_failures: bool) -> Non
 
 
 def roll_counts(psi, ok, grid: Grid, fractions) -> list[np.ndarray]:
-    """`count_rolls(psi[m], grid, f)` of every member m for each f of `fractions` (-1 where not `ok`),
-    from one `find_rolls` per member at the smallest fraction: the rolls at a larger one are those
-    of its peaks with |peak| >= max(f max|psi|, find_rolls' 1e-6), as `find_rolls` keeps them. Its
-    flood fill (3 ms a member on 32², host Python) was run once per fraction: 2 x 64 members,
-    ~0.5 s of a sweep."""
-    lo = min(fractions)
+    """`count_rolls(psi[m], grid, f)` of every member m for each f of `fractions` (-1 where not `ok`).
+
+    A count needs only `find_rolls`' peaks (its `_extrema` above the fraction's threshold), not the
+    sign regions it flood-fills for each roll's `cells` (host Python, ~3 ms a member on 32², run
+    once per fraction: ~0.9 s of a 64-member sweep, which this skips). The same peaks and
+    thresholds as `find_rolls` (tests/test_sweep.py checks the counts against `count_rolls`)."""
     out = [np.full(len(psi), -1, dtype=int) for _ in fractions]
     for m in np.nonzero(ok)[0]:
         p = np.asarray(psi[m], dtype=float)
-        peaks = np.abs([r.peak for r in find_rolls(p, grid, lo)])
-        amp = float(np.max(np.abs(p[:-1] if grid.periodic else p)))
+        if grid.periodic:
+            p = p[:-1]  # the last column is the first again
+        amp = float(np.max(np.abs(p)))
+        peaks = []
+        if amp >= ROLL_MIN_AMPLITUDE and np.isfinite(amp):
+            for sign in (1, -1):
+                v = sign * p
+                peaks.append(v[_extrema(v, grid.periodic)])
+        peaks = np.concatenate(peaks) if peaks else np.zeros(0)
         for k, f in enumerate(fractions):
-            out[k][m] = int(np.sum(peaks >= max(f * amp, ROLL_MIN_AMPLITUDE))) if f != lo else peaks.size
+            out[k][m] = int(np.sum(peaks >= max(f * amp, ROLL_MIN_AMPLITUDE)))
     return out
 
 
