@@ -26,6 +26,7 @@ import json
 import os
 import platform
 import re
+import resource
 import subprocess
 import sys
 import tempfile
@@ -152,7 +153,8 @@ def cli(devices: str, prec: str, members: int, periods: int, tmp: str, root: str
     env = dict(os.environ, PYTHONPATH=root, JGRAN_TIMINGS="1", JGRAN_CPU_DEVICES=devices)
     cmd = [sys.executable, "-m", "jgran", "sweep", "--gamma", f"0.5:4.0:{members}", "--periods", str(periods),
            "--precision", prec, "--no-plot", "--no-floor", "--no-progress", "--out", os.path.join(tmp, "s.nc")]
-    p = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
+    # cwd=root: `python -m` puts the working folder first on sys.path, before PYTHONPATH
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True, cwd=root)
     m = re.search(r"jgran timings: (\{.*\})", p.stderr)
     t = json.loads(m.group(1))
     return {"solve_s": t["solve_s"], "total_s": t["total_s"], "compile_s": t["compile_s"], "timings": t}
@@ -191,6 +193,7 @@ def main() -> None:
         for n in names:
             kind, dev, prec = n.split("-")
             before = load()
+            ru = resource.getrusage(resource.RUSAGE_CHILDREN)
             if kind in ("lib", "libvmap"):
                 p = subprocess.run([sys.executable, __file__, "--worker", dev[0], prec, "--members", str(a.members),
                                     "--periods", str(a.periods)] + (["--vmap"] if kind == "libvmap" else []),
@@ -200,14 +203,18 @@ def main() -> None:
             else:
                 res = cli("cores" if dev == "2dev" else "1", prec, a.members, a.periods, tmp,
                           a.before if kind == "old" else ROOT)
+            ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            res["process_cpu_s"] = (ru1.ru_utime - ru.ru_utime) + (ru1.ru_stime - ru.ru_stime)  # the whole process
             res["load_before"], res["load_after"] = before, load()
             runs[n].append(res)
-            print(r, n, f"solve {res['solve_s']:.2f} s", f"(load {before} -> {res['load_after']})", flush=True)
+            print(r, n, f"solve {res['solve_s']:.2f} s", f"total {res.get('total_s', float('nan')):.2f} s",
+                  f"cpu {res['process_cpu_s']:.2f} s", f"(load {before} -> {res['load_after']})", flush=True)
     cells_steps = 32 * 32 * a.members * a.periods * 26
     med = {n: float(np.median([x["solve_s"] for x in v])) for n, v in runs.items()}
     summary = {n: {"median_solve_s": m, "Mcell_steps_per_s": cells_steps / m / 1e6} for n, m in med.items()}
     for n in names:
-        if n.startswith("cli"):
+        summary[n]["median_process_cpu_s"] = float(np.median([x["process_cpu_s"] for x in runs[n]]))
+        if not n.startswith("lib"):
             summary[n]["median_total_s"] = float(np.median([x["total_s"] for x in runs[n]]))
     out = {"date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), "label": a.label,
            "machine": {"cpu": _cpu(), "cores": os.cpu_count(), "python": platform.python_version(), "jax": jax.__version__,
