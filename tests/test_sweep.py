@@ -253,3 +253,14 @@ def test_roll_counts_equal_count_rolls_per_fraction():
             for f, counts in zip(fractions, got):
                 want = [count_rolls(p, grid, f) if o else -1 for p, o in zip(psi, ok)]
                 np.testing.assert_array_equal(counts, want)
+
+
+def test_batch_size_pairs_leaves_past_a_none_field():
+    """A None field (the law's smoothing) before a batched leaf (side_slip) once shifted the pairing of
+    leaves with their axes: IndexError on a scalar, in every lanes-layout sweep over a slip length."""
+    import jax.numpy as jnp
+
+    from jgran.integrate.batch import batch_size
+
+    p = Params(law=CutoffLaw(smoothing=None), side_slip=jnp.array([0.0, np.inf]))
+    assert batch_size(p) == 2

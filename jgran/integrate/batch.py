@@ -47,7 +47,9 @@ def batch_size(*trees) -> int:
     """The one member count of the batched leaves of `trees` (ValueError if they differ)."""
     sizes = set()
     for tree in trees:
-        for x, ax in zip(jax.tree_util.tree_leaves(tree), jax.tree_util.tree_leaves(batch_axes(tree), **_NONE_LEAF)):
+        # None kept as a leaf on both sides: a None field (e.g. a law's smoothing=None) and a shared
+        # leaf's None axis then pair up, instead of shifting the batched leaves after them
+        for x, ax in zip(jax.tree_util.tree_leaves(tree, **_NONE_LEAF), jax.tree_util.tree_leaves(batch_axes(tree), **_NONE_LEAF)):
             if ax == 0:
                 sizes.add(int(np.shape(x)[0]))
     if len(sizes) != 1:
