@@ -77,7 +77,8 @@ def worker(devices: int, prec: str, members: int, periods: int, vmap: bool = Fal
 
 def inproc(devices: int, prec: str, members: int, periods: int, rounds: int, variants: list) -> dict:
     """In one process (one device count, one precision): the library call, the CLI's `main` (its solve_s
-    from JGRAN_TIMINGS) and the CLI with the vmap layout (the layout before issue 34), alternated."""
+    from JGRAN_TIMINGS), the CLI with the vmap layout (the layout before issue 34) and the CLI with one
+    segment (`cli-1seg`: no per-segment round trips), alternated."""
     import contextlib
     import io
 
@@ -118,11 +119,11 @@ def inproc(devices: int, prec: str, members: int, periods: int, rounds: int, var
         return run_cli(v)
 
     def run_cli(v):
-        sweep_run.shared_leaves = shared if v == "cli" else (lambda p: p)
+        sweep_run.shared_leaves = (lambda p: p) if v == "cli-vmap" else shared
         err = io.StringIO()
         try:
             with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
-                assert cli_main(args) == 0
+                assert cli_main(args + (["--segments", "1"] if v == "cli-1seg" else [])) == 0
         finally:
             sweep_run.shared_leaves = shared
         return json.loads(re.search(r"jgran timings: (\{.*\})", err.getvalue()).group(1))["solve_s"]
