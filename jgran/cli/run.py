@@ -182,6 +182,7 @@ def main(args) -> int:
 
 def _main(args) -> int:
     from ..integrate import checkpoint as ckm
+    from ..integrate import estimate
     from .common import make_model
 
     ck = None
@@ -219,10 +220,10 @@ def _main(args) -> int:
 
     if ck is not None and not args.dry_run:
         _remove_stale_parts(ck_path)
-    seconds = ckm.estimate_seconds(config, grid)
+    seconds = estimate.estimate_seconds(config, grid)
     if seconds is not None and seconds > 600 and not args.dry_run:
         warn(f"this run is {config.periods * config.steps_per_period:.3g} steps on {grid.nx * grid.nz} cells: roughly "
-             f"{ckm.describe_duration(seconds)} on a 2-core CPU (a GPU is much faster); --dry-run shows the plan, "
+             f"{estimate.describe_duration(seconds)} on a 2-core CPU (a GPU is much faster); --dry-run shows the plan, "
              "--checkpoint-every N makes it resumable, Ctrl-C stops it")
     if args.dry_run:
         print(_plan_text(args, grid, config, dt, seconds, ck, pieces, every, ck_path, movie_start))
@@ -294,6 +295,7 @@ def check_initial_fill(args, state0) -> None:
 def _plan_text(args, grid, config, dt, seconds, ck, pieces, every, ck_path, movie_start) -> str:
     """`--dry-run`'s one line: what the run would do, and roughly how long it would take."""
     from ..integrate import checkpoint as ckm
+    from ..integrate import estimate
 
     steps = f"{config.steps_per_period} steps/period, dt = {dt:.6g}" if dt else "adaptive steps"
     plan = (
@@ -302,7 +304,7 @@ def _plan_text(args, grid, config, dt, seconds, ck, pieces, every, ck_path, movi
     )
     if seconds is not None:  # every fixed-step plan gets its estimate (short ones: start-up and compilation add to it)
         extra = ", plus a few seconds to start and compile" if seconds < 60 else ""
-        plan += f"; roughly {ckm.describe_duration(max(seconds, 1.0))} on a 2-core CPU{extra}"
+        plan += f"; roughly {estimate.describe_duration(max(seconds, 1.0))} on a 2-core CPU{extra}"
     if ck is not None:
         plan += f"; resumes at period {ck.period}"
     if pieces:

@@ -410,9 +410,3 @@ IMEX_SOLVERS = {m: type("IMEX" + m[5:].upper(), (IMEXSolver,), {"method": m, "__
 SOLVERS = {"euler": diffrax.Euler, "rk3": LoopedBosh3, "ssprk3": LoopedSSPRK3, "tsit5": diffrax.Tsit5, **IMEX_SOLVERS}
 METHODS = tuple(SOLVERS)
 
-#: Wall time of one IMEX step over one explicit step of the scheme's default method (rk3 / ssprk3)
-#: on the same grid, measured at 128^2 by benchmarks/imex.py at load 4-5 (benchmarks/imex_runs_v2c.json;
-#: ars443 scaled from its ratio to ssp3 in imex_runs_v2_128.json). The ratio moves with the machine's
-#: load (ssp3 1.8-3.4 at 128^2, 2.5-3.6 at 256^2; docs/imex.md): the planner's `--dry-run` time
-#: estimate (jgran.integrate.checkpoint.estimate_seconds) scales by it.
-IMEX_STEP_COST = {"imex-ssp3": 2.9, "imex-ars232": 2.3, "imex-ark324": 3.5, "imex-ars443": 4.3}

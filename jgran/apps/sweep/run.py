@@ -45,6 +45,7 @@ from ...integrate.health import (
     nonfinite,
     result_message,
 )
+from ...integrate.checkpoint import MAX_STEPS  # steps of one sweep member, as `jgran run` allows
 from ...integrate.solve import (
     check_run_numbers,
     SolverConfig,
@@ -166,7 +167,6 @@ def progress_bar(total, enabled, desc, unit="segment"):
     return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, leave=True, dynamic_ncols=True)
 
 
-MAX_STEPS = 10**9  # steps of one sweep member, as `jgran run` allows
 
 
 def _check_size(size: int, grid: Grid) -> None:
