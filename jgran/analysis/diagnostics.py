@@ -198,6 +198,20 @@ def count_rolls(psi, grid: Grid, min_fraction: float = 0.05) -> int:
     return len(find_rolls(psi, grid, min_fraction))
 
 
+def roll_counts(psi, grid: Grid, fractions, min_amplitude: float = 1e-6) -> list[int]:
+    """`count_rolls(psi, grid, f)` for each f of `fractions`, from `find_rolls`' own peaks and thresholds
+    but without the flood fill of the sign regions, which a count does not need (host Python, ~3 ms on
+    32² per call: a sweep counts every member at two fractions)."""
+    psi = np.asarray(psi, dtype=float)
+    if grid.periodic:
+        psi = psi[:-1]  # the last column is the first again
+    amp = float(np.max(np.abs(psi)))
+    if amp < min_amplitude or not np.isfinite(amp):
+        return [0 for _ in fractions]
+    peaks = np.concatenate([sign * psi[_extrema(sign * psi, grid.periodic)] for sign in (1, -1)])
+    return [int(np.sum(peaks >= max(f * amp, min_amplitude))) for f in fractions]
+
+
 def period_amplitudes(run):
     """Convection amplitude of each saved interval's mean flow (to watch a mean flow grow or decay)."""
     sp = run.config.save_periods

@@ -5,7 +5,6 @@ the one batch runner (`jgran.integrate.batch`), failures located afterwards (`jg
 from __future__ import annotations
 
 import dataclasses
-import inspect
 import sys
 import time
 from typing import Sequence
@@ -19,8 +18,7 @@ from jax.sharding import Mesh, PartitionSpec
 from ...analysis.diagnostics import (
     MAIN_FRACTION,
     convection_amplitude,
-    _extrema,
-    find_rolls,
+    roll_counts as member_roll_counts,
     lid_residual,
     streamfunction,
     window_mean,
@@ -504,30 +502,13 @@ def _mark_failures(plan: _Plan, acc: _Accumulator, locate_failures: bool) -> Non
 
 
 def roll_counts(psi, ok, grid: Grid, fractions) -> list[np.ndarray]:
-    """`count_rolls(psi[m], grid, f)` of every member m for each f of `fractions` (-1 where not `ok`).
-
-    A count needs only `find_rolls`' peaks (its `_extrema` above the fraction's threshold), not the
-    sign regions it flood-fills for each roll's `cells` (host Python, ~3 ms a member on 32², run
-    once per fraction: ~0.9 s of a 64-member sweep, which this skips). The same peaks and
-    thresholds as `find_rolls` (tests/test_sweep.py checks the counts against `count_rolls`)."""
+    """`count_rolls(psi[m], grid, f)` of every member m for each f of `fractions` (-1 where not `ok`), by
+    `jgran.analysis.diagnostics.roll_counts` (no flood fill: ~0.9 s of a 64-member sweep skipped)."""
     out = [np.full(len(psi), -1, dtype=int) for _ in fractions]
     for m in np.nonzero(ok)[0]:
-        p = np.asarray(psi[m], dtype=float)
-        if grid.periodic:
-            p = p[:-1]  # the last column is the first again
-        amp = float(np.max(np.abs(p)))
-        peaks = []
-        if amp >= ROLL_MIN_AMPLITUDE and np.isfinite(amp):
-            for sign in (1, -1):
-                v = sign * p
-                peaks.append(v[_extrema(v, grid.periodic)])
-        peaks = np.concatenate(peaks) if peaks else np.zeros(0)
-        for k, f in enumerate(fractions):
-            out[k][m] = int(np.sum(peaks >= max(f * amp, ROLL_MIN_AMPLITUDE)))
+        for k, n in enumerate(member_roll_counts(psi[m], grid, fractions)):
+            out[k][m] = n
     return out
-
-
-ROLL_MIN_AMPLITUDE = inspect.signature(find_rolls).parameters["min_amplitude"].default
 
 
 def _result(plan: _Plan, acc: _Accumulator, min_fraction: float, wall_time: float, n_dev: int) -> SweepResult:
