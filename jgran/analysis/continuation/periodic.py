@@ -8,7 +8,7 @@ import numpy as np
 
 from ...core.params import check_params, with_number
 from ..floquet import find_periodic_state
-from .problems import PeriodicProblem
+from .problems import PeriodicProblem, unstable_step
 
 #: Values of the continued number at which the step is checked when the branch is planned: its two
 #: ends and this many between (the stability limit need not be monotone in the number).
@@ -53,7 +53,7 @@ def check_steps_per_period(method: str, params, grid, state0, name: str, values,
     """Refuse a given step count (from --steps-per-period or --dt) that `jgran run` would refuse at
     some value of the branch: fewer steps than resolve the forcing, or a step above the stability
     limit at a planned value (the message names the value, the limit and the count that works)."""
-    from ...integrate.solve import MIN_STEPS_PER_PERIOD, choose_steps_per_period, member_steps
+    from ...integrate.solve import MIN_STEPS_PER_PERIOD
 
     if spp < MIN_STEPS_PER_PERIOD:
         raise ValueError(f"{flag}: {spp} steps per forcing period, fewer than the {MIN_STEPS_PER_PERIOD} that "
@@ -61,16 +61,13 @@ def check_steps_per_period(method: str, params, grid, state0, name: str, values,
                          "to have one chosen")
     lo, hi = min(values), max(values)
     for v in plan_values(lo, hi):
-        pv = with_number(params, name, v)
-        dt = float(pv.period) / spp
-        try:
-            member_steps(method, pv, grid, state0, dt)
-        except ValueError as e:
-            need = choose_steps_per_period(method, pv, grid, state0)[0]
-            raise ValueError(f"{flag}: at {name} = {v:.6g} the step {dt:.4g} ({spp} per period) is unstable: "
-                             f"{str(e).split(': ', 1)[-1].split('. Give')[0]}. Give --steps-per-period >= "
+        bad = unstable_step(method, with_number(params, name, v), grid, state0, spp)
+        if bad is not None:
+            dt, limit, need = bad
+            raise ValueError(f"{flag}: at {name} = {v:.6g} the step {dt:.4g} ({spp} per period) is unstable: the "
+                             f"stable limit there is dt <= {limit:.4g}. Give --steps-per-period >= "
                              f"{default_steps_per_period(method, params, grid, state0, name, values)} for the "
-                             f"whole branch (at least {need} there), or none to have one chosen") from None
+                             f"whole branch (at least {need} there), or none to have one chosen")
 
 
 def start_periodic(problem: PeriodicProblem, y0, p: float, *, spinup_periods: int = 200, tol: float = 1e-10,

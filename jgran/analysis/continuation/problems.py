@@ -337,6 +337,17 @@ def _monodromy_class(fun, y, p, args, u, cls):
     return project_class(ju + pu, grid, ab)
 
 
+def unstable_step(method: str, params, grid, state, steps_per_period: int):
+    """`steps_per_period` fixed steps a period against the stability estimate of `jgran run` at these
+    numbers and state: None where stable, else (dt, the stable limit, the count a run would choose)."""
+    from ...integrate.solve import member_steps
+
+    need, limits = member_steps(method, params, grid, state)
+    dt = float(params.period) / int(steps_per_period)
+    limit = float(np.min(limits))
+    return None if dt <= limit else (dt, limit, int(np.max(need)))
+
+
 class PeriodicProblem(Problem):
     """The time-periodic state of model B in one Params number `name` (any scalar number: gamma,
     tau, mu, a law's beta, ...), on `grid`, with `steps_per_period` fixed steps of `method`.
@@ -468,25 +479,15 @@ class PeriodicProblem(Problem):
     def step_check(self, x, p) -> str | None:
         """`jgran run`'s stability check of the branch's fixed step at p, from the state the step was
         planned from (`bind`): why the step is unstable there, with what to do, or None."""
-        from ...integrate.solve import choose_steps_per_period, member_steps
-
-        state = self.limit_state
-        if state is None:
-            state = self.pm.unflatten(jnp.asarray(x))
-        params = self.params_at(p)
-        dt = float(params.period) / self.steps_per_period
-        try:
-            member_steps(self.method, params, self.grid, state, dt)
-        except ValueError as e:
-            why = str(e).split(": ", 1)[-1].split(". Give")[0]
-            try:
-                need = f"at least {choose_steps_per_period(self.method, params, self.grid, state)[0]}"
-            except ValueError:
-                need = "more"
-            return (f"the branch's fixed step {dt:.4g} ({self.steps_per_period} per period) is unstable at "
-                    f"{self.name} = {p:.6g}: {why}. To go on, continue from the last point with {need} steps per "
-                    f"period (jgran continue --from BRANCH.nc:end --steps-per-period N)")
-        return None
+        state = self.limit_state if self.limit_state is not None else self.pm.unflatten(jnp.asarray(x))
+        bad = unstable_step(self.method, self.params_at(p), self.grid, state, self.steps_per_period)
+        if bad is None:
+            return None
+        dt, limit, need = bad
+        return (f"the branch's fixed step {dt:.4g} ({self.steps_per_period} per period) is unstable at "
+                f"{self.name} = {p:.6g}: the stable limit there is dt <= {limit:.4g}. To go on, continue from the "
+                f"last point with at least {need} steps per period (jgran continue --from BRANCH.nc:end "
+                "--steps-per-period N)")
 
     def mode(self, x, p, mu, vec, cls) -> dict:
         info = mode_info(self.pm, self.params_at(p), x, complex(mu), vec)
