@@ -103,21 +103,28 @@ plugins:
 nav:
   - Home: index.md
   - Getting started: getting-started.md
-  - User guide:
-      - Sweeps and bifurcation diagrams: sweep.md
-      - Regime maps: regimes.md
-      - Fits of the mean-speed law: fit.md
-      - Model B against particles (DEM): particles.md
-      - The robust scheme: robust-scheme.md
-      - Implicit viscosity and drag (IMEX): imex.md
-      - float64 and float32: precision.md
-      - Reliability: reliability.md
-  - Theory and the paper:
-      - Exact onset (Floquet): floquet.md
-      - Branches and bifurcation points (continuation): continuation.md
+  - Guides:
+      - Run a simulation: run.md
+      - Schemes and time steppers: schemes.md
+      - Sweeps, bifurcation diagrams and maps: sweep.md
       - Linear stability (section III): stability.md
+      - Exact onset (Floquet): floquet.md
+      - Branches and bifurcation points: continuation.md
+      - Fits of the mean-speed law: fit.md
+      - Model B against particles: particles.md
+      - Precision and devices: precision.md
+      - Reliability: reliability.md
+      - The robust scheme: robust-scheme.md
+      - IMEX: imex.md
+  - The paper:
       - Notes on the paper: paper-notes.md
+      - The paper's open questions: regimes.md
       - Reproduction of the paper: reproduction.md
+  - Validation:
+      - validation/index.md
+      - Numerics: validation/numerics.md
+      - Stability, Floquet and continuation: validation/stability.md
+      - Fits and particles: validation/fit.md
   - Notebooks:
       - 1. Fixed bed and bouncing: notebooks/01_fixed_bed_and_bouncing.ipynb
       - 2. Convection rolls: notebooks/02_convection_rolls.ipynb
