@@ -7,6 +7,7 @@ strict: true
 
 theme:
   name: material
+  font: false   # the system fonts: no Google Fonts request, the site works offline
   features:
     - navigation.sections
     - navigation.indexes

@@ -6,6 +6,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 import jgran
 from cli_helpers import run_cli
 from jgran.cli import compilation_cache
@@ -23,7 +25,18 @@ def test_version_is_one_and_recorded(tmp_path):
     assert json.loads((tmp_path / "a.json").read_text()) == {"x": 1, "jgran_version": jgran.__version__}
 
 
-def test_an_unwritable_cache_folder_is_one_note_and_no_cache(tmp_path, monkeypatch, capsys):
+@pytest.fixture
+def no_cache_set():
+    """This process's JAX with no compilation cache set (the test run's own, tests/conftest.py, put back after)."""
+    import jax
+
+    before = jax.config.jax_compilation_cache_dir
+    jax.config.update("jax_compilation_cache_dir", None)
+    yield
+    jax.config.update("jax_compilation_cache_dir", before)
+
+
+def test_an_unwritable_cache_folder_is_one_note_and_no_cache(tmp_path, monkeypatch, capsys, no_cache_set):
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
     monkeypatch.setenv("JGRAN_CACHE_DIR", str(blocker / "jax"))

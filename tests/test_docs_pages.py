@@ -3,7 +3,6 @@ and every code block of the guides runs as written (tests/doc_examples.py; the b
 ``<!-- slow -->`` with ``-m slow``)."""
 
 import re
-from pathlib import Path
 
 import pytest
 

@@ -97,5 +97,9 @@ def test_mkdocs_build_strict(tmp_path):
     for html in site.rglob("*.html"):
         text = html.read_text(encoding="utf-8")
         assert not re.search(r"<script[^>]+src=\"https?://[^\"]*(mathjax|katex)", text, re.IGNORECASE), html
+        # the whole site works offline: no script, style sheet or font from a CDN (the notebook pages' mermaid
+        # import and empty MathJax loader are dropped by docs/hooks/site_links.py; theme font: false)
+        cdn = re.findall(r"(?:src=|href=|import\()[\"'](https?://(?:cdn|fonts\.|unpkg|cdnjs)[^\"']*)", text)
+        assert not cdn and '<script src="">' not in text, (html, cdn)
     assert (site / "reproduction" / "index.html").is_file() and (site / "getting-started" / "index.html").is_file()
     assert not (ROOT / ".cache").exists() or not any((ROOT / ".cache").glob("mkdocs-jupyter/*")), "the build wrote a cache into the repository"

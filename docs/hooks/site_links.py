@@ -40,3 +40,24 @@ def on_page_markdown(markdown, page, config, files):
         return m.group(0)
 
     return _LINK.sub(fix, markdown)
+
+
+# The notebook pages (mkdocs-jupyter's nbconvert template) carry a script that would import mermaid from a
+# CDN if a page had a diagram, and an empty MathJax loader (custom_mathjax_url ""): the notebooks have no
+# diagram and their equations are rendered by the bundled KaTeX, so both are dropped and the site needs no
+# network. A script block is found by what it holds, so another template only leaves them in place.
+_SCRIPTS = re.compile(r"<script\b[^>]*>(?:(?!</script>).)*?</script>\s*", re.DOTALL)
+_EMPTY_LOADER = re.compile(r'<!-- Load mathjax -->\s*<script src="">\s*</script>\s*')
+
+
+def _offline(block):
+    body = block.group(0)
+    if "cdnjs.cloudflare.com/ajax/libs/mermaid" in body or "init_mathjax" in body:
+        return ""
+    return body
+
+
+def on_post_page(output, page, config):
+    if not page.file.src_uri.endswith(".ipynb"):
+        return output
+    return _SCRIPTS.sub(_offline, _EMPTY_LOADER.sub("", output))
