@@ -114,8 +114,6 @@ nav:
       - Model B against particles: particles.md
       - Precision and devices: precision.md
       - Reliability: reliability.md
-      - The robust scheme: robust-scheme.md
-      - IMEX: imex.md
   - The paper:
       - Notes on the paper: paper-notes.md
       - The paper's open questions: regimes.md
