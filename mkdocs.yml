@@ -124,6 +124,7 @@ nav:
       - Numerics: validation/numerics.md
       - Stability, Floquet and continuation: validation/stability.md
       - Fits and particles: validation/fit.md
+      - The paper's cases: validation/paper.md
   - Notebooks:
       - 1. Fixed bed and bouncing: notebooks/01_fixed_bed_and_bouncing.ipynb
       - 2. Convection rolls: notebooks/02_convection_rolls.ipynb
