@@ -44,6 +44,16 @@ def test_page_has_no_history_words(page):
     assert not hits, f"{page.relative_to(REPO)}: {hits} (history goes in the CHANGELOG)"
 
 
+@pytest.mark.parametrize("notebook", sorted((REPO / "notebooks").glob("*.ipynb")), ids=lambda p: p.name)
+def test_notebook_text_has_no_history_words(notebook):
+    import json
+
+    cells = json.loads(notebook.read_text(encoding="utf-8"))["cells"]
+    text = "\n".join("".join(c["source"]) for c in cells if c["cell_type"] == "markdown")
+    hits = [m.group(0) for m in HISTORY.finditer(text)]
+    assert not hits, f"{notebook.name}: {hits}"
+
+
 def test_history_pattern_catches_what_it_should():
     for bad in ("This page covers issue 23.", "at load 6-8", "load average 3.1", "this session", "today's runs"):
         assert HISTORY.search(bad), bad
