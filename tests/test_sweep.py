@@ -134,6 +134,9 @@ def test_onset_analysis_on_synthetic_laws():
     assert sharp["verdict"] == "sharp"
     assert abs(sharp["gamma_c"] - 1.5) < 3 * sharp["gamma_c_err"] + 1e-6
     assert onset_analysis(g[:2], g[:2])["verdict"] == "unclear"
+    # a smooth law whose first member is under 10 x the floor (a coarse grid at small Gamma) is no threshold
+    coarse = onset_analysis(np.linspace(0.25, 6, 24), 8.5e-4 * np.linspace(0.25, 6, 24) ** 1.58, floor=8.5e-5)
+    assert coarse["verdict"] == "unclear" and "power law" in coarse["summary"]
 
 
 def test_bad_input_raises_before_compiling():

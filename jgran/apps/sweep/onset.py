@@ -43,8 +43,9 @@ def onset_analysis(
     A threshold inside the range shows as members at the numerical floor
     (A <= `floor_factor` * `floor`, where `floor` is the amplitude at
     Gamma = 0 when known) below a Gamma where A rises; then the sharp model is
-    fitted on the first resolved members above it. If every member is
-    resolved and the power law fits, the verdict is `"smooth"`.
+    fitted on the first resolved members above it, and the verdict is `"sharp"` if it fits them at
+    least as well as the power law (else `"unclear"`). If every member is resolved and the power law
+    fits, the verdict is `"smooth"`.
 
     **Returns:** a dict: `verdict` ("smooth", "sharp" or "unclear"), the power
     law (`exponent`, `exponent_err`, `prefactor`, `power_rms` of its log
@@ -130,6 +131,16 @@ def _local_exponents(g, a, local_window):
 def _verdict(out, g, gw, resolved, threshold_inside) -> tuple[str, str]:
     """The verdict and its sentence, from the two fits."""
     p, gc, gc_err = out["exponent"], out["gamma_c"], out["gamma_c_err"]
+    if threshold_inside and out["threshold_rms"] > out["power_rms"]:
+        # members at the floor below a Gamma, but above it a power law fits better than a threshold: one or two
+        # members under 10 x the floor are not a threshold (a coarse grid's small-Gamma flow is that weak)
+        return "unclear", (
+            f"A is under {10:g} x the Gamma = 0 amplitude below Gamma = {g[int(np.argmax(resolved))]:.3g}, but above it "
+            f"a power law A = {out['prefactor']:.3g} Gamma^{p:.3f} (rms log residual {out['power_rms']:.2g}) fits "
+            f"{gw[0]:.3g}..{gw[-1]:.3g} better than a threshold A^2 = k (Gamma - Gamma_c) (rms relative residual "
+            f"{out['threshold_rms']:.2g}, formal Gamma_c = {gc:.3f} +- {gc_err:.3f}): sweep smaller Gamma, or more "
+            "periods, to tell"
+        )
     if threshold_inside:
         return "sharp", (
             f"sharp onset: A is at the numerical floor below Gamma = {g[int(np.argmax(resolved))]:.3g}; "
