@@ -1,8 +1,8 @@
-"""The benchmark table on an accelerator, plus large batches and achieved memory bandwidth.
+"""The step and large batches on an accelerator, with the achieved memory bandwidth.
 
-Runs the main workload of `run_all.py` (64 x Gamma, 32 x 32, rk3, jgran's
-step, float64) for jgran and the hand-written scan steppers on the default JAX
-device, then the large cases of issue 7 -- 4096 x 32^2 and 64 x 256^2 -- with
+Runs the main workload of the peers section (64 x Gamma, 32 x 32, rk3, jgran's
+step, float64) on the default JAX device, then the large cases
+-- 4096 x 32^2 and 64 x 256^2 -- with
 scaling in batch and grid, float32 vs float64, and for every row the achieved
 memory bandwidth against the card's.
 
@@ -25,25 +25,25 @@ is the datasheet peak where the device name is known (table below) and, in
 any case, the measured bandwidth of a large `2 x + 1` (read + write) on the
 same device.
 
-    python benchmarks/gpu.py                # on a GPU machine (a few minutes)
-    python benchmarks/gpu.py --small        # tiny version of every case, runs on the CPU
-    python benchmarks/gpu.py --output benchmarks/results_gpu.json
+    python -m benchmarks gpu                # on a GPU machine (a few minutes)
+    python -m benchmarks gpu --quick        # tiny version of every case, runs on the CPU too
 
-numpy and py-pde are CPU programs and are left out here (`run_all.py` has them).
+A full run writes benchmarks/results/gpu.json.
+
+numpy and py-pde are CPU programs and are left out here (`peers.py` has them).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
 from pathlib import Path
 
+from benchmarks import _record, peers
+
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
-import run_all  # noqa: E402
 
 # datasheet peak memory bandwidth, GB/s (matched by substring of jax's device_kind, most specific first)
 PEAK_GBS = [
@@ -80,29 +80,27 @@ def plan(args, spp):
     jobs.append(dict(impl="copy_bandwidth", label="copy bandwidth (2x+1, read+write)", n=0, batch=0, periods=0,
                      repeats=R, mbytes=args.copy_mbytes))
     jobs.append(dict(impl="jgran", label="jgran solve_batch", periods=P, section="main", **main))
-    jobs.append(dict(impl="scan", label="hand-written lax.scan, stage fori_loop", variant="stage_loop", periods=P,
-                     section="main", **main))
-    jobs.append(dict(impl="scan", label="hand-written lax.scan, stages written out", variant="stages", periods=P,
-                     section="main", **main))
     for b in args.batches:
-        p = run_all.periods_for(32, b, args.scale_periods, 1, 4 * args.scale_periods)
+        p = peers.periods_for(32, b, args.scale_periods, 1, 4 * args.scale_periods)
         jobs.append(dict(impl="jgran", label=f"jgran batch {b}, 32x32", n=32, batch=b, periods=p, repeats=R,
                          section="batch"))
     for n in args.grids:
-        p = run_all.periods_for(n, args.grid_batch, args.scale_periods, 1, 4 * args.scale_periods)
+        p = peers.periods_for(n, args.grid_batch, args.scale_periods, 1, 4 * args.scale_periods)
         jobs.append(dict(impl="jgran", label=f"jgran {args.grid_batch} x {n}x{n}", n=n, batch=args.grid_batch,
                          periods=p, repeats=R, section="grid"))
     for dt in ("float64", "float32"):
         jobs.append(dict(impl="jgran", label=f"jgran {dt}", dtype=dt, periods=P, section="dtype", **main))
         big = args.big_batch
         jobs.append(dict(impl="jgran", label=f"jgran {dt}, {big} x 32x32", dtype=dt, n=32, batch=big,
-                         periods=run_all.periods_for(32, big, args.scale_periods, 1), repeats=R, section="dtype"))
+                         periods=peers.periods_for(32, big, args.scale_periods, 1), repeats=R, section="dtype"))
     return jobs
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description="jgran on an accelerator (see the module docstring)")
-    ap.add_argument("--small", action="store_true", help="tiny cases, for a CPU smoke test")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ap = argparse.ArgumentParser(prog="python -m benchmarks gpu", description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", "--small", dest="small", action="store_true",
+                    help="tiny cases, for a smoke test (runs on the CPU too); writes only to a temporary folder")
     ap.add_argument("--periods", type=int, default=20, help="periods per timed run of the main workload")
     ap.add_argument("--scale-periods", type=int, default=20, help="periods at 64 x 32^2 work in the scaling rows")
     ap.add_argument("--repeats", type=int, default=5)
@@ -112,7 +110,6 @@ def main(argv=None):
     ap.add_argument("--big-batch", type=int, default=4096)
     ap.add_argument("--copy-mbytes", type=float, default=1024)
     ap.add_argument("--timeout", type=int, default=600)
-    ap.add_argument("--output", default=str(HERE / "results_gpu.json"))
     args = ap.parse_args(argv)
     if args.small:
         args.periods, args.scale_periods, args.repeats = 1, 1, 2
@@ -122,14 +119,14 @@ def main(argv=None):
     args.grids = [int(n) for n in str(args.grids).split(",")]
     os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")  # so peak device memory means something
 
-    info = run_all.run_job(dict(impl="info", label="machine", n=0, batch=0, periods=0, repeats=0), args.timeout)
-    spp_job = run_all.run_job(dict(impl="spp", label="steps per period", n=32, batch=64, periods=0, repeats=0),
+    info = peers.run_job(dict(impl="info", label="machine", n=0, batch=0, periods=0, repeats=0), args.timeout)
+    spp_job = peers.run_job(dict(impl="spp", label="steps per period", n=32, batch=64, periods=0, repeats=0),
                               args.timeout)
     spp = spp_job["steps_per_period"]
     rows = []
     t0 = time.perf_counter()
     for cfg in plan(args, spp):
-        r = run_all.run_job(cfg, args.timeout)
+        r = peers.run_job(cfg, args.timeout)
         if "error" not in r and r["impl"] in ("jgran", "scan"):
             item = 4 if r.get("dtype") == "float32" else 8
             lo, hi = bytes_per_step(r["n"], r["batch"], item)
@@ -138,7 +135,7 @@ def main(argv=None):
             r["gb_per_s_with_stages"] = hi * steps / r["median_s"] / 1e9
         rows.append(r)
         msg = r.get("error") or (f"{r.get('gb_per_s', 0):.1f} GB/s" if r["impl"] == "copy_bandwidth" else
-                                 f"{run_all._fmt(r.get('cell_steps_per_s'))} cell-steps/s, "
+                                 f"{peers._fmt(r.get('cell_steps_per_s'))} cell-steps/s, "
                                  f"{r.get('gb_per_s_minimal', 0):.1f} GB/s (minimal bytes)")
         print(f"[{time.perf_counter() - t0:6.0f} s] {cfg['label']}: {msg}", flush=True)
 
@@ -148,8 +145,9 @@ def main(argv=None):
     peak = peak_gbs(kind)
     results = dict(machine=info.get("info", info), device=dev, datasheet_peak_gb_per_s=peak,
                    copy_gb_per_s=copy["gb_per_s"] if copy else None, steps_per_period=spp, rows=rows,
-                   small=args.small, updated=time.strftime("%Y-%m-%d %H:%M:%S"))
-    Path(args.output).write_text(json.dumps(results, indent=1))
+                   small=args.small)
+    _record.write("gpu", "gpu", results, argv, quick=args.small,
+                  note=f"device {dev.get('platform', '?')} ({kind})")
 
     ref = peak or (copy["gb_per_s"] if copy else None)
     print(f"\n### jgran on {dev.get('platform', '?')} ({kind}); datasheet peak "
@@ -168,7 +166,7 @@ def main(argv=None):
         pk = f"{100 * hi / peak:.1f}%" if peak else "-"
         cp = f"{100 * hi / copy['gb_per_s']:.1f}%" if copy else "-"
         dmb = r.get("device", {}).get("device_peak_mb")
-        print(f"| {r['label']} | {r['n'] ** 2 * r['batch']} | {r['periods']} | {run_all._fmt(r['cell_steps_per_s'])} "
+        print(f"| {r['label']} | {r['n'] ** 2 * r['batch']} | {r['periods']} | {peers._fmt(r['cell_steps_per_s'])} "
               f"| {r['compile_s']:.1f} | {r['gb_per_s_minimal']:.1f} | {hi:.1f} | {pk} | {cp} | "
               f"{f'{dmb:.0f}' if dmb else '-'} |")
     if jg:

@@ -1,30 +1,25 @@
-"""Side-by-side benchmarks of jgran against NumPy, py-pde and a hand-written scan stepper.
+"""jgran against what a user would pick instead, on the same equations, grid, method and step:
+a batched NumPy version of its scheme (`numpy_reference.py`) and py-pde with its numba backend
+(`pypde_model.py`, one thread); and jgran's own scaling in batch and grid, float32, the gradient.
 
-The main workload (issue 7): 64 values of Gamma in 0.25-3.5 on the 32 x 32 box,
-rk3 (Bogacki-Shampine, fixed step, the step jgran chooses:
-`jgran.integrate.solve.choose_steps_per_period`), float64, 200 forcing periods. Every
-configuration runs in its own subprocess (so that `ru_maxrss` is its own peak
-memory and float32 can be switched on by environment); in each, the first call
-(trace + compile + one run) is timed apart, then `--repeats` runs of
-`--periods` periods give the median; the 200-period sweep time is extrapolated
-from that median (stated as such in the table), and one real 200-period jgran
-sweep is also timed.
+    python -m benchmarks peers [--part main,pypde,batch,grid,dtype,grad] [--periods 10] [--repeats 3]
+    python -m benchmarks peers --quick           # the main part, 1 period, 1 repeat
+    python -m benchmarks peers --table           # the tables of benchmarks/results/peers.json again
 
-    python benchmarks/run_all.py                 # everything (several minutes)
-    python benchmarks/run_all.py --quick         # smoke test of every path, seconds per job
-    python benchmarks/run_all.py --sections main,batch --repeats 5
+The workload: 64 values of Γ in 0.25-3.5 on the 32 x 32 box, rk3 (Bogacki-Shampine, fixed step, the step
+jgran plans), float64 unless said. Every configuration runs in its own subprocess (its own peak memory;
+float32 by environment); in each the first call (trace + compile + one run) is timed apart, then `--repeats`
+runs of `--periods` periods give the median; the 200-period sweep time is extrapolated from it (x 200 /
+periods) and, in the main part, one real 200-period jgran sweep is timed.
 
-Sections: main (all implementations on the main workload, + the real 200-period
-sweep), batch (batch 1, 8, 64, 256 on 32^2), grid (32^2 .. 256^2), dtype
-(float32 vs float64), grad (one jax.grad w.r.t. gamma vs one forward run),
-threads (XLA's intra-op threading on and off; not in the default set),
-pypde (py-pde, both variants; its numba compile alone takes a minute or more).
-Results go to benchmarks/results.json (sections not run keep their previous
-entries) and a markdown table is printed.
+Parts: main (jgran on one device and on one device per core, NumPy with the batch trailing and leading),
+pypde (py-pde, a hand-written numba loop and its built-in operators; needs `pip install -r
+benchmarks/requirements.txt`, its numba compile alone takes a minute or more), batch (batch 1, 8, 64, 256
+on 32^2), grid (32^2 .. 256^2), dtype (float32 against float64), grad (one jax.grad w.r.t. Γ against one
+forward run). A full run writes benchmarks/results/peers.json (one record per part).
 
-Figures: cell-steps/s = cells x batch x steps / median wall time, compile
-excluded. Peak memory: `ru_maxrss` of the configuration's own process (the
-Python + library baseline is measured too and reported beside it).
+Figures: cell-steps/s = cells x batch x steps / median wall time, compile excluded. Peak memory:
+`ru_maxrss` of the configuration's own process.
 """
 
 from __future__ import annotations
@@ -41,9 +36,10 @@ import sys
 import time
 from pathlib import Path
 
+from benchmarks import _record
+
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
-RESULTS = HERE / "results.json"
 GAMMA_RANGE = (0.25, 3.5)
 MAIN = dict(n=32, batch=64)
 SWEEP_PERIODS = 200
@@ -157,25 +153,10 @@ def work_jgran(cfg):
     return out
 
 
-def work_scan(cfg):
-    import jax
-
-    sys.path.insert(0, str(HERE))
-    from scan_stepper import make_solve_batch
-
-    grid, state0, params, spp = _jgran_setup(cfg["n"], cfg["batch"])
-    run = make_solve_batch(grid, cfg["periods"], spp, variant=cfg["variant"], integrals=cfg.get("integrals", True),
-                           lanes=cfg.get("lanes", False))
-    fn = lambda: jax.block_until_ready(run(state0, params))  # noqa: E731
-    first, times = _timed(fn, cfg["repeats"])
-    return dict(first_s=first, times_s=times, steps_per_period=spp, dtype=str(state0.rho.dtype))
-
-
 def work_numpy(cfg):
     import numpy as np
 
-    sys.path.insert(0, str(HERE))
-    from numpy_reference import Model, step_times
+    from benchmarks.numpy_reference import Model, step_times
 
     n, batch, periods = cfg["n"], cfg["batch"], cfg["periods"]
     dtype = np.float32 if cfg.get("dtype") == "float32" else np.float64
@@ -195,9 +176,9 @@ def work_numpy(cfg):
 def work_pypde(cfg):
     import numpy as np
 
-    sys.path.insert(0, str(HERE))
     import pde
-    from pypde_model import Sweep
+
+    from benchmarks.pypde_model import Sweep
 
     n, batch, periods = cfg["n"], cfg["batch"], cfg["periods"]
     rng = np.random.default_rng(0)
@@ -298,7 +279,7 @@ def _device_info():
     return out
 
 
-WORKERS = {"jgran": work_jgran, "scan": work_scan, "numpy": work_numpy, "pypde": work_pypde,
+WORKERS = {"jgran": work_jgran, "numpy": work_numpy, "pypde": work_pypde,
            "grad": work_grad, "baseline": work_baseline,
            "spp": work_spp, "info": work_info, "copy_bandwidth": work_copy_bandwidth}
 
@@ -327,8 +308,8 @@ def run_job(cfg, timeout):
     load0 = os.getloadavg()[0]
     t = time.perf_counter()
     try:
-        p = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--worker", json.dumps(cfg)],
-                           capture_output=True, text=True, timeout=timeout, env=env, cwd=str(ROOT))
+        p = subprocess.run(_record.worker_cmd("peers") + ["--worker", json.dumps(cfg)],
+                           capture_output=True, text=True, timeout=timeout, env=_record.worker_env(**env), cwd=str(ROOT))
     except subprocess.TimeoutExpired:
         return dict(cfg, error=f"timed out after {timeout} s")
     wall = time.perf_counter() - t
@@ -370,12 +351,6 @@ def plan(args, spp):
             dict(impl="jgran", label="jgran solve_batch (diffrax Bosh3)", periods=P, real_sweep=not args.quick, **m),
             dict(impl="jgran", label="jgran solve_batch, one CPU device per core (jgran.use_cpu_cores())",
                  cpu_devices="cores", periods=P, real_sweep=not args.quick, **m),
-            dict(impl="scan", label="hand-written lax.scan, two registers, batch innermost (jgran's structure)",
-                 variant="registers", lanes=True, periods=P, **m),
-            dict(impl="scan", label="hand-written lax.scan, stage fori_loop", variant="stage_loop", periods=P, **m),
-            dict(impl="scan", label="hand-written lax.scan, stages written out", variant="stages", periods=P, **m),
-            dict(impl="scan", label="hand-written lax.scan, stage fori_loop, no integrals", variant="stage_loop",
-                 integrals=False, periods=P, **m),
             dict(impl="numpy", label="NumPy, batch trailing (nx, nz, B)", layout="trailing", periods=P,
                  steps_per_period=spp, **m),
             dict(impl="numpy", label="NumPy, batch leading (B, nx, nz)", layout="leading", periods=max(1, P // 2),
@@ -414,16 +389,6 @@ def plan(args, spp):
                  periods=P, **m),
             dict(impl="numpy", label="numpy float64", dtype="float64", periods=max(1, P // 2), steps_per_period=spp, **m),
             dict(impl="numpy", label="numpy float32", dtype="float32", periods=max(1, P // 2), steps_per_period=spp, **m),
-        ]
-    if "threads" in args.sections:
-        one = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
-        jobs["threads"] = [
-            dict(impl="jgran", label="jgran, XLA default threading", xla_flags="", periods=P, **m),
-            dict(impl="jgran", label="jgran, XLA single-threaded", xla_flags=one, periods=P, **m),
-            dict(impl="jgran", label="jgran batch 8, XLA default threading", xla_flags="", n=MAIN["n"], batch=8,
-                 periods=4 * P, repeats=R),
-            dict(impl="jgran", label="jgran batch 8, XLA single-threaded", xla_flags=one, n=MAIN["n"], batch=8,
-                 periods=4 * P, repeats=R),
         ]
     if "grad" in args.sections:
         gp = max(1, args.grad_periods)
@@ -538,10 +503,6 @@ def tables(results):
         _table(out, title, ["configuration", "cells x batch", "periods", "median s",
                             "s per (cells x batch x period) x 1e6", "cell-steps/s", "peak RSS MB"],
                sections.get(sec, []), scaling_row)
-    _table(out, "XLA intra-op threading (main workload unless said)",
-           ["configuration", "cell-steps/s", "cell-steps per CPU-s", "compile s"], sections.get("threads", []),
-           lambda r: (f"| {r['label']} | {_fmt(r['cell_steps_per_s'])} | {_fmt(r.get('cell_steps_per_cpu_s'))} | "
-                      f"{r['compile_s']:.1f} |"))
     _table(out, "float32 vs float64 (main workload)", ["configuration", "cell-steps/s", "compile s", "peak RSS MB"],
            sections.get("dtype", []),
            lambda r: (f"| {r['label']} ({r['dtype']}) | {_fmt(r['cell_steps_per_s'])} | {r['compile_s']:.1f} | "
@@ -556,53 +517,60 @@ def tables(results):
            ["configuration", "forward s", "gradient s", "gradient / forward", "grad compile s", "peak RSS MB"],
            sections.get("grad", []), grad_row)
     if jg:
-        out.append("### Targets (issue 7)\n")
+        out.append("### Against the peers\n")
         if np_ref:
             out.append(f"- jgran / NumPy throughput: {jg['cell_steps_per_s'] / np_ref['cell_steps_per_s']:.2f}x (target >= 10x)")
         pp = [r for r in main if r.get("impl") == "pypde" and "error" not in r]
         for r in pp:
             out.append(f"- jgran / {r['label']}: {jg['cell_steps_per_s'] / r['cell_steps_per_s']:.2f}x (target > 1)")
-        scans = [r for r in main if r.get("impl") == "scan" and "no integrals" not in r["label"]]
-        best = max((r for r in scans if "error" not in r), key=lambda r: r["cell_steps_per_s"], default=None)
         per_core = by.get("jgran solve_batch, one CPU device per core (jgran.use_cpu_cores())")
         if per_core and "error" not in per_core and np_ref:
             out.append(f"- jgran with one CPU device per core / NumPy: "
                        f"{per_core['cell_steps_per_s'] / np_ref['cell_steps_per_s']:.2f}x (target >= 10x)")
-        if best:
-            out.append(f"- diffrax path time / best hand-written stepper ({best['label']}): "
-                       f"{best['cell_steps_per_s'] / jg['cell_steps_per_s']:.2f} (target <= 1.2)")
         out.append(f"- compile time of the sweep: {jg['compile_s']:.1f} s (target < 20 s)")
         out.append("")
     return "\n".join(out)
 
 
+def _sections_of_record(data) -> dict:
+    return {"sections": {r["part"]: r["numbers"] for r in data.get("records", [])}}
+
+
 def main(argv=None):
-    ap = argparse.ArgumentParser(description="jgran benchmarks (see the module docstring)")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ap = argparse.ArgumentParser(prog="python -m benchmarks peers", description=__doc__.splitlines()[0])
     ap.add_argument("--worker", help=argparse.SUPPRESS)
-    ap.add_argument("--sections", default="main,pypde,batch,grid,dtype,grad")
+    ap.add_argument("--part", default="main,pypde,batch,grid,dtype,grad")
     ap.add_argument("--periods", type=int, default=10, help="periods per timed run of the main workload")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--grad-periods", type=int, default=2)
     ap.add_argument("--batches", default="1,8,64,256")
     ap.add_argument("--grids", default="32,64,128,256")
     ap.add_argument("--grid-batch", type=int, default=16)
-    ap.add_argument("--quick", action="store_true", help="smoke test: 1 period, 1 repeat, small scaling sets")
+    ap.add_argument("--quick", action="store_true", help="the main part, 1 period, 1 repeat (other parts: --part; batches 1, 8); "
+                                                         "writes only to a temporary folder")
     ap.add_argument("--timeout", type=int, default=900, help="per-job timeout, seconds")
-    ap.add_argument("--output", default=str(RESULTS))
-    ap.add_argument("--table", action="store_true", help="only print the tables of the results file")
+    ap.add_argument("--table", action="store_true", help="only print the tables of benchmarks/results/peers.json")
     args = ap.parse_args(argv)
     if args.worker:
         worker_main(json.loads(args.worker))
         return 0
     if args.table:
-        print(tables(json.loads(Path(args.output).read_text())))
+        print(tables(_sections_of_record(_record.read("peers"))))
         return 0
-    args.sections = [s.strip() for s in args.sections.split(",") if s.strip()]
+    if args.quick:
+        args.part = "main" if args.part == ap.get_default("part") else args.part
+        args.periods, args.repeats, args.grad_periods = 1, 1, 1
+        args.batches, args.grids = "1,8", "32,64"
+    args.sections = [s.strip() for s in args.part.split(",") if s.strip()]
     args.batches = [int(b) for b in args.batches.split(",")]
     args.grids = [int(n) for n in args.grids.split(",")]
-    if args.quick:
-        args.periods, args.repeats, args.grad_periods = 2, 1, 1
-        args.batches, args.grids = [1, 8], [32, 64]
+    if "pypde" in args.sections:
+        import importlib.util
+
+        if importlib.util.find_spec("pde") is None or importlib.util.find_spec("numba") is None:
+            print("py-pde or numba is not installed (pip install -r benchmarks/requirements.txt): part pypde skipped")
+            args.sections.remove("pypde")
 
     # the driver imports no JAX (see _maxrss_mb); the step comes from a child
     r = run_job(dict(impl="spp", label="steps per period", n=MAIN["n"], batch=MAIN["batch"], periods=0, repeats=0),
@@ -611,17 +579,11 @@ def main(argv=None):
         raise SystemExit(f"could not get the step from jgran: {r['error']}")
     spp = r["steps_per_period"]
     jobs = plan(args, spp)
-    out_path = Path(args.output)
-    results = json.loads(out_path.read_text()) if out_path.exists() else {}
-    results.setdefault("sections", {})
-    info = run_job(dict(impl="info", label="machine", n=0, batch=0, periods=0, repeats=0), args.timeout)
-    results["machine"] = info.get("info", info)
-    results["steps_per_period"] = spp
-    results["notes"] = ("medians of repeats of short runs; the 200-period sweep time is extrapolated from them "
-                        "(x 200 / periods timed); compile = first call - median call")
+    results = {"sections": {}}
     t_all = time.perf_counter()
     for sec, cfgs in jobs.items():
         rows = []
+        load0 = _record.load_average()
         for cfg in cfgs:
             r = run_job(cfg, args.timeout)
             rows.append(r)
@@ -630,17 +592,13 @@ def main(argv=None):
                                      else f"peak {_peak(r):.0f} MB")
             print(f"[{time.perf_counter() - t_all:6.0f} s] {sec}: {cfg['label']}: {msg}", flush=True)
         results["sections"][sec] = rows
-        results["updated"] = time.strftime("%Y-%m-%d %H:%M:%S")
-        m = results["machine"] if isinstance(results["machine"], dict) else {}
-        results.setdefault("section_runs", {})[sec] = dict(
-            finished=results["updated"], invocation=",".join(args.sections), periods=args.periods,
-            repeats=args.repeats, load_avg_at_start=m.get("load_avg"), jgran_commit=m.get("jgran_commit"),
-            jgran_uncommitted=m.get("jgran_uncommitted"))
-        out_path.write_text(json.dumps(results, indent=1))
+        _record.write("peers", sec, rows, argv, quick=args.quick, load=[load0, _record.load_average()],
+                      note=_record.LOADED_NOTE + f"; steps per period {spp}; periods timed {args.periods}, "
+                           f"repeats {args.repeats}; 200-period sweep times extrapolated from them")
     print()
     print(tables(results))
     return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    sys.exit(main())

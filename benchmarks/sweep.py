@@ -1,7 +1,8 @@
-"""`jgran sweep` against one library `solve_batch` call of the same work, side by side (issue 34, item 2-3).
+"""`jgran sweep` against one library `solve_batch` call of the same work, side by side; float32 against float64.
 
-    python benchmarks/sweep_speed.py [--rounds 3] [--members 64] [--periods 200] [--variants a,b,...]
-                                     [--out benchmarks/sweep_speed.json]
+    python -m benchmarks sweep [--rounds 3] [--members 64] [--periods 200] [--variants a,b,...]
+    python -m benchmarks sweep --inproc 2 float32 --periods 100    # lib, cli, cli --segments 1 in one process
+    python -m benchmarks sweep --quick                             # 8 members, 4 periods, float32, one round
 
 The work: 64 Γ × 32² × 200 periods, rk3 at the planned steps (26 per period), float64 and float32.
 Variants, each in a fresh process, alternated round by round (medians over the rounds):
@@ -17,20 +18,21 @@ Variants, each in a fresh process, alternated round by round (medians over the r
 
 Throughput: cells × members × steps / seconds. The machine load (`/proc/loadavg`) is recorded
 before and after every run. `--worker lib DEVICES PREC` runs one library variant (used internally).
+A full run writes benchmarks/results/sweep.json (part `fresh-processes`, or `inproc`).
 """
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import os
-import platform
 import re
 import resource
 import subprocess
 import sys
 import tempfile
 import time
+
+from benchmarks import _record
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
@@ -161,14 +163,16 @@ def cli(devices: str, prec: str, members: int, periods: int, tmp: str, root: str
     return {"solve_s": t["solve_s"], "total_s": t["total_s"], "compile_s": t["compile_s"], "timings": t}
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ap = argparse.ArgumentParser(prog="python -m benchmarks sweep", description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="8 members, 4 periods, float32, library and CLI on "
+                    "2 devices, one round; writes only to a temporary folder")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--members", type=int, default=64)
     ap.add_argument("--periods", type=int, default=200)
     ap.add_argument("--variants", default="lib-1dev,lib-2dev,cli-2dev,cli-1dev")
     ap.add_argument("--precisions", default="float64,float32")
-    ap.add_argument("--out", default=os.path.join(HERE, "sweep_speed.json"))
     ap.add_argument("--label", default="")
     ap.add_argument("--before", default=None, help="a copy of jgran before the change: variants old-<N>dev run its CLI")
     ap.add_argument("--worker", nargs=2, metavar=("DEVICES", "PREC"))
@@ -176,15 +180,22 @@ def main() -> None:
     ap.add_argument("--inproc", nargs=2, metavar=("DEVICES", "PREC"),
                     help="one process: lib, cli (and cli-vmap) alternated over --rounds (after a compile round)")
     ap.add_argument("--inproc-variants", default="lib,cli,cli-vmap")
-    a = ap.parse_args()
-    if a.inproc:
-        res = inproc(int(a.inproc[0]), a.inproc[1], a.members, a.periods, a.rounds, a.inproc_variants.split(","))
-        print("RESULT " + json.dumps(res), flush=True)
-        return
+    a = ap.parse_args(argv)
     if a.worker:
         print("RESULT " + json.dumps(worker(int(a.worker[0]), a.worker[1], a.members, a.periods, a.vmap)), flush=True)
-        return
-    import jax
+        return 0
+    if a.quick:
+        a.members, a.periods, a.rounds, a.variants, a.precisions = 8, 4, 1, "lib-2dev,cli-2dev", "float32"
+        a.inproc_variants = a.inproc_variants if a.inproc else None
+    load0 = _record.load_average()
+    if a.inproc:
+        if a.quick:
+            a.inproc_variants = "lib,cli"
+        res = inproc(int(a.inproc[0]), a.inproc[1], a.members, a.periods, a.rounds, a.inproc_variants.split(","))
+        print("RESULT " + json.dumps(res), flush=True)
+        _record.write("sweep", f"inproc-{a.inproc[0]}dev-{a.inproc[1]}", res, argv, quick=a.quick,
+                      load=[load0, _record.load_average()])
+        return 0
     import numpy as np
 
     tmp = tempfile.mkdtemp(prefix="jgran-sweep-speed-")
@@ -196,10 +207,9 @@ def main() -> None:
             before = load()
             ru = resource.getrusage(resource.RUSAGE_CHILDREN)
             if kind in ("lib", "libvmap"):
-                p = subprocess.run([sys.executable, __file__, "--worker", dev[0], prec, "--members", str(a.members),
-                                    "--periods", str(a.periods)] + (["--vmap"] if kind == "libvmap" else []),
-                                   env=dict(os.environ, PYTHONPATH=ROOT),
-                                   capture_output=True, text=True, check=True)
+                p = subprocess.run(_record.worker_cmd("sweep") + ["--worker", dev[0], prec, "--members",
+                                   str(a.members), "--periods", str(a.periods)] + (["--vmap"] if kind == "libvmap" else []),
+                                   env=_record.worker_env(), cwd=ROOT, capture_output=True, text=True, check=True)
                 res = json.loads(p.stdout.split("RESULT ", 1)[1])
             else:
                 res = cli("cores" if dev == "2dev" else "1", prec, a.members, a.periods, tmp,
@@ -217,23 +227,13 @@ def main() -> None:
         summary[n]["median_process_cpu_s"] = float(np.median([x["process_cpu_s"] for x in runs[n]]))
         if not n.startswith("lib"):
             summary[n]["median_total_s"] = float(np.median([x["total_s"] for x in runs[n]]))
-    out = {"date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), "label": a.label,
-           "machine": {"cpu": _cpu(), "cores": os.cpu_count(), "python": platform.python_version(), "jax": jax.__version__,
-                       "numpy": np.__version__},
+    out = {"label": a.label,
            "work": {"members": a.members, "periods": a.periods, "grid": "32x32", "method": "rk3", "steps_per_period": 26},
            "rounds": a.rounds, "runs": runs, "summary": summary}
     print(json.dumps(summary, indent=1))
-    with open(a.out, "w") as f:
-        json.dump(out, f, indent=1)
-
-
-def _cpu() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            return next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        return platform.processor()
+    _record.write("sweep", "fresh-processes", out, argv, quick=a.quick, load=[load0, _record.load_average()])
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
