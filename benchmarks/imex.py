@@ -1,9 +1,10 @@
-"""IMEX time stepping (issue 22) measured: the implicit solve against one explicit right-hand
-side, and the default run explicit (rk3) against the IMEX methods, side by side.
+"""IMEX time stepping against rk3 at equal accuracy: the implicit solve against one explicit
+right-hand side, the default run with rk3 against the IMEX methods per grid, and a 128^2 sweep.
 
-    python benchmarks/imex.py --sections solve            # solve cost at 32^2, 128^2, 256^2 (~1 min)
-    python benchmarks/imex.py --sections runs --grids 32:50,64:20,128:4,256:1   # n:periods (~6 min)
-    python benchmarks/imex.py --json benchmarks/imex.json ...
+    python -m benchmarks imex --part solve            # solve cost at 32^2, 128^2, 256^2 (~1 min)
+    python -m benchmarks imex --part runs --grids 32:50,64:20,128:4,256:1   # n:periods (~6 min)
+    python -m benchmarks imex --part sweep            # the 128^2 sweep, rk3 against imex-ssp3, imex-ars232
+    python -m benchmarks imex --quick                 # solve at 32^2; runs and sweep at 16^2, 2 periods, 2 methods
 
 `solve`: the median of 7 interleaved rounds of one `jgran.core.model.rhs` (centred, default walls), of the exact
 implicit solve `jgran.core.implicit.solve` with its fast sine/cosine transforms, with dense
@@ -13,13 +14,25 @@ planner's steps per period, the wall time of the run (compile excluded: the fast
 `--repeats` calls of the compiled solve, interleaved across the methods), its compile time, and the convection amplitude max|psi| of the last 4
 periods' mean flow, for rk3 and each IMEX method; the relative amplitude difference is against
 rk3 on the same grid; then, per method, the fitted exponent of time per period against n.
+`sweep`: the same small `jgran sweep` (--members Γ on 0.25..3.5, 128², box 32 x 32, --periods periods, no
+floor member) per method as a fresh process with JGRAN_TIMINGS=1, the methods interleaved over --repeats
+rounds; the solve time (compile excluded) gives the cost per member-period and from it the time of the
+64-Γ, 200-period sweep (plus one compile); the amplitudes of each method against rk3's.
+
+A full run writes benchmarks/results/imex.json (one record per part).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import subprocess
+import sys
+import tempfile
 import time
+
+from benchmarks import _record
 
 
 def solve_section(sizes=(32, 128, 256), rounds=7) -> list[dict]:
@@ -135,31 +148,94 @@ def cost_exponents(rows) -> dict:
     return out
 
 
+def _sweep_one(method, members, periods, folder, n=128):
+    out = os.path.join(folder, f"{method}.nc")
+    cmd = [sys.executable, "-m", "jgran", "sweep", "--nx", str(n), "--nz", str(n), "--dx", str(32 / n),
+           "--gamma", f"0.25:3.5:{members}", "--periods", str(periods), "--average-periods", "1", "--segments", "1",
+           "--method", method, "--no-floor", "--no-progress", "--no-plot", "--out", out]
+    env = _record.worker_env(JGRAN_TIMINGS="1", JGRAN_CACHE_DIR="off")
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, check=True, cwd=str(_record.ROOT))
+    line = [s for s in proc.stderr.splitlines() + proc.stdout.splitlines() if s.startswith("jgran timings:")][-1]
+    timings = json.loads(line.split(":", 1)[1])
+    with open(os.path.join(folder, f"{method}.json")) as f:
+        js = json.load(f)
+    return timings, js
+
+
+def sweep_section(methods, members=4, periods=12, repeats=3, n=128) -> dict:
+    import numpy as np
+
+    load = [os.getloadavg()[0]]
+    solve = {m: [] for m in methods}
+    compile_s = {m: [] for m in methods}
+    amps, steps = {}, {}
+    with tempfile.TemporaryDirectory() as folder:
+        for r in range(repeats):
+            for m in methods:
+                t, js = _sweep_one(m, members, periods, folder, n)
+                solve[m].append(t["solve_s"])
+                compile_s[m].append(t["compile_s"])
+                amps[m] = np.array([x["amplitude"] for x in js["members"]])
+                steps[m] = js["steps_per_period"]
+                print(f"round {r}: {m}: solve {t['solve_s']:.2f} s, compile {t['compile_s']:.2f} s", flush=True)
+            load.append(os.getloadavg()[0])
+    rows = []
+    base = np.median(solve[methods[0]])
+    for m in methods:
+        med = float(np.median(solve[m]))
+        per = med / (members * periods)
+        rows.append({"method": m, "steps_per_period": steps[m], "solve_s": solve[m], "solve_median_s": med,
+                     "s_per_member_period": per, "speedup": base / med, "compile_median_s": float(np.median(compile_s[m])),
+                     "estimated_64x200_s": per * 64 * 200 + float(np.median(compile_s[m])),
+                     "amplitude_rel_diff_max": float(np.max(np.abs(amps[m] / amps[methods[0]] - 1)))})
+        print(f"{m:12s} {steps[m]} steps/period: solve median {med:.2f} s ({per * 1e3:.0f} ms per member-period), "
+              f"{base / med:.2f}x {methods[0]}; 64 x 200 periods ≈ {rows[-1]['estimated_64x200_s'] / 60:.1f} min; "
+              f"amplitudes within {rows[-1]['amplitude_rel_diff_max']:.1e} of {methods[0]}")
+    out = {"members": members, "periods": periods, "repeats": repeats, "grid": [n, n], "dx": 32 / n,
+           "load_average": load, "rows": rows}
+    print("load average", load)
+    return out
+
+
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--sections", default="solve,runs")
-    ap.add_argument("--sizes", default="32,128,256", help="solve section: grid sizes")
-    ap.add_argument("--grids", default="32:200,64:50,128:10", help="runs section: n:periods,...")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ap = argparse.ArgumentParser(prog="python -m benchmarks imex", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--part", default="solve,runs", help="solve, runs, sweep (comma list)")
+    ap.add_argument("--quick", action="store_true", help="solve at 32^2, runs and a 2-member sweep at 16^2 for 2 periods with "
+                                                         "rk3 and imex-ssp3; writes only to a temporary folder")
+    ap.add_argument("--sizes", default="32,128,256", help="solve part: grid sizes")
+    ap.add_argument("--grids", default="32:200,64:50,128:10", help="runs part: n:periods,...")
     ap.add_argument("--methods", default="rk3,imex-ssp3,imex-ars232,imex-ark324,imex-ars443")
     ap.add_argument("--scheme", default="centred")
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--json", default=None)
+    ap.add_argument("--members", type=int, default=4, help="sweep part: members")
+    ap.add_argument("--periods", type=int, default=12, help="sweep part: periods")
+    ap.add_argument("--sweep-methods", default="rk3,imex-ssp3,imex-ars232")
     a = ap.parse_args(argv)
+    sweep_n = 128
+    if a.quick:
+        a.sizes, a.grids, a.methods, a.repeats = "32", "16:2", "rk3,imex-ssp3", 1
+        a.part = "solve,runs,sweep" if a.part == ap.get_default("part") else a.part
+        a.members, a.periods, a.sweep_methods, sweep_n = 2, 2, "rk3,imex-ssp3", 16
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    out = {}
-    sections = a.sections.split(",")
-    if "solve" in sections:
-        out["solve"] = solve_section(tuple(int(v) for v in a.sizes.split(",")))
-    if "runs" in sections:
-        grids = [tuple(int(x) for x in item.split(":")) for item in a.grids.split(",")]
-        out["runs"] = runs_section(grids, tuple(a.methods.split(",")), a.scheme, a.repeats)
-        out["cost_exponent"] = cost_exponents(out["runs"])
-    if a.json:
-        with open(a.json, "w") as f:
-            json.dump(out, f, indent=1)
+    for part in a.part.split(","):
+        load0 = _record.load_average()
+        if part == "solve":
+            out = solve_section(tuple(int(v) for v in a.sizes.split(",")), rounds=2 if a.quick else 7)
+        elif part == "runs":
+            grids = [tuple(int(x) for x in item.split(":")) for item in a.grids.split(",")]
+            rows = runs_section(grids, tuple(a.methods.split(",")), a.scheme, a.repeats)
+            out = {"runs": rows, "cost_exponent": cost_exponents(rows)}
+        elif part == "sweep":
+            out = sweep_section(a.sweep_methods.split(","), a.members, a.periods, a.repeats, sweep_n)
+        else:
+            raise SystemExit(f"unknown part {part!r} (solve, runs, sweep)")
+        _record.write("imex", part, out, argv, quick=a.quick, load=[load0, _record.load_average()])
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
