@@ -1,5 +1,7 @@
-"""Issue 23's timing target: `jgran continue` against the brute-force `jgran sweep` of the same range,
-side by side in one invocation (docs/continuation.md, benchmarks/README.md).
+"""`jgran continue` against the brute-force `jgran sweep` of the same range, side by side; and the
+Neimark-Sacker point continued in tau.
+
+Part `timing` (the default):
 
 Per scheme (centred, upwind): first the sweep (`--members` values of Γ from --start to --stop, each
 integrated --periods periods from rest), then the continuation of the periodic state over the same
@@ -12,8 +14,19 @@ Agreement: where the continued state is stable and the sweep member finished, |A
 A_cont, against 1e-4; the sweep's own convergence is the relative change of its amplitude between
 its last two segments (`amplitude_history`), so a member that is still drifting is named as such.
 
-    python benchmarks/continuation.py                               # both schemes, 0.25..10, 40 members
-    python benchmarks/continuation.py --schemes upwind --start 8 --stop 10 --members 9   # a reduced range
+    python -m benchmarks continuation                               # both schemes, 0.25..10, 40 members
+    python -m benchmarks continuation --schemes upwind --start 8 --stop 10 --members 9   # a reduced range
+    python -m benchmarks continuation --quick                       # centred, 8^2, 3 members, 10 periods
+
+Part `ns-tau`: the Neimark-Sacker point of model B at mu = 0.5 (smoothed cutoff s = 0.01, 27 steps per
+period) continued in tau: Gamma_c(tau) by `continue_special_point`, and dGamma_c/dtau at tau = 1 by
+`special_point_gradient`, with the figure docs/figures/continuation_ns_tau.png (about 1000 s at 32^2):
+
+    python -m benchmarks continuation --part ns-tau [--n 32] [--taus 0.96,0.98,1.02,1.04,1.06]
+    python -m benchmarks continuation --part ns-tau --plot-only     # the figure again from the results file
+
+A full run writes benchmarks/results/continuation.json: one record per timing case
+(`timing-<scheme><n>_<start>-<stop>_<members>x<periods>`) and one for `ns-tau`.
 """
 
 from __future__ import annotations
@@ -24,9 +37,12 @@ import os
 import resource
 import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
+
+from benchmarks import _record
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
@@ -36,15 +52,15 @@ def timed(cmd, log):
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     with open(log, "w") as f:
-        rc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT).returncode
+        rc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=_record.worker_env(),
+                            cwd=str(_record.ROOT)).returncode
     wall = time.perf_counter() - t0
     r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     return wall, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime), rc
 
 
 def jgran_cmd():
-    exe = os.path.join(os.path.dirname(sys.executable), "jgran")
-    return [exe] if os.path.exists(exe) else [sys.executable, "-m", "jgran"]
+    return [sys.executable, "-m", "jgran"]  # this checkout's jgran (PYTHONPATH from the entry point)
 
 
 def one_case(scheme, a, folder, previous=None):
@@ -137,8 +153,93 @@ def one_case(scheme, a, folder, previous=None):
     return out
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def plot_ns_tau(data, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pts = data["curve"]["points"]
+    tau = np.array([p["q"] for p in pts])
+    gc = np.array([p["p"] for p in pts])
+    slope = np.array([p["dp_dq"] for p in pts])
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    ax.plot(tau, gc, "o-", color="C0", label=r"$\Gamma_c(\tau)$, continue_special_point")
+    for t, g, s in zip(tau, gc, slope):  # the implicit-differentiation slope at each point
+        dt = 0.006
+        ax.plot([t - dt, t + dt], [g - s * dt, g + s * dt], color="C3", lw=1.5)
+    ax.plot([], [], color="C3", label=r"slope $d\Gamma_c/d\tau$ (implicit differentiation)")
+    ax.set_xlabel(r"$\tau$")
+    ax.set_ylabel(r"$\Gamma_c$ (Neimark–Sacker)")
+    ax.set_title(f"μ = 0.5, smoothed cutoff, {data['grid']}², {data['steps_per_period']} steps: "
+                 "unstable above the curve", fontsize=9)
+    for leg, reason in data["curve"]["stop_reasons"].items():
+        if reason != "reached the last value":
+            ax.annotate(f"{leg}: {reason[:70]}…", xy=(0.02, 0.02 if leg == "down" else 0.08), xycoords="axes fraction",
+                        fontsize=6)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    print("wrote", path)
+
+
+def ns_tau(a, argv):
+    import jgran  # noqa: F401
+    from jgran import CutoffLaw, Grid, Params, initial_state
+    from jgran.analysis.continuation import PeriodicProblem, continue_branch, start_periodic
+    from jgran.analysis.continuation.gradients import special_point_gradient
+    from jgran.analysis.continuation.two_param import continue_special_point
+
+    t0 = time.perf_counter()
+    n = a.ns_n
+    grid = Grid(n, n) if n == 32 else Grid(n, n, dx=32 / n)
+    params = Params(gamma=4.2, mu=0.5, law=CutoffLaw(smoothing=0.01))
+    pr = PeriodicProblem(grid, params, "gamma", steps_per_period=27, k=4)
+    ps = start_periodic(pr, pr.pm.flatten(initial_state(grid, noise=0.0)), 4.2, spinup_periods=200, tol=1e-10)
+    assert ps.converged
+    br = continue_branch(pr, ps.y, 4.2, 4.45 if n == 32 else 6.0, ds=0.25, locate_tol=1e-3, tol=1e-10)
+    ns = [sp for sp in br.special if sp["kind"] == "Neimark-Sacker"]
+    out = {"grid": n, "steps_per_period": 27, "mu": 0.5, "smoothing": 0.01, "branch_seconds": time.perf_counter() - t0,
+           "branch_stop": br.stop_reason, "special": [{k: v for k, v in sp.items() if not k.startswith("_")}
+                                                       for sp in br.special]}
+    print(f"branch: {time.perf_counter() - t0:.0f} s, special points {[(s['kind'], s['p']) for s in br.special]}",
+          flush=True)
+    if not ns:
+        _record.write("continuation", "ns-tau", json.loads(json.dumps(out, default=str)), argv)
+        raise SystemExit("no Neimark-Sacker point on the branch")
+    sp = ns[0]
+    t1 = time.perf_counter()
+    g = special_point_gradient(pr, sp, "tau")
+    out["gradient"] = {k: v for k, v in g.items() if not k.startswith("_")}
+    out["gradient_seconds"] = time.perf_counter() - t1
+    print(f"gradient: dGamma_c/dtau = {g['dp_dq']:.4f} ({time.perf_counter() - t1:.0f} s; left residual "
+          f"{g['left_residual']:.1e}, linear {g['linear_residual']:.1e}, dh/dGamma {g['dh_dp']:.4e}, "
+          f"dh/dtau {g['dh_dq']:.4e})", flush=True)
+
+    def save(curve):
+        out["curve"] = curve.to_dict()
+        out["total_seconds"] = time.perf_counter() - t0
+        _record.write("continuation", "ns-tau", json.loads(json.dumps(out, default=str)), argv)
+        last = curve.points[-1]
+        print(f"  tau = {last['q']:.4f}: Gamma_c = {last['p']:.5f}, dGamma_c/dtau = {last['dp_dq']:.3f}, "
+              f"{len(last.get('secant', []))} evaluations, {last['seconds']:.0f} s", flush=True)
+
+    taus = [float(v) for v in a.taus.split(",")]
+    curve = continue_special_point(pr, sp, "tau", taus, p_tol=1e-4, p_bounds=(0.25, 10.0), on_point=save)
+    save(curve)
+    print("stops:", curve.stop_reasons, "\nlog:", "\n  ".join(curve.log), flush=True)
+    print(f"total {time.perf_counter() - t0:.0f} s")
+    plot_ns_tau(json.loads(json.dumps(out, default=str)), a.figure)
+
+
+
+def main(argv=None):
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ap = argparse.ArgumentParser(prog="python -m benchmarks continuation", description=__doc__.split("\n")[0])
+    ap.add_argument("--part", default="timing", help="timing, ns-tau")
+    ap.add_argument("--quick", action="store_true", help="timing: centred, 8^2, 0.5..1.5, 3 members, 10 periods; "
+                                                         "writes only to a temporary folder")
     ap.add_argument("--schemes", default="centred,upwind")
     ap.add_argument("--n", type=int, default=32)
     ap.add_argument("--start", type=float, default=0.25)
@@ -149,22 +250,36 @@ def main():
     ap.add_argument("--ds", type=float, default=0.5)
     ap.add_argument("--ds-max", type=float, default=1.0)
     ap.add_argument("--k", type=int, default=4)
-    ap.add_argument("--folder", default=os.path.join(HERE, "continuation_runs"))
-    ap.add_argument("--json", default=os.path.join(HERE, "continuation.json"))
+    ap.add_argument("--folder", default=None, help="where the sweep and branch files go (default: a temporary folder)")
     ap.add_argument("--reanalyse", action="store_true",
-                    help="compare again from the files of the earlier invocation (its times kept), nothing run")
-    a = ap.parse_args()
+                    help="compare again from the files in --folder of the earlier invocation (its times kept)")
+    ap.add_argument("--ns-n", type=int, default=32, help="ns-tau: the grid")
+    ap.add_argument("--taus", default="0.96,0.98,1.02,1.04,1.06", help="ns-tau: the tau values")
+    ap.add_argument("--figure", default=str(_record.ROOT / "docs" / "figures" / "continuation_ns_tau.png"))
+    ap.add_argument("--plot-only", action="store_true", help="ns-tau: the figure again from the results file")
+    a = ap.parse_args(argv)
+    if a.part == "ns-tau":
+        if a.plot_only or a.quick:
+            rec = next(r for r in _record.read("continuation")["records"] if r["part"] == "ns-tau")
+            fig = a.figure if not a.quick else os.path.join(tempfile.mkdtemp(prefix="jgran-ns-tau-"), "ns_tau.png")
+            plot_ns_tau(rec["numbers"], fig)
+            return 0
+        ns_tau(a, argv)
+        return 0
+    if a.quick:
+        a.schemes, a.n, a.start, a.stop, a.members, a.periods, a.segments = "centred", 8, 0.5, 1.5, 3, 10, 2
+        a.k = 2
     from jgran import json_safe
-    os.makedirs(a.folder, exist_ok=True)
-    results = json.load(open(a.json)) if os.path.exists(a.json) else {}
+
+    folder = a.folder or tempfile.mkdtemp(prefix="jgran-continuation-")
+    os.makedirs(folder, exist_ok=True)
+    old = {r["part"]: r["numbers"] for r in _record.read("continuation")["records"]}
     for scheme in a.schemes.split(","):
-        key = f"{scheme}{a.n}_{a.start:g}-{a.stop:g}_{a.members}x{a.periods}"
-        r = one_case(scheme, a, a.folder, previous=results[key] if a.reanalyse else None)
-        results[key] = r
-        with open(a.json, "w") as f:
-            json.dump(json_safe(results), f, indent=1, allow_nan=False)
-        print(f"wrote {a.json} [{key}]", flush=True)
+        key = f"timing-{scheme}{a.n}_{a.start:g}-{a.stop:g}_{a.members}x{a.periods}"
+        r = one_case(scheme, a, folder, previous=old[key] if a.reanalyse else None)
+        _record.write("continuation", key, json.loads(json.dumps(json_safe(r), allow_nan=False)), argv, quick=a.quick)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
