@@ -1,4 +1,4 @@
-"""Recovery study of `jgran fit --law spline` (docs/fit.md, "Learning V0(rho)").
+"""Recovery of a learned V0(rho) by `jgran fit --law spline`, and its cost.
 
 Data: `jgran run` with each built-in law (cutoff beta = 2/3, cutoff beta = 1/2, long tail
 alpha = 0.5), at the Gamma values of GAMMAS, on a small box. Each law's runs are fitted together
@@ -8,9 +8,11 @@ densities (1-99% of the stored fields), the 2-sigma band's coverage of the truth
 refitted model's max|psi| against the data's (a fresh `jgran run` with the fitted knots), and the
 cost (wall time, forward solves, gradients) against the two-parameter fit of the true form.
 
-    .venv/bin/python benchmarks/spline_study.py [--out DIR] [--quick]
+    python -m benchmarks fit [--out DIR] [--lm-steps 80] [--laws ...] [--tag T]
+    python -m benchmarks fit --quick       # one law, one Γ, 8^2 box, 3 LM steps, clean only
 
-writes DIR/spline_study.json and docs/figures/spline_study.png (DIR default /tmp/jgran_spline_study).
+The data runs are kept in DIR (default /tmp/jgran_spline_study) and reused. A full run writes
+benchmarks/results/fit.json (one record per --tag, part `spline<tag>`) and docs/figures/spline_study<tag>.png.
 """
 
 from __future__ import annotations
@@ -23,6 +25,8 @@ import sys
 import time
 
 import numpy as np
+
+from benchmarks import _record
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
@@ -42,17 +46,20 @@ LAWS = {
 def run(args, out):
     """One `jgran run`; returns its printed summary (the last line, JSON)."""
     if not os.path.exists(out):
-        p = subprocess.run([*JGRAN, "run", *args, "--out", out, "--no-plot"], capture_output=True, text=True, check=True)
+        p = subprocess.run([*JGRAN, "run", *args, "--out", out, "--no-plot"], capture_output=True, text=True, check=True,
+                           env=_record.worker_env(), cwd=ROOT)
         with open(out + ".json", "w") as f:
             f.write(p.stdout.strip().splitlines()[-1])
     with open(out + ".json") as f:
         return json.loads(f.read())
 
 
-def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--out", default="/tmp/jgran_spline_study")
-    ap.add_argument("--quick", action="store_true", help="one law, clean only (a smoke test of the script)")
+def main(argv=None):
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ap = argparse.ArgumentParser(prog="python -m benchmarks fit", description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="/tmp/jgran_spline_study", help="folder of the data runs (reused)")
+    ap.add_argument("--quick", action="store_true", help="one law, one Γ, an 8^2 box, 3 LM steps, clean only, no "
+                                                         "two-parameter fit; writes only to a temporary folder")
     ap.add_argument("--laws", default=None, help="comma list of keys of LAWS (default all)")
     ap.add_argument("--lm-steps", type=int, default=30)
     ap.add_argument("--knots", default=KNOTS, help=f"spline knots (default {KNOTS}; a comma list for uneven ones)")
@@ -60,8 +67,15 @@ def main():
     ap.add_argument("--clean-only", action="store_true", help="no noisy refit")
     ap.add_argument("--tag", default="", help="suffix of the JSON and figure names")
     ap.add_argument("--no-baseline", action="store_true", help="skip the two-parameter fit")
-    a = ap.parse_args()
+    a = ap.parse_args(argv)
+    box = BOX
+    if a.quick:
+        import tempfile
+
+        a.out, a.gammas, a.lm_steps, a.no_baseline = tempfile.mkdtemp(prefix="jgran-fit-quick-"), "2.0", 3, True
+        box = ["--nx", "8", "--nz", "8", "--periods", "8", "--average-periods", "4"]
     os.makedirs(a.out, exist_ok=True)
+    load0 = _record.load_average()
 
     import jax.numpy as jnp
 
@@ -77,13 +91,13 @@ def main():
     keys = list(LAWS) if a.laws is None else a.laws.split(",")
     if a.quick:
         keys = keys[:1]
-    results = {"gammas": gammas, "box": BOX, "knots": knots, "noise": NOISE, "fits": []}
+    results = {"gammas": gammas, "box": box, "knots": knots, "noise": NOISE, "fits": []}
     for key in keys:
         flags, two = LAWS[key]
         files = []
         for g in gammas:
             f = os.path.join(a.out, f"{key.replace('/', '_')}_g{g}.nc")
-            info = run([*BOX, *flags, "--gamma", str(g)], f)
+            info = run([*box, *flags, "--gamma", str(g)], f)
             files.append((f, info))
         paths = [f for f, _ in files]
         conds = load_conditions(paths, ("rho_mean",))
@@ -115,7 +129,7 @@ def main():
             err = np.abs(v - vt)
             knot_args = ",".join(f"{val:.10g}" for val in post["values"])
             tag = f"{key.replace('/', '_')}_n{noise}{a.tag}"
-            refits = [run([*BOX, "--law", "spline", "--knots", knots, "--knot-values", knot_args, "--gamma", str(g)],
+            refits = [run([*box, "--law", "spline", "--knots", knots, "--knot-values", knot_args, "--gamma", str(g)],
                           os.path.join(a.out, f"refit_{tag}_g{g}.nc")) for g in gammas]
             row = {
                 "law": key, "kind": "spline", "noise": noise, "visited": [lo, hi],
@@ -134,10 +148,13 @@ def main():
             print(json.dumps({k: v for k, v in row.items() if k not in ("values", "sigma", "truth_at_knots")}), flush=True)
             if noise == 0.0:
                 results.setdefault("_plot", []).append((key, post, truth, visited))
-        with open(os.path.join(a.out, f"spline_study{a.tag}.json"), "w") as f:
+        with open(os.path.join(a.out, f"spline_study{a.tag}.json"), "w") as f:  # after every law: nothing lost
             json.dump({k: v for k, v in results.items() if k != "_plot"}, f, indent=1)
-    _figure(results.get("_plot", []), os.path.join(ROOT, "docs", "figures", f"spline_study{a.tag}.png"))
-    print("wrote", os.path.join(a.out, f"spline_study{a.tag}.json"))
+    figure_dir = a.out if a.quick else os.path.join(ROOT, "docs", "figures")
+    _figure(results.get("_plot", []), os.path.join(figure_dir, f"spline_study{a.tag}.png"))
+    _record.write("fit", f"spline{a.tag}", json.loads(json.dumps({k: v for k, v in results.items() if k != "_plot"})),
+                  argv, quick=a.quick, load=[load0, _record.load_average()])
+    return 0
 
 
 def _figure(panels, path):
@@ -174,4 +191,4 @@ def _figure(panels, path):
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
