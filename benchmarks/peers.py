@@ -16,7 +16,8 @@ Parts: main (jgran on one device and on one device per core, NumPy with the batc
 pypde (py-pde, a hand-written numba loop and its built-in operators; needs `pip install -r
 benchmarks/requirements.txt`, its numba compile alone takes a minute or more), batch (batch 1, 8, 64, 256
 on 32^2), grid (32^2 .. 256^2), dtype (float32 against float64), grad (one jax.grad w.r.t. Γ against one
-forward run). A full run writes benchmarks/results/peers.json (one record per part).
+forward run), cli-bar (the command itself per step: a 12- less a 4-period `jgran sweep` of the 64 members at
+dt 0.05, against NumPy's and the numba loop's time per step). A full run writes benchmarks/results/peers.json (one record per part).
 
 Figures: cell-steps/s = cells x batch x steps / median wall time, compile excluded. Peak memory:
 `ru_maxrss` of the configuration's own process.
@@ -532,6 +533,54 @@ def tables(results):
     return "\n".join(out)
 
 
+def _cli_sweep_wall(members, periods, dt, folder):
+    """Wall time of one `jgran sweep` process (compile from the persistent cache included) and its steps per period."""
+    out = os.path.join(folder, f"bar_{periods}.nc")
+    cmd = [sys.executable, "-m", "jgran", "sweep", "--gamma", f"{GAMMA_RANGE[0]}:{GAMMA_RANGE[1]}:{members}",
+           "--periods", str(periods), "--dt", str(dt), "--no-floor", "--no-plot", "--no-progress", "--out", out]
+    t = time.perf_counter()
+    subprocess.run(cmd, capture_output=True, text=True, check=True, env=_record.worker_env(), cwd=str(ROOT))
+    wall = time.perf_counter() - t
+    with open(os.path.join(folder, f"bar_{periods}.json")) as f:
+        spp = int(json.load(f)["steps_per_period"])
+    return wall, spp
+
+
+def cli_bar(args) -> list:
+    """The command against the peers per step: the difference of a long and a short `jgran sweep` (so start-up,
+    compiles and writing drop out) over the steps between them, against NumPy's and py-pde's numba loop's
+    time per step of the same 64 members on 32^2 at the same step."""
+    import tempfile
+
+    short, long_ = args.bar_periods
+    rows, walls = [], {short: [], long_: []}
+    with tempfile.TemporaryDirectory() as folder:
+        _cli_sweep_wall(MAIN["batch"], short, args.bar_dt, folder)  # fills the compilation cache
+        for _ in range(args.repeats):
+            for p in (short, long_):
+                w, spp = _cli_sweep_wall(MAIN["batch"], p, args.bar_dt, folder)
+                walls[p].append(w)
+                print(f"jgran sweep, {p} periods: {w:.2f} s ({spp} steps per period)", flush=True)
+    steps = (long_ - short) * spp
+    cli_s = (statistics.median(walls[long_]) - statistics.median(walls[short])) / steps
+    cli = dict(impl="cli", label=f"jgran sweep ({long_} - {short} periods, dt {args.bar_dt})", walls_s=walls,
+               steps_per_period=spp, s_per_step=cli_s)
+    rows.append(cli)
+    m = dict(n=MAIN["n"], batch=MAIN["batch"], repeats=args.repeats, periods=1, steps_per_period=spp)
+    peers = [dict(impl="numpy", label="NumPy, batch trailing (nx, nz, B)", layout="trailing", **m)]
+    if "pypde" in args.available:
+        peers.append(dict(impl="pypde", label="py-pde (numba), fused hand-written rhs loop, one core", variant="fused", **m))
+    for cfg in peers:
+        r = run_job(cfg, args.timeout)
+        if "error" not in r:
+            r["s_per_step"] = r["median_s"] / (r["periods"] * spp)
+            r["cli_speedup"] = r["s_per_step"] / cli_s
+            print(f"{r['label']}: {1e3 * r['s_per_step']:.2f} ms per step; the command is {r['cli_speedup']:.2f}x", flush=True)
+        rows.append(r)
+    print(f"jgran sweep: {1e3 * cli_s:.2f} ms per step of {MAIN['batch']} x {MAIN['n']}^2", flush=True)
+    return rows
+
+
 def _sections_of_record(data) -> dict:
     return {"sections": {r["part"]: r["numbers"] for r in data.get("records", [])}}
 
@@ -540,7 +589,10 @@ def main(argv=None):
     argv = list(sys.argv[1:] if argv is None else argv)
     ap = argparse.ArgumentParser(prog="python -m benchmarks peers", description=__doc__.splitlines()[0])
     ap.add_argument("--worker", help=argparse.SUPPRESS)
-    ap.add_argument("--part", default="main,pypde,batch,grid,dtype,grad")
+    ap.add_argument("--part", default="main,pypde,batch,grid,dtype,grad,cli-bar")
+    ap.add_argument("--bar-periods", type=lambda v: tuple(int(x) for x in v.split(",")), default=(4, 12),
+                    help="cli-bar: the short and the long sweep's periods (default 4,12)")
+    ap.add_argument("--bar-dt", type=float, default=0.05, help="cli-bar: the fixed step (default 0.05)")
     ap.add_argument("--periods", type=int, default=10, help="periods per timed run of the main workload")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--grad-periods", type=int, default=2)
@@ -561,16 +613,18 @@ def main(argv=None):
     if args.quick:
         args.part = "main" if args.part == ap.get_default("part") else args.part
         args.periods, args.repeats, args.grad_periods = 1, 1, 1
+        args.bar_periods = (4, 6)
         args.batches, args.grids = "1,8", "32,64"
     args.sections = [s.strip() for s in args.part.split(",") if s.strip()]
     args.batches = [int(b) for b in args.batches.split(",")]
     args.grids = [int(n) for n in args.grids.split(",")]
-    if "pypde" in args.sections:
-        import importlib.util
+    import importlib.util
 
-        if importlib.util.find_spec("pde") is None or importlib.util.find_spec("numba") is None:
-            print("py-pde or numba is not installed (pip install -r benchmarks/requirements.txt): part pypde skipped")
-            args.sections.remove("pypde")
+    args.available = {"pypde"} if importlib.util.find_spec("pde") and importlib.util.find_spec("numba") else set()
+    if "pypde" in args.sections and "pypde" not in args.available:
+        print("py-pde or numba is not installed (pip install -r benchmarks/requirements.txt): part pypde skipped"
+              + (", and cli-bar runs without its numba row" if "cli-bar" in args.sections else ""))
+        args.sections.remove("pypde")
 
     # the driver imports no JAX (see _maxrss_mb); the step comes from a child
     r = run_job(dict(impl="spp", label="steps per period", n=MAIN["n"], batch=MAIN["batch"], periods=0, repeats=0),
@@ -595,6 +649,11 @@ def main(argv=None):
         _record.write("peers", sec, rows, argv, quick=args.quick, load=[load0, _record.load_average()],
                       note=_record.LOADED_NOTE + f"; steps per period {spp}; periods timed {args.periods}, "
                            f"repeats {args.repeats}; 200-period sweep times extrapolated from them")
+    if "cli-bar" in args.sections:
+        load0 = _record.load_average()
+        rows = cli_bar(args)
+        results["sections"]["cli-bar"] = rows
+        _record.write("peers", "cli-bar", rows, argv, quick=args.quick, load=[load0, _record.load_average()])
     print()
     print(tables(results))
     return 0
