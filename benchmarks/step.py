@@ -17,7 +17,7 @@ float32, and each grid n × n:
   64 × (32 / n)², at least 1, so that every grid steps about the same number of cells;
 - achieved GFLOP/s = flops per cell-step × cell-steps / s, likewise GB/s, and the fraction of peak;
 - **profile** (32², 64 members): per-kernel time of the compiled solve under `jax.profiler`
-  (`hlo_profile.kernel_profile`), grouped: kernels holding exp/log/pow (the law), copies and
+  (`kernel_profile` below), grouped: kernels holding exp/log/pow (the law), copies and
   transposes, the other fusions (stencils and stage updates).
 
 The peak: two cores × clock × FMA units × vector lanes × 2 flops (stated in the JSON, from

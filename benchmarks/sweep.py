@@ -79,7 +79,7 @@ def worker(devices: int, prec: str, members: int, periods: int, vmap: bool = Fal
 
 def inproc(devices: int, prec: str, members: int, periods: int, rounds: int, variants: list) -> dict:
     """In one process (one device count, one precision): the library call, the CLI's `main` (its solve_s
-    from JGRAN_TIMINGS), the CLI with the vmap layout (the layout before issue 34) and the CLI with one
+    from JGRAN_TIMINGS), the CLI with the vmap layout (every Params leaf batched: each member on its own clock) and the CLI with one
     segment (`cli-1seg`: no per-segment round trips), alternated."""
     import contextlib
     import io
