@@ -4,7 +4,7 @@ drawn over it (docs/continuation.md, "Gamma_c(tau) over the brute-force map").
 
     jgran sweep --mu 0.5 --smoothing 0.01 --dt 0.23271056693257727 --gamma 3.0:6.0:13 \\
         --vary tau=0.9:1.15:11 --periods 200 --segments 50 --no-progress --no-plot --out ns_map.nc
-    python docs/scripts/ns_map.py ns_map.nc [--curve benchmarks/continuation_ns_tau.json]
+    python docs/scripts/ns_map.py ns_map.nc [--curve benchmarks/results/continuation.json]
 
 Each member's `amplitude_history` holds max|psi| of the mean flow over the last 4 periods of each of its
 50 segments (4 periods each, so consecutive windows). The NS instability makes the state
@@ -80,7 +80,8 @@ def main():
     ap.add_argument("--extend", type=int, default=0, metavar="PERIODS",
                     help="first run every finished member on by PERIODS from its final state (written to --extended)")
     ap.add_argument("--extended", default=None, help="the extended sweep file (default: SWEEP with _ext.nc)")
-    ap.add_argument("--curve", default=str(ROOT / "benchmarks" / "continuation_ns_tau.json"))
+    ap.add_argument("--curve", default=str(ROOT / "benchmarks" / "results" / "continuation.json"),
+                    help="the curve: `python -m benchmarks continuation --part ns-tau`'s results file (its ns-tau record)")
     ap.add_argument("--figure", default=str(ROOT / "docs" / "figures" / "continuation_ns_map.png"))
     ap.add_argument("--json", default=str(ROOT / "docs" / "figures" / "continuation_ns_map.json"))
     a = ap.parse_args()
@@ -105,7 +106,8 @@ def main():
             rows.append({"tau": float(t), "gamma": float(g), "class": cls, "spread_31_40": s1, "spread_41_50": s2,
                          "growth_per_period": r, "amplitude": float(ds["amplitude"].isel(**sel)),
                          "steps_per_period": int(ds["steps_per_period"].isel(**sel))})
-    curve = json.loads(pathlib.Path(a.curve).read_text())["curve"]["points"]
+    record = next(r for r in json.loads(pathlib.Path(a.curve).read_text())["records"] if r["part"] == "ns-tau")
+    curve = record["numbers"]["curve"]["points"]
     cq, cp = np.array([p["q"] for p in curve]), np.array([p["p"] for p in curve])
     order = np.argsort(cq)
     cq, cp = cq[order], cp[order]
