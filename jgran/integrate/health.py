@@ -180,12 +180,12 @@ def _health_run(state, params, t0, grid, config):
         term, SOLVERS[config.method](), t0, t1, dt0, state, args=(params, grid, step), saveat=saveat,
         stepsize_controller=controller, max_steps=max_steps, throw=False,
     )
-    return sol.ts, sol.ys, sol.result._value
+    return sol.ts, sol.ys, sol.result
 
 
-def result_message(code: int) -> str:
-    """A diffrax result code in words."""
-    msg = diffrax.RESULTS._index_to_message[int(code)].split("\n")[0]
+def result_message(result) -> str:
+    """A diffrax result (`sol.result` of one solve, host side) in words."""
+    msg = diffrax.RESULTS[result].split("\n")[0]
     return f"the solver stopped early: {msg}"
 
 
@@ -194,7 +194,7 @@ def locate_failure(state, params, t0, grid, config, t_end):
 
     **Returns:** (time of the first bad step, the last good time, (i, j), reason).
     """
-    ts, health, code = _health_run(state, params, jnp.asarray(t0), grid, config)
+    ts, health, result = _health_run(state, params, jnp.asarray(t0), grid, config)
     ts = np.asarray(ts)
     reached = np.isfinite(ts)
     bad = (np.asarray(health["bad"]) > 0.5) & reached
@@ -204,9 +204,9 @@ def locate_failure(state, params, t0, grid, config, t_end):
         reason = NONFINITE if np.asarray(health["nonfinite"])[k] > 0.5 else VACUUM
         before = float(ts[k - 1]) if k > 0 else float(t0)
         return float(ts[k]), before, (c // grid.nz, c % grid.nz), reason
-    if int(code) != 0:
+    if not bool(result == diffrax.RESULTS.successful):
         last = float(ts[reached][-1]) if reached.any() else float(t0)
-        return math.nan, last, (-1, -1), result_message(code)
+        return math.nan, last, (-1, -1), result_message(result)
     return float(t_end), float(t0), (-1, -1), "bad at the end of the segment (not reproduced when re-run alone)"
 
 

@@ -228,7 +228,7 @@ def solve(
 
 def _first_failure(results):
     """The first result along the leading axis that is not success, else success."""
-    failed = jnp.argmax(results._value != diffrax.RESULTS.successful._value)
+    failed = jnp.argmax(results != diffrax.RESULTS.successful)
     return jax.tree_util.tree_map(lambda v: v[failed], results)
 
 

@@ -122,7 +122,7 @@ def check_movie(path, periods: int = 2, frames_per_period: int = 24, what: str =
 
 @eqx.filter_jit
 def _integrate(state0, params, grid, method, spp, fpp, periods, start, rtol, atol):
-    """Frame times and states, the mass flux at the frames (centres), the end state and diffrax's result code."""
+    """Frame times and states, the mass flux at the frames (centres), the end state and diffrax's result."""
     period = params.period
     zero = jnp.zeros((), state0.rho.dtype)  # the run's clock starts at 0; `start` counts its periods
     if grid.spectral_x:  # as `solve`: the periodic spectral scheme evolves the dealiased band
@@ -146,7 +146,7 @@ def _integrate(state0, params, grid, method, spp, fpp, periods, start, rtol, ato
     end = jax.tree_util.tree_map(lambda a: a[-1], sol.ys[1])
     dt = args[2] if len(args) > 2 else None
     jx, jz = jax.vmap(lambda s: face_fluxes(s, grid, dt))(frames)
-    return sol.ts[0], frames, centre_vx(jx, grid), centre_vz(jz), end, sol.result._value
+    return sol.ts[0], frames, centre_vx(jx, grid), centre_vz(jz), end, sol.result
 
 
 def movie_frames(
@@ -206,7 +206,7 @@ def movie_frames(
     host = lambda tree: jax.tree_util.tree_map(np.asarray, tree)  # noqa: E731
     frames, end = host(frames), host(end)
     rho = np.concatenate([frames.rho.ravel(), end.rho.ravel()])
-    if int(result) != 0 or not np.all(np.isfinite(rho)) or np.any(rho <= 0):
+    if not bool(result == diffrax.RESULTS.successful) or not np.all(np.isfinite(rho)) or np.any(rho <= 0):
         raise RuntimeError(f"the movie's re-integration from t = {t0:.6g} went bad (non-finite state, rho <= 0 or the "
                            "solver stopped): the snapshot does not continue with these steps")
     return MovieFrames(t=np.asarray(t), state=frames, jx=np.asarray(jx), jz=np.asarray(jz), end=end, start_period=start,

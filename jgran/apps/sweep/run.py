@@ -9,6 +9,7 @@ import sys
 import time
 from typing import Sequence
 
+import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -108,7 +109,8 @@ def _segment_summary(sol, grid, k0, k1):
         "bad": jnp.any(bad),
         "nonfinite": nonfinite(final),
         "cell": jnp.argmax(bad.ravel()),
-        "result": sol.result._value,
+        "stopped": sol.result != diffrax.RESULTS.successful,
+        "result": sol.result,
     }
 
 
@@ -427,7 +429,7 @@ class _Accumulator:
         self.failed_after = np.full(size, np.nan)
         self.failed_cell = np.full((size, 2), -1, dtype=int)
         self.reason = np.array([""] * size, dtype=object)
-        self.failed_segment = {}  # member -> (segment index, host state at its start, code, cell, config)
+        self.failed_segment = {}  # member -> (segment index, host state at its start, diffrax result or None (success), cell, config)
         self.steps = np.zeros(size, dtype=int)
 
 
@@ -449,16 +451,16 @@ def _run_chunk(plan: _Plan, acc: _Accumulator, idx, cfg, chunk, mesh, one, bar) 
     for k in range(plan.n_seg):
         t0 = place(np.asarray(k * plan.length * clock), mesh, batch_spec if np.ndim(clock) else shared_spec, one)
         res = _run_segment(s_dev, p_dev, t0, grid_dev, cfg, plan.k0, plan.k1, mesh)
-        bad = to_host(res["bad"]) | (to_host(res["result"]) != 0)
+        bad = to_host(res["bad"]) | to_host(res["stopped"])
         acc.history[idx, k] = to_host(res["amplitude"])[:n]
         new = np.nonzero(bad & ~dead)[0]
         if new.size:
             rows = [m for m in new if m < n]
             if rows:
                 s_start = jax.tree_util.tree_map(to_host, s_dev)
-                codes, cells = to_host(res["result"]), to_host(res["cell"])
+                results, stopped, cells = jax.tree_util.tree_map(to_host, res["result"]), to_host(res["stopped"]), to_host(res["cell"])
                 for m in rows:
-                    acc.failed_segment[int(idx[m])] = (k, take_members(s_start, m), int(codes[m]), int(cells[m]), cfg)
+                    acc.failed_segment[int(idx[m])] = (k, take_members(s_start, m), jax.tree_util.tree_map(lambda a: np.asarray(a[m]), results) if stopped[m] else None, int(cells[m]), cfg)
             dead[new] = True
             # a dead member restarts from its initial state: it is discarded anyway, and a NaN
             # state would keep an adaptive solver rejecting steps up to max_steps
@@ -480,7 +482,7 @@ def _run_chunk(plan: _Plan, acc: _Accumulator, idx, cfg, chunk, mesh, one, bar) 
 def _mark_failures(plan: _Plan, acc: _Accumulator, locate_failures: bool) -> None:
     """Failed members: located to the step and cell (a re-run alone, `locate_failure`), or to their
     segment; their results blanked (NaN), the rest kept."""
-    for m, (k, s_start, code, cell, cfg) in sorted(acc.failed_segment.items()):
+    for m, (k, s_start, result, cell, cfg) in sorted(acc.failed_segment.items()):
         acc.status[m] = FAILED
         t_start = k * plan.length * plan.period[m]
         t_end = (k + 1) * plan.length * plan.period[m]
@@ -493,7 +495,7 @@ def _mark_failures(plan: _Plan, acc: _Accumulator, locate_failures: bool) -> Non
         else:
             acc.failed_time[m], acc.failed_after[m] = t_end, t_start
             acc.failed_cell[m] = (cell // plan.grid.nz, cell % plan.grid.nz)
-            acc.reason[m] = result_message(code) if code else "bad state at the end of the segment"
+            acc.reason[m] = result_message(result) if result is not None else "bad state at the end of the segment"
         for key in acc.out:
             acc.out[key][m] = np.nan
         for f in acc.final:
