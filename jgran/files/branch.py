@@ -23,7 +23,6 @@ from .io import grid_attrs, grid_from_attrs, json_safe, params_attrs, params_fro
 
 #: the attribute that marks a branch file
 KIND = "jgran branch"
-SAVE_STATES = ("special", "all", "every:K")
 
 
 def parse_save_states(text: str):

@@ -28,7 +28,7 @@ from ..core.grid import Grid
 from ..core.model import face_fluxes, nonlinear, rhs
 from ..core.params import Params, check_params
 from ..core.state import State, check_state
-from .health import BlowUpError, blowup_advice, check_blowup, check_solution, where_in_box  # noqa: F401  (jgran.integrate.solve's, as before)
+from .health import BlowUpError, check_blowup, check_solution  # noqa: F401  (BlowUpError, check_blowup: also solve's names, which tests and a notebook import)
 from .batch import batch_axes, batch_size, members_mesh, split_over  # noqa: F401  (batch_axes: jgran.integrate.solve's)
 from ..integrate.stepper import METHODS, SOLVERS, diffeqsolve, model_terms  # noqa: F401  (the method registry; jgran.integrate.solve's, as before)
 from ..integrate.timestep import advective_limit, describe_limit, stability_limit

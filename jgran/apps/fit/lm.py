@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from .problem import EPS64, jacobian_forward, working_eps  # noqa: F401  (working_eps: also lm's name)
+from .problem import EPS64, jacobian_forward, working_eps
 
 INITIAL_DAMPING = 1e-3
 """The first damping, relative to diag(J^T J) at the start (Marquardt's scaling of the variables)."""
