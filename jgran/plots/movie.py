@@ -33,7 +33,7 @@ from ..core.grid import Grid
 from ..core.model import face_fluxes
 from ..core.params import Params, check_params
 from ..integrate.stepper import diffeqsolve, state_term
-from ..integrate.solve import SOLVERS, METHODS, is_batched, default_method, period_times, planned_steps
+from ..integrate.solve import SOLVERS, check_run_numbers, is_batched, period_times, planned_steps
 from ..core.state import State, check_state
 
 SUFFIXES = (".gif", ".mp4")
@@ -184,9 +184,7 @@ def movie_frames(
         raise ValueError("a movie shows one member: give Params with scalar leaves (pick the member first)")
     check_params(params, grid)
     check_state(state0, grid)
-    method = default_method(grid) if method is None else method
-    if method not in METHODS:
-        raise ValueError(f"method = {method!r}: choose one of {', '.join(METHODS)}")
+    method = check_run_numbers(method, grid)  # the scheme's default when None; a known method the scheme supports
     period = float(2 * np.pi / float(params.omega))
     start = float(t0) / period
     if not (math.isfinite(start) and abs(start - round(start)) <= 1e-9 * max(1.0, abs(start))) or round(start) < 0:

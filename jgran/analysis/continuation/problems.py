@@ -26,6 +26,7 @@ import numpy as np
 
 from ...core.params import Params, number_path, with_number
 from ..floquet import Multipliers, PeriodMap, crossing_kind, floquet_multipliers, mode_info, periodic_mean_flow
+from ..floquet.multipliers import leading_eigenvalues
 from ..floquet.period_map import flatten_state, integrate_periods, project_class, unflatten_state
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -426,26 +427,17 @@ class PeriodicProblem(Problem):
 
     def _multipliers_iterated(self, x, p, cls) -> Multipliers:
         """ARPACK on the monodromy of P^periods (a period-2 branch), as `floquet_multipliers` does for P."""
-        import scipy.sparse.linalg as spla
-
-        y, pj, count = jnp.asarray(x), jnp.asarray(p, dtype=float), [0]
+        y, pj = jnp.asarray(x), jnp.asarray(p, dtype=float)
 
         def matvec(u):
-            count[0] += 1
-            u = np.asarray(u).reshape(-1)
             if np.iscomplexobj(u):
                 re = np.asarray(_monodromy_class(self.fun, y, pj, self.args, jnp.asarray(u.real), cls))
                 im = np.asarray(_monodromy_class(self.fun, y, pj, self.args, jnp.asarray(u.imag), cls))
                 return re + 1j * im
             return np.asarray(_monodromy_class(self.fun, y, pj, self.args, jnp.asarray(u), cls))
 
-        n = self.size
-        v0 = np.asarray(self.pm.project(jnp.asarray(np.random.default_rng(0).standard_normal(n)), cls))
-        A = spla.LinearOperator((n, n), matvec=matvec, dtype=float)
-        vals, vecs = spla.eigs(A, k=self.k, which="LM", v0=v0, ncv=min(n - 1, max(2 * self.k + 1, 30)),
-                               tol=self.arpack_tol, maxiter=5000)
-        order = np.argsort(-np.abs(vals))
-        return Multipliers(symmetry=cls, values=vals[order], vectors=vecs[:, order], matvecs=count[0])
+        v0 = np.asarray(self.pm.project(jnp.asarray(np.random.default_rng(0).standard_normal(self.size)), cls))
+        return leading_eigenvalues(matvec, v0, self.k, cls, tol=self.arpack_tol)
 
     def _rho_range(self, x, params) -> tuple[float, float]:
         """min and max of rho over the whole orbit (every step of each of its `periods` periods)."""

@@ -36,24 +36,30 @@ def floquet_multipliers(pm: PeriodMap, params: Params, y, *, k: int = 8, symmetr
     if symmetry not in ("all", "symmetric", "antisymmetric"):
         raise ValueError("symmetry must be 'all', 'symmetric' or 'antisymmetric'")
     yj = jnp.asarray(y)
-    count = [0]
 
     def matvec(u):
-        count[0] += 1
-        u = np.asarray(u).reshape(-1)
         if np.iscomplexobj(u):
             uu = jnp.stack([jnp.asarray(u.real), jnp.asarray(u.imag)])
             out = np.asarray(pm.monodromy_many(yj, params, uu, symmetry))
             return out[0] + 1j * out[1]
         return np.asarray(pm.monodromy(yj, params, jnp.asarray(u), symmetry))
 
-    def project(u):
-        return pm.project(jnp.asarray(u), symmetry)
+    v0 = np.asarray(pm.project(jnp.asarray(np.random.default_rng(seed).standard_normal(pm.size)), symmetry))
+    return leading_eigenvalues(matvec, v0, k, symmetry, tol=tol, ncv=ncv)
 
-    n = pm.size
-    A = spla.LinearOperator((n, n), matvec=matvec, dtype=float)
-    rng = np.random.default_rng(seed)
-    v0 = np.asarray(project(jnp.asarray(rng.standard_normal(n))))
+
+def leading_eigenvalues(matvec, v0, k: int, symmetry: str, *, tol: float, ncv: int | None = None) -> Multipliers:
+    """The `k` largest-modulus eigenvalues of the linear map `matvec` (a flat real or complex vector
+    in, the same out), by ARPACK (``scipy.sparse.linalg.eigs``, which="LM") started from `v0`;
+    sorted by decreasing modulus, with the number of matvecs it took. `ncv`: ARPACK's basis size
+    (default max(2k + 1, 30), at most the size - 1)."""
+    n, count = v0.size, [0]
+
+    def counted(u):
+        count[0] += 1
+        return matvec(np.asarray(u).reshape(-1))
+
+    A = spla.LinearOperator((n, n), matvec=counted, dtype=float)
     ncv = ncv or min(n - 1, max(2 * k + 1, 30))
     vals, vecs = spla.eigs(A, k=k, which="LM", v0=v0, ncv=ncv, tol=tol, maxiter=5000)
     order = np.argsort(-np.abs(vals))
