@@ -1,4 +1,4 @@
-"""IMEX time stepping (docs/imex.md): the implicit operator mu lap v - vz/tau is the right-hand
+"""IMEX time stepping (docs/schemes.md): the implicit operator mu lap v - vz/tau is the right-hand
 side's linear part and is inverted exactly for every wall kind; the methods have their order;
 mass is exact; vmap, grad and jvp go through; the planner steps at the explicit part's limit;
 the robust scheme keeps rho > 0 with imex-ssp3."""

@@ -254,7 +254,7 @@ def test_float32_is_an_option_recorded_in_the_files(tmp_path):
 
 def test_dry_run_gives_a_time_estimate_for_long_runs():
     """A legal but long run says how long before it starts (the rate: jgran.integrate.checkpoint,
-    from benchmarks/README.md's runs); 400^2 cells at dx = 0.08 take 3476 steps a period, out of
+    from the benchmark records); 400^2 cells at dx = 0.08 take 3476 steps a period, out of
     cache at 16.8e6 / (1 + 65536 / 42600) cell-steps per second: 400*400*3476*200 / 6.61e6 s = 4.7 h."""
     code, out, err = run_cli(["run", "--nx", "400", "--nz", "400", "--dx", "0.08", "--save-every", "50", "--dry-run"])
     assert code == 0, err

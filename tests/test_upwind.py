@@ -1,5 +1,5 @@
 """The upwind (robust) scheme: well-balanced, positivity-preserving, conservative, 2nd order,
-differentiable and vmappable (docs/robust-scheme.md)."""
+differentiable and vmappable (docs/schemes.md and docs/validation/numerics.md)."""
 
 import diffrax
 import equinox as eqx
@@ -38,7 +38,7 @@ def test_default_method_is_ssp():
 @pytest.mark.parametrize("kind", ["no-slip", "free-slip"])
 def test_spatial_convergence_slope(kind):
     """Mean error of every field's tendency falls as dx^2 (the limiters clip smooth extrema, so the
-    maximum error there is 1st order, as for every TVD scheme: docs/robust-scheme.md)."""
+    maximum error there is 1st order, as for every TVD scheme: docs/schemes.md and docs/validation/numerics.md)."""
     errs, hs = [], []
     for n in (8, 16, 32, 64):
         g = Grid(n, n, dx=L / n, x_boundary=kind, z_boundary=kind, scheme="upwind")
@@ -242,7 +242,7 @@ def test_planner_resolves_the_forcing():
         simulate(initial_state(g, 0.35), p, g, periods=2, average_periods=1, dt=0.1)
 
 
-# --- the long checks of docs/robust-scheme.md (run with -m slow) -----------------------------------
+# --- the long checks of docs/schemes.md and docs/validation/numerics.md (run with -m slow) -----------------------------------
 @pytest.mark.slow
 def test_the_18_stress_cases_run_200_periods():
     """Gamma x T x mean density of the positivity study (the centred scheme loses 9 of them)."""

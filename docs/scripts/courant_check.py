@@ -1,4 +1,4 @@
-"""The planner's Courant number of the upwind scheme against 1/2 on the hard cases (docs/robust-scheme.md).
+"""The planner's Courant number of the upwind scheme against 1/2 on the hard cases (docs/schemes.md and docs/validation/numerics.md).
 
     python docs/scripts/courant_check.py C     e.g. 1.0 and 0.5
 """

@@ -1,4 +1,4 @@
-"""The long-tail law at omega = 15 with the robust scheme over 2000 periods: does the mean flow decay? (docs/robust-scheme.md)"""
+"""The long-tail law at omega = 15 with the robust scheme over 2000 periods: does the mean flow decay? (docs/schemes.md and docs/validation/numerics.md)"""
 import jax
 import numpy as np
 import time

@@ -1,4 +1,4 @@
-"""The measurements of docs/robust-scheme.md: the cases the centred scheme cannot run, with the upwind scheme.
+"""The measurements of docs/schemes.md and docs/validation/numerics.md: the cases the centred scheme cannot run, with the upwind scheme.
 
     python docs/scripts/robust_study.py PART OUT.json     PART in stress, fig8, gamma10, enskog, grids
 

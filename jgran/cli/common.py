@@ -194,7 +194,7 @@ def add_model_flags(p: argparse.ArgumentParser, spinup: bool = False) -> None:
     # default None (= centred), so that an explicit --scheme is told apart from the default (--resume refuses a change)
     g.add_argument("--scheme", type=scheme_choice, default=None, metavar="NAME",
                    help="spatial scheme: centred (the paper's centred differences) or upwind (alias robust: well-balanced, "
-                   "positivity-preserving, for strong shaking, steep profiles and vacuum; docs/robust-scheme.md) (default centred)")
+                   "positivity-preserving, for strong shaking, steep profiles and vacuum; docs/schemes.md) (default centred)")
     g.add_argument("--flux-limit", type=finite_float, default=None, metavar="KAPPA", help="centred scheme: limit the mass flux's face density to KAPPA x the upwind cell (>= 1) to keep rho > 0 at extreme settings (default: off, the paper's centred flux)")
     g.add_argument("--mean-density", type=finite_float, default=0.35, help="fill: mean of ρ over the box (default %(default)s)")
     g.add_argument("--mass", type=finite_float, default=None, metavar="M",
@@ -214,7 +214,7 @@ def add_model_flags(p: argparse.ArgumentParser, spinup: bool = False) -> None:
                    help="euler (1st order), rk3 (3rd, Bogacki-Shampine), ssprk3 (3rd, strong-stability-preserving), tsit5 "
                    "(adaptive); imex-ssp3 (3rd, SSP, either scheme), imex-ars232 (2nd, centred, the cheapest step), "
                    "imex-ark324 and imex-ars443 (3rd, centred): viscosity and drag "
-                   "implicit, steps at the sound/advection limit, for fine grids (docs/imex.md) "
+                   "implicit, steps at the sound/advection limit, for fine grids (docs/schemes.md) "
                    "(default: rk3 with the centred scheme, ssprk3 with the upwind one)")
     add_precision_flag(g)
     g.add_argument("--dt", type=finite_float, default=None, help="fixed time step (default: from the stability estimate, "

@@ -477,4 +477,4 @@ def _packing_warning(run, params) -> str | None:
         return None
     return (f"the density reached rho_max = {rho_max:.4g}, {rho_max / bound:.3g} times the packing bound {bound:g} "
             f"of {'this law (its rho_c)' if getattr(params.law, 'cutoff', None) is not None else 'the paper (close packing)'}: "
-            "model B has no packing bound, so such a state is not a granular bed (docs/robust-scheme.md)")
+            "model B has no packing bound, so such a state is not a granular bed (docs/schemes.md)")

@@ -3,7 +3,7 @@ staggered grid, well-balanced, positivity-preserving and upwinded.
 
 Same fields, same equations (velocity form, eqs. 1-4), same walls as `jgran.core.model`;
 four terms are discretised differently, each for a reason measured in
-docs/robust-scheme.md:
+docs/schemes.md:
 
 1. **Pressure in log form.** -(T/rho) d rho = -T d ln rho, differenced as
    -T (ln rho[k+1] - ln rho[k]) / h on the face between two cells. At rest at
@@ -97,7 +97,7 @@ def _pad_wall(a, axis: int, factors, n: int = 2):
 
     A zero pad with the ghost rows written into it (`.at[].set`, in place), not a concatenate:
     XLA's CPU backend fuses a concatenate into every stencil that reads it and re-evaluates it
-    at each shifted access; the pad is one materialised copy that the stencils read (benchmarks/README.md)."""
+    at each shifted access; the pad is one materialised copy that the stencils read (`python -m benchmarks step`)."""
     lo, hi = factors
     first, last = _take(a, slice(0, n), axis), _take(a, slice(-n, None), axis)
     widths = [(0, 0)] * a.ndim
@@ -148,7 +148,7 @@ def upwind_difference(u_padded, a, h, axis: int):
     update u - dt a D is a convex average for dt |a| / h <= 1/2 (TVD).
     """
     n = u_padded.shape[axis] - 4
-    # The barriers steer XLA's CPU fusion (fewer recomputed stencil values, benchmarks/README.md); the same numbers, to the rounding of the fused order on slip walls.
+    # The barriers steer XLA's CPU fusion (fewer recomputed stencil values, `python -m benchmarks step`); the same numbers, to the rounding of the fused order on slip walls.
     u_padded = jax.lax.optimization_barrier(u_padded)
     d = jnp.diff(u_padded, axis=axis)  # d[p] = u[p + 1] - u[p], padded indices
     s = van_leer(_take(d, slice(0, -1), axis), _take(d, slice(1, None), axis))  # slope at padded point p + 1

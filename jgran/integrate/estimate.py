@@ -11,16 +11,16 @@ from ..core.grid import Grid
 from .solve import SolverConfig
 
 #: Wall time of one IMEX step over one explicit step of the scheme's default method (rk3 / ssprk3)
-#: on the same grid, measured at 128^2 by benchmarks/imex.py at load 4-5 (benchmarks/imex_runs_v2c.json;
-#: ars443 scaled from its ratio to ssp3 in imex_runs_v2_128.json). The ratio moves with the machine's
-#: load (ssp3 1.8-3.4 at 128^2, 2.5-3.6 at 256^2; docs/imex.md): the planner's `--dry-run` time
+#: on the same grid, measured at 128^2 by `python -m benchmarks imex --part runs` (record runs-128 of
+#: benchmarks/results/imex.json; ars443 scaled from its ratio to ssp3). The ratio moves with the machine's
+#: load (ssp3 1.8-3.4 at 128^2, 2.5-3.6 at 256^2; docs/schemes.md): the planner's `--dry-run` time
 #: estimate (`estimate_seconds` below) scales by it.
 IMEX_STEP_COST = {"imex-ssp3": 2.9, "imex-ars232": 2.3, "imex-ark324": 3.5, "imex-ars443": 4.3}
 
 #: Cell-steps per second of a fixed-step explicit run on the 2-core benchmark machine for grids that fit
-#: in cache (centred rk3; upwind ssprk3 in the ratio 8.9 / 18.4 of benchmarks/README.md), falling as
+#: in cache (centred rk3; upwind ssprk3 at about half its speed, 8.1 against 16.8 M cell-steps/s), falling as
 #: 1 / (1 + cells / CACHE_CELLS) on larger grids: fitted to rk3's 1.35 and 9.9 ms per step on 128² and
-#: 256² (benchmarks/imex_runs_v2c.json, imex_runs_v2d.json, load 4-5), and taken as constant beyond
+#: 256² (records runs-128 and runs-256 of benchmarks/results/imex.json), and taken as constant beyond
 #: 256² cells (out of cache the step is bound by memory bandwidth; not measured further). A rough
 #: clock for the time estimate, not a promise.
 CELL_STEPS_PER_S = {"centred": 16.8e6, "upwind": 8.1e6}
@@ -35,7 +35,7 @@ IMEX_COST_PER_CELL = 0.00213
 
 def estimate_seconds(config: SolverConfig, grid: Grid) -> float | None:
     """Rough wall time of a fixed-step run on a 2-core CPU (None for adaptive steps); an IMEX
-    step costs `IMEX_STEP_COST` explicit steps at 128² (its solves; docs/imex.md), scaled by
+    step costs `IMEX_STEP_COST` explicit steps at 128² (its solves; docs/schemes.md), scaled by
     the side's cells (`IMEX_COST_PER_CELL`)."""
     if config.steps_per_period <= 0:
         return None

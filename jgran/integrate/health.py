@@ -139,7 +139,7 @@ def blowup_advice(grid: Grid, law=None) -> str:
     if grid.scheme == "centred":
         return ("The centred scheme loses positivity where the density falls steeply or a vacuum opens (strong "
                 "shaking, small T, a thin bed): rerun with --scheme robust (well-balanced, positivity-preserving; "
-                "docs/robust-scheme.md), or keep the centred scheme with --flux-limit 2.")
+                "docs/schemes.md), or keep the centred scheme with --flux-limit 2.")
     return ("The upwind scheme keeps rho > 0 at its planned step, so the velocities grew past what the step resolves: "
             "give a smaller --dt, a finer grid, or gentler parameters.")
 

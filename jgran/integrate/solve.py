@@ -706,7 +706,7 @@ def simulate(
       order), `"tsit5"` (adaptive, 5th order), or an IMEX method (viscosity and drag
       implicit, the step set by sound and advection only: `"imex-ssp3"`, 3rd order, SSP,
       for either scheme; `"imex-ars232"`, 2nd order, centred, the cheapest step; `"imex-ark324"` and
-      `"imex-ars443"`, 3rd order, centred; docs/imex.md). None: `default_method(grid)`,
+      `"imex-ars443"`, 3rd order, centred; docs/schemes.md). None: `default_method(grid)`,
       rk3 for the centred scheme, ssprk3 for the upwind one.
     - `dt`: fixed step; refused if unstable; rounded down to divide the period.
       Chosen from the stability estimate (`jgran.integrate.timestep`) when None.

@@ -406,7 +406,7 @@ IMEX_SOLVERS = {m: type("IMEX" + m[5:].upper(), (IMEXSolver,), {"method": m, "__
 #: the same method as diffrax.Bosh3 to rounding, about 1.5x faster on the CPU for fixed steps. ssprk3 is
 #: Shu-Osher's strong-stability-preserving method (the upwind scheme's default: it keeps rho > 0).
 #: imex-*: viscosity and drag implicit, exactly solved (jgran.core.implicit), the rest explicit
-#: (`IMEX_TABLEAUX`; docs/imex.md): steps at the sound/advection limit.
+#: (`IMEX_TABLEAUX`; docs/schemes.md): steps at the sound/advection limit.
 SOLVERS = {"euler": diffrax.Euler, "rk3": LoopedBosh3, "ssprk3": LoopedSSPRK3, "tsit5": diffrax.Tsit5, **IMEX_SOLVERS}
 METHODS = tuple(SOLVERS)
 

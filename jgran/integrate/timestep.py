@@ -201,7 +201,7 @@ def describe_limit(method: str, limits: dict) -> str:
 # Courant number of the upwind scheme's planner. Its MUSCL advection and upwind mass flux are
 # provably monotone (a convex average in each Euler stage) for dt (|vx|/dx + |vz|/dz) <= 1/2;
 # linear stability of ssprk3 with these stencils reaches past 1, and rho > 0 is guaranteed at
-# any step by the positivity limiter. Measured (docs/robust-scheme.md): at 1 every hard case
+# any step by the positivity limiter. Measured (docs/validation/numerics.md): at 1 every hard case
 # runs, and the results differ from those at 1/2 by 0.02-0.4 % (3 % in the chaotic alpha = 5.1
 # case), far below the 32^2 grid's ~10 % discretisation error, for half the steps.
 UPWIND_COURANT = 1.0
