@@ -122,6 +122,10 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+#: Adam steps before Levenberg-Marquardt when `fit(adam_steps=None)` fits no spline knots.
+DEFAULT_ADAM_STEPS = 100
+
+
 def fit(
     data,
     params: Sequence[str],
@@ -132,7 +136,7 @@ def fit(
     per_condition: Sequence[str] = (),
     transforms: Mapping | None = None,
     scales: Mapping | None = None,
-    adam_steps: int = 100,
+    adam_steps: int | None = None,
     learning_rate: float = 0.05,
     adam_patience: int = 5,
     adam_rtol: float = 1e-2,
@@ -160,7 +164,9 @@ def fit(
     - `transforms`: name -> "log" | "identity" (default log for positive physical numbers).
     - `adam_steps`, `learning_rate` (in u, i.e. relative for log parameters), `adam_patience`,
       `adam_rtol`: Adam stops when the best loss has not fallen by `adam_rtol` (relative) in
-      `adam_patience` steps.
+      `adam_patience` steps. None (default): `DEFAULT_ADAM_STEPS`, or 0 when the knots of a spline law
+      are fitted (Levenberg-Marquardt alone, as the spline recovery studies ran: on the learned-law fit of
+      two 8 x 16 runs Adam's 54 steps ended where LM alone ends, to 1e-6 of the loss, at 2.5x the time).
     - `lm_steps`, `lm_tol`: Levenberg-Marquardt refinement (optimistix), at most `lm_steps` trial
       points; stops when the loss is at rounding level, or an accepted step moves every parameter
       by less than `lm_tol` of its standard error, or lowers the loss by less than `lm_tol`^2
@@ -198,6 +204,8 @@ def fit(
     from .spline import expand_knot_names, spline_prior
 
     params = expand_knot_names(params, conditions[0].params.law)
+    if adam_steps is None:
+        adam_steps = 0 if any(n.startswith("knots.") for n in params) else DEFAULT_ADAM_STEPS
     problem = FitProblem(conditions, params, weights, per_condition, transforms, scales)
     prior = spline_prior(problem, smoothness)
     problem.set_prior(prior)
