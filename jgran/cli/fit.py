@@ -52,8 +52,9 @@ def add_parser(subparsers):
     p.add_argument("--probe-periods", type=positive_int, default=None, help="periods of probe series compared, at the end (default: the averaging window)")
     g = p.add_argument_group("optimiser")
     g.add_argument("--adam-steps", type=int, default=None,
-                   help="at most this many Adam steps before Levenberg-Marquardt (default 100; 0 when a spline law's "
-                        "knots are fitted: LM alone; 0 for none)")
+                   help="at most this many Adam steps before Levenberg-Marquardt (default: LM first, and 100 Adam "
+                        "steps from the start, then LM again, only where LM alone stops short of the data; with a "
+                        "spline law's knots LM alone; 0 for none)")
     g.add_argument("--lr", type=finite_float, default=0.05, help="Adam learning rate in the transformed parameters (default %(default)s)")
     g.add_argument("--lm-steps", type=int, default=20, help="at most this many Levenberg-Marquardt steps (default %(default)s; 0 for none)")
     g.add_argument("--jacobian", choices=("forward", "reverse", "fd"), default="forward",

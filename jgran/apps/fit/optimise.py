@@ -122,7 +122,7 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-#: Adam steps before Levenberg-Marquardt when `fit(adam_steps=None)` fits no spline knots.
+#: Adam steps of `fit(adam_steps=None)`'s fallback, where Levenberg-Marquardt alone stops short of the data.
 DEFAULT_ADAM_STEPS = 100
 
 
@@ -164,9 +164,10 @@ def fit(
     - `transforms`: name -> "log" | "identity" (default log for positive physical numbers).
     - `adam_steps`, `learning_rate` (in u, i.e. relative for log parameters), `adam_patience`,
       `adam_rtol`: Adam stops when the best loss has not fallen by `adam_rtol` (relative) in
-      `adam_patience` steps. None (default): `DEFAULT_ADAM_STEPS`, or 0 when the knots of a spline law
-      are fitted (Levenberg-Marquardt alone, as the spline recovery studies ran: on the learned-law fit of
-      two 8 x 16 runs Adam's 54 steps ended where LM alone ends, to 1e-6 of the loss, at 2.5x the time).
+      `adam_patience` steps. None (default): Levenberg-Marquardt from the start, and only where it stops
+      short of the data (its misfit above the noise's limit, `MISFIT_FLOOR`) `DEFAULT_ADAM_STEPS` of Adam
+      from the start, then LM again, keeping the better end; with a spline law's knots LM alone, as the
+      recovery studies ran. A number: that many Adam steps first, then LM (the order of earlier versions).
     - `lm_steps`, `lm_tol`: Levenberg-Marquardt refinement (optimistix), at most `lm_steps` trial
       points; stops when the loss is at rounding level, or an accepted step moves every parameter
       by less than `lm_tol` of its standard error, or lowers the loss by less than `lm_tol`^2
@@ -204,8 +205,11 @@ def fit(
     from .spline import expand_knot_names, spline_prior
 
     params = expand_knot_names(params, conditions[0].params.law)
+    # adam_steps None: Levenberg-Marquardt first, and Adam (then LM again) only where LM alone stops short of the
+    # data; a spline law's knots never fall back (their misfit is the spline's, which Adam does not lower)
+    fallback = adam_steps is None and not any(n.startswith("knots.") for n in params)
     if adam_steps is None:
-        adam_steps = 0 if any(n.startswith("knots.") for n in params) else DEFAULT_ADAM_STEPS
+        adam_steps = 0
     problem = FitProblem(conditions, params, weights, per_condition, transforms, scales)
     prior = spline_prior(problem, smoothness)
     problem.set_prior(prior)
@@ -244,6 +248,15 @@ def fit(
     lm = levenberg_marquardt(problem, u, method=jacobian, max_trials=lm_steps, tol=lm_tol, record=path.record,
                              record_start=not path.history, r=r0, J=J0)
     lm_accepted, lm_trials, lm_rounds, curve = lm.accepted, lm.trials, 1, None
+    limit = max(MISFIT_FLOOR, 3.0 * float(noise if data_noise is None else data_noise))
+    if fallback and not _misfit(problem, lm.r, conditions) <= limit:
+        # LM alone stopped short of the data (a far start, a narrow valley): Adam from the start, then LM again,
+        # and the better of the two ends
+        u_adam, n_adam = _adam(problem, u0, path, DEFAULT_ADAM_STEPS, learning_rate, adam_patience, adam_rtol)
+        lm2 = levenberg_marquardt(problem, u_adam, method=jacobian, max_trials=lm_steps, tol=lm_tol, record=path.record)
+        lm_accepted, lm_trials, lm_rounds = lm_accepted + lm2.accepted, lm_trials + lm2.trials, lm_rounds + 1
+        if lm2.loss <= lm.loss or not np.isfinite(lm.loss):
+            lm = lm2
     if prior is not None and prior.rule == "gcv":
         from .spline import MAX_LAMBDA_ROUNDS, choose_lambda
 
@@ -280,10 +293,7 @@ def fit(
     _, _, model = problem.residuals(u)
     file_loss = _loss_at_file_values(problem, file_conditions, law)
     warn.extend(problem.stability_warnings(u))
-    weight = sum(problem.weights[k] for k in problem.observables) * len(conditions)  # the loss is a sum over both
-    data_loss = float(lm.r[:problem.n_data] @ lm.r[:problem.n_data])  # without the prior's rows
-    misfit = math.sqrt(data_loss / weight) if weight > 0 and math.isfinite(data_loss) else math.nan
-    limit = max(MISFIT_FLOOR, 3.0 * float(noise if data_noise is None else data_noise))
+    misfit = _misfit(problem, lm.r, conditions)
     converged, message = lm.converged, lm.message
     moved = not np.array_equal(u, u0)
     if not moved and lm_trials > 0:  # a result that is its start is not a fit (issue 35 item 4)
@@ -325,6 +335,13 @@ def fit(
         warnings=warn, loss_at_file_values=file_loss, u=u, problem=problem, misfit=misfit, misfit_limit=limit,
         undetermined=gn["undetermined"], precision=str(jnp.zeros(()).dtype), extra=extra,
     )
+
+
+def _misfit(problem, r, conditions) -> float:
+    """RMS misfit of the residuals' data rows (without a prior's), relative to the data's scale."""
+    weight = sum(problem.weights[k] for k in problem.observables) * len(conditions)  # the loss is a sum over both
+    data_loss = float(r[:problem.n_data] @ r[:problem.n_data])
+    return math.sqrt(data_loss / weight) if weight > 0 and math.isfinite(data_loss) else math.nan
 
 
 def _loss_at_file_values(problem, file_conditions, law) -> float:

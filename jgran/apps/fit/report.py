@@ -70,11 +70,13 @@ def plot_fit(result: FitResult, conditions: Sequence[Condition], path) -> None:
         ax.legend(fontsize=7)
     ax = axes[-1]
     ax.semilogy(np.arange(len(result.loss_history)), result.loss_history, ".-")
-    n_adam = sum(ph == "adam" for ph in result.phase_history)
-    if 0 < n_adam < len(result.loss_history):
-        ax.axvline(n_adam - 0.5, color="0.6", lw=0.8, ls="--")
-        ax.text(n_adam - 0.4, max(result.loss_history), "LM", fontsize=7, va="top")
-    ax.set_xlabel("iteration (Adam, then LM)")
+    phases = ["lm" if ph == "start" else ph for ph in result.phase_history]  # the start point opens LM's part
+    for i in range(1, len(phases)):  # a dashed line where the optimiser changes, labelled with the new one
+        if phases[i] != phases[i - 1]:
+            ax.axvline(i - 0.5, color="0.6", lw=0.8, ls="--")
+            ax.text(i - 0.4, max(result.loss_history), "LM" if phases[i] == "lm" else "Adam", fontsize=7, va="top")
+    order = [ph for i, ph in enumerate(phases) if i == 0 or ph != phases[i - 1]]
+    ax.set_xlabel(f"iteration ({', then '.join('LM' if ph == 'lm' else 'Adam' for ph in order)})")
     ax.set_ylabel("loss")
     ax.set_title("\n".join(f"{lab}: {_fmt(result, lab)}" for lab in result.labels), fontsize=8)
     fig.tight_layout()
