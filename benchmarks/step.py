@@ -290,9 +290,9 @@ def step_time(n, batch, scheme, method, periods, repeats):
     grid, s0, params, state_b = setup(n, batch, scheme)
     spp = 26
     cfg = SolverConfig(method=method, periods=periods, steps_per_period=spp, save_periods=(0, periods))
-    if batch > 1:
+    if batch > 1:  # one initial state, Γ batched: a sweep's case (solve_batch then takes the lanes layout)
         def run():
-            return np.asarray(solve_batch(state_b, params, grid, cfg).state.rho)
+            return np.asarray(solve_batch(s0, params, grid, cfg).state.rho)
     else:
         import equinox as eqx
 
