@@ -4,6 +4,8 @@
 - `CutoffLaw` with smoothing off (None, no smooth branch compiled) is the law with a
   smoothing leaf of 0, bitwise, in values and in gradients;
 - its power exp(beta log u) is u**beta to a few ulp, and its gradient matches finite differences;
+- `jgran.core.elementary.log` (float64 polynomial) is within 1 ulp of log, with log's special values
+  and derivative;
 - an optional number that is off can still be swept, fitted and varied.
 """
 
@@ -76,6 +78,27 @@ def test_power_as_exp_log_matches_pow_and_finite_differences():
           (v_at(2 / 3, 0.501, r + h) - v_at(2 / 3, 0.501, r - h)) / (2 * h)]
     np.testing.assert_allclose([float(dbeta), float(drhoc), float(dr)], [float(x) for x in fd], rtol=1e-7)
     assert np.isfinite(float(jax.grad(v_at, argnums=2)(2.0 / 3.0, 0.501, 0.501)))  # at the cutoff
+
+
+def test_vectorisable_log_is_log_to_one_ulp():
+    from jgran.core import elementary
+
+    rng = np.random.default_rng(3)
+    x = np.concatenate([np.exp(rng.uniform(np.log(1e-307), np.log(1e307), 100_000)),  # every exponent
+                        rng.uniform(0.5, 2.0, 50_000), 1.0 + rng.uniform(-1e-6, 1e-6, 10_000),  # near log = 0
+                        rng.uniform(1e-6, 0.7, 50_000)])  # the law's u and the densities
+    log = jax.jit(elementary.log)
+    ref = np.log(x)
+    ulps = np.abs(np.asarray(log(x)) - ref) / np.spacing(np.abs(ref))
+    assert ulps.max() <= 1.0
+    special = np.array([0.0, -0.0, 1e-310, -1.0, np.inf, -np.inf, np.nan, 1.0])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        np.testing.assert_array_equal(np.asarray(log(special)), [-np.inf, -np.inf, -np.inf, np.nan, np.inf, np.nan,
+                                                                 np.nan, 0.0])
+    np.testing.assert_allclose(np.asarray(jax.vmap(jax.grad(elementary.log))(jnp.array([0.25, 3.0]))), [4.0, 1 / 3],
+                               rtol=1e-15)
+    np.testing.assert_allclose(float(jax.jacfwd(elementary.log)(0.25)), 4.0, rtol=1e-15)
+    assert elementary.log(jnp.float32(2.0)).dtype == jnp.float32
 
 
 def test_an_optional_number_that_is_off_can_be_swept():

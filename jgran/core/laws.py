@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..core import elementary
 
 def _leaf(x):
     return jnp.asarray(x, dtype=float)
@@ -63,8 +64,9 @@ class CutoffLaw(eqx.Module):
     fits and Floquet sensitivities that vary `smoothing` turn it into a leaf
     first (`with_optional_leaves`).
 
-    The power is evaluated as exp(beta log u): on the CPU XLA's float64 pow
-    costs ~1.6x an exp plus a log, and the two differ by an ulp or so.
+    The power is evaluated as exp(beta log u), the log `jgran.core.elementary`'s:
+    on the CPU XLA's float64 pow costs ~1.6x an exp plus a log, and its float64
+    log is a scalar call (`elementary`); the two differ by an ulp or so.
     """
 
     rho_c: jnp.ndarray
@@ -90,7 +92,7 @@ class CutoffLaw(eqx.Module):
             u = jnp.where(s > 0, s_safe * jnp.logaddexp(0.0, u / s_safe), u)
         positive = u > 0
         u_safe = jnp.where(positive, u, 1.0)
-        return jnp.where(positive, jnp.exp(self.beta * jnp.log(u_safe)), 0.0)
+        return jnp.where(positive, jnp.exp(self.beta * elementary.log(u_safe)), 0.0)
 
 
 class LongTailLaw(eqx.Module):

@@ -49,6 +49,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from ..core import elementary
 from ..core.boundaries import plate_lid_factors, side_factors, with_wall_faces
 from ..core.grid import Grid
 from ..core.linear import with_linear
@@ -233,7 +234,7 @@ def continuity(fx, fz, grid: Grid):
 
 def log_density(rho):
     """ln rho, with rho floored at the smallest normal number (a cell emptied to underflow)."""
-    return jnp.log(jnp.maximum(rho, jnp.finfo(rho.dtype).tiny))
+    return elementary.log(jnp.maximum(rho, jnp.finfo(rho.dtype).tiny))
 
 
 def _capped(dl, h, v_star, params: Params):
