@@ -24,7 +24,7 @@ def _d2x(v, grid, factors=None):
     if grid.periodic:
         if grid.spectral_x:
             return spectral.d2dx2(v, grid.dx)
-        return (jnp.roll(v, -1, 0) - 2 * v + jnp.roll(v, 1, 0)) / grid.dx**2
+        return (jnp.roll(v, -1, 0) - 2 * v + jnp.roll(v, 1, 0)) * (1.0 / grid.dx**2)
     padded = with_wall_faces(v, 0) if factors is None else with_ghosts(v, 0, factors)
     return second_difference(padded, grid.dx, 0)
 
@@ -33,7 +33,7 @@ def linear_velocities(vx, vz, params, grid):
     """(L vx, L vz) (module docstring)."""
     lvx = params.mu * (_d2x(vx, grid) + second_difference(with_ghosts(vx, 1, plate_lid_factors(grid, params)), grid.dz, 1))
     lvz = params.mu * (_d2x(vz, grid, side_factors(grid, params)) + second_difference(with_wall_faces(vz, 1), grid.dz, 1))
-    return lvx, lvz - vz / params.tau
+    return lvx, lvz - vz * (1.0 / params.tau)
 
 
 def with_linear(tendency: State, state: State, params, grid) -> State:

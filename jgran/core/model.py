@@ -65,22 +65,23 @@ def mass_fluxes(state: State, grid: Grid):
 
 def continuity(fx, fz, grid: Grid):
     """-div(rho v) at cell centres, in conservative (finite-volume) form."""
-    return -(fx[1:] - fx[:-1]) / grid.dx - (fz[:, 1:] - fz[:, :-1]) / grid.dz
+    return -(fx[1:] - fx[:-1]) * (1.0 / grid.dx) - (fz[:, 1:] - fz[:, :-1]) * (1.0 / grid.dz)
 
 
 def pressure_x(state: State, params: Params, grid: Grid):
     """-(T/rho) d_x rho on interior x-faces."""
-    return -params.te / x_mean(state.rho) * (state.rho[1:] - state.rho[:-1]) / grid.dx
+    return -params.te / x_mean(state.rho) * ((state.rho[1:] - state.rho[:-1]) * (1.0 / grid.dx))
 
 
 def pressure_z(state: State, params: Params, grid: Grid):
     """-(T/rho) d_z rho on interior z-faces."""
-    return -params.te / z_mean(state.rho) * (state.rho[:, 1:] - state.rho[:, :-1]) / grid.dz
+    return -params.te / z_mean(state.rho) * ((state.rho[:, 1:] - state.rho[:, :-1]) * (1.0 / grid.dz))
 
 
 def forcing_drive(t, state: State, params: Params):
-    """V(rho, t)/tau on interior z-faces, V0 taken at the face density (the drag -vz/tau is linear)."""
-    return params.law(z_mean(state.rho)) * params.forcing(t) / params.tau
+    """V(rho, t)/tau on interior z-faces, V0 taken at the face density (the drag -vz/tau is linear).
+    (-1 + Gamma sin wt)/tau is one number per member, formed before it meets the cells."""
+    return params.law(z_mean(state.rho)) * (params.forcing(t) / params.tau)
 
 
 def rhs(t, state: State, params: Params, grid: Grid, dt=None) -> State:
@@ -147,7 +148,7 @@ def nonlinear_periodic(t, state: State, params: Params, grid: Grid) -> State:
     rho_xf = spectral.shift(rho, 0.5, dx)  # rho on the vx faces
     fx, fz = face_fluxes(state, grid)
     fz = with_wall_faces(fz, axis=1)
-    drho = -spectral.ddx(fx, dx, -0.5) - (fz[:, 1:] - fz[:, :-1]) / dz
+    drho = -spectral.ddx(fx, dx, -0.5) - (fz[:, 1:] - fz[:, :-1]) * (1.0 / dz)
 
     vz_on_x = spectral.shift(z_mean(vz_walls), 0.5, dx)
     dvx = (

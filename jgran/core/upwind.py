@@ -156,7 +156,7 @@ def upwind_difference(u_padded, a, h, axis: int):
     s = jax.lax.optimization_barrier(s)
     minus = _take(d, slice(1, n + 1), axis) + 0.5 * (_take(s, slice(1, n + 1), axis) - _take(s, slice(0, n), axis))
     plus = _take(d, slice(2, n + 2), axis) - 0.5 * (_take(s, slice(2, n + 2), axis) - _take(s, slice(1, n + 1), axis))
-    return jnp.where(a >= 0, minus, plus) / h
+    return jnp.where(a >= 0, minus, plus) * (1.0 / h)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -224,7 +224,7 @@ def continuity(fx, fz, grid: Grid):
     else:
         fx = with_wall_faces(fx, 0)
         dfx = fx[1:] - fx[:-1]
-    return -dfx / grid.dx - (fz[:, 1:] - fz[:, :-1]) / grid.dz
+    return -dfx * (1.0 / grid.dx) - (fz[:, 1:] - fz[:, :-1]) * (1.0 / grid.dz)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -288,12 +288,12 @@ def nonlinear(t, state: State, params: Params, grid: Grid, dt=None) -> State:
     dvx = (
         -vx * upwind_difference(_pad_normal(vx, 0, per), vx, dx, 0)
         - vz_on_x * upwind_difference(vx_zside, vz_on_x, dz, 1)
-        - params.te * dlx / dx
+        - params.te * dlx * (1.0 / dx)
     )
     dvz = (
         -vx_on_z * upwind_difference(vz_xside, vx_on_z, dx, 0)
         - vz * upwind_difference(_pad_normal(vz, 1), vz, dz, 1)
-        - params.te * dlz / dz
-        + v0_face * params.forcing(t) / params.tau
+        - params.te * dlz * (1.0 / dz)
+        + v0_face * (params.forcing(t) / params.tau)
     )
     return State(rho=drho, vx=dvx, vz=dvz)
