@@ -311,15 +311,16 @@ def step_time(n, batch, scheme, method, periods, repeats):
 
 
 def profile(scheme, method, steps_periods=2):
-    """Per-kernel time of the compiled 32² × 64 solve, grouped by what the kernel computes."""
+    """Per-kernel time of the compiled 32² × 64 solve, grouped by what the kernel computes: one
+    initial state, Γ batched (a sweep's case, the lanes layout, as `step_time` times it)."""
     import jax
     import numpy as np
 
     from jgran.integrate.solve import SolverConfig, _solve_batch_jit
 
-    grid, _, params, state_b = setup(32, 64, scheme)
+    grid, s0, params, _ = setup(32, 64, scheme)
     cfg = SolverConfig(method=method, periods=steps_periods, steps_per_period=26, save_periods=(0, steps_periods))
-    args = (state_b, params, grid, cfg, 0.0, None, None)
+    args = (s0, params, grid, cfg, 0.0, True, None)
     compiled = _solve_batch_jit.lower(*args).compile()
     text = getattr(compiled, "compiled", compiled).as_text()  # equinox wraps jax's Compiled
     rep = kernel_profile(lambda *a: _solve_batch_jit(*a).state.rho, args, text, steps_periods * 26, top=400)
