@@ -49,7 +49,6 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ..core import elementary
 from ..core.boundaries import plate_lid_factors, side_factors, with_wall_faces
 from ..core.grid import Grid
 from ..core.linear import with_linear
@@ -233,8 +232,12 @@ def continuity(fx, fz, grid: Grid):
 
 
 def log_density(rho):
-    """ln rho, with rho floored at the smallest normal number (a cell emptied to underflow)."""
-    return elementary.log(jnp.maximum(rho, jnp.finfo(rho.dtype).tiny))
+    """ln rho, with rho floored at the smallest normal number (a cell emptied to underflow).
+
+    XLA's own log, not `jgran.core.elementary.log`: this one is its own kernel, read by several
+    stencils, and the polynomial would be fused into each of them and re-evaluated at every
+    shifted access (the step 1.1-1.35x slower, `python -m benchmarks step`)."""
+    return jnp.log(jnp.maximum(rho, jnp.finfo(rho.dtype).tiny))
 
 
 def _capped(dl, h, v_star, params: Params):
