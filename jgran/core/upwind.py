@@ -49,7 +49,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ..core.boundaries import plate_lid_factors, side_factors, with_wall_faces
+from ..core.boundaries import plate_lid_factors, side_factors
 from ..core.grid import Grid
 from ..core.linear import with_linear
 from ..core.stencils import x_mean, z_mean
@@ -107,6 +107,14 @@ def _pad_wall(a, axis: int, factors, n: int = 2):
     if axis == 0:
         return p.at[:n].set(g_lo).at[-n:].set(g_hi)
     return p.at[:, :n].set(g_lo).at[:, -n:].set(g_hi)
+
+
+def with_wall_faces(v, axis: int):
+    """`jgran.core.boundaries.with_wall_faces` as a zero pad: one materialised copy that the stencils
+    read (see `_pad_wall`; the concatenate fused into them made this scheme's step 1.3x slower)."""
+    widths = [(0, 0)] * v.ndim
+    widths[axis] = (1, 1)
+    return jnp.pad(v, widths)
 
 
 def _pad_normal(v, axis: int, periodic: bool = False):
