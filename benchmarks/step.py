@@ -8,7 +8,7 @@ Part `roofline`, for each scheme (centred with rk3, upwind with ssprk3: each sch
 float32, and each grid n × n:
 - **cost**: `jax.jit(step).lower(...).compile().cost_analysis()` of ONE Runge-Kutta step of the
   model's right-hand side with its carried integrals (`jgran.integrate.solve.vector_field`), the
-  stages unrolled (`jgran.integrate.stepper.rk_step`: no loop, so XLA counts every stage; a while
+  stages unrolled (`unrolled_step` below: no loop, so XLA counts every stage; a while
   loop's body would be counted once whatever its trip count). "flops" are XLA's (a transcendental
   counted apart), "bytes" the bytes every kernel reads and writes (an upper bound on memory
   traffic: at these sizes much of it stays in cache);
@@ -27,6 +27,11 @@ Part `robust`: per grid n (32, 64, 128; 65536 / n² members, Γ in 0.25-3.5, so 
 cell count), float64, `solve_batch` (lanes layout, one device, compile excluded): the upwind scheme with
 ssprk3 and the centred scheme with rk3 on the same step grid, timed in interleaved rounds, median per
 step, the ratio, and the XLA kernels of one right-hand side and of each solve's time-step loop body.
+
+Part `before` (not in the default parts; `--before DIR`, a checkout of an earlier jgran): that
+jgran (imported as a package of another name) and this one compiled in the same process, each
+scheme's default method, 64 × (32 / n)² members, timed in interleaved rounds: the speed-up as the
+median of each round's ratio, and how far the two give the same ρ after `--periods` periods.
 
 A full run writes benchmarks/results/step.json (one record per part).
 """
@@ -514,10 +519,79 @@ def robust(a) -> dict:
     return {"rows": rows}
 
 
+def before_worker(cfg: dict) -> dict:
+    """One case of part `before`, in its own process (its precision): old and new, interleaved."""
+    import importlib
+    import shutil
+    import statistics
+    import tempfile
+
+    import numpy as np
+
+    folder = tempfile.mkdtemp()
+    shutil.copytree(os.path.join(cfg["before"], "jgran"), os.path.join(folder, "jgran_before"))
+    sys.path.insert(0, folder)
+    packages = {"before": importlib.import_module("jgran_before"), "now": importlib.import_module("jgran")}
+    n, batch, scheme, periods = cfg["n"], max(1, 64 * 32 * 32 // (cfg["n"] ** 2)), cfg["scheme"], cfg["periods"]
+    runs = {}
+    for key, pkg in packages.items():
+        pkg.set_precision(cfg["precision"])
+        solve_mod = importlib.import_module(pkg.__name__ + ".integrate.solve")
+        grid = pkg.Grid(n, n, scheme=scheme)
+        s0 = pkg.initial_state(grid, mean_density=0.35, noise=1e-3, seed=0)
+        params = pkg.Params(gamma=np.linspace(0.5, 4.0, batch)) if batch > 1 else pkg.Params(gamma=2.0)
+        c = solve_mod.SolverConfig(method=cfg["method"], periods=periods, steps_per_period=26, save_periods=(0, periods))
+        args = (s0, params, grid, c, 0.0, True if batch > 1 else None, None)
+        compiled = solve_mod._solve_batch_jit.lower(*args).compile()
+        runs[key] = (lambda compiled=compiled, args=args: np.asarray(compiled(*args).state.rho))
+    rho = {k: r() for k, r in runs.items()}
+    times = {k: [] for k in runs}
+    for i in range(cfg["repeats"]):
+        for k in (("before", "now") if i % 2 == 0 else ("now", "before")):
+            t = time.perf_counter()
+            runs[k]()
+            times[k].append(time.perf_counter() - t)
+    steps = periods * 26
+    shutil.rmtree(folder)
+    return dict(scheme=scheme, method=cfg["method"], precision=cfg["precision"], n=n, members=batch,
+                s_per_step={k: statistics.median(v) / steps for k, v in times.items()},
+                speedup=statistics.median(b / w for b, w in zip(times["before"], times["now"])),
+                rho_max_rel_diff=float(np.max(np.abs(rho["now"] - rho["before"])) / np.max(np.abs(rho["before"]))),
+                bitwise=bool(np.array_equal(rho["now"], rho["before"])), samples=times)
+
+
+def before(a) -> dict:
+    import subprocess
+
+    if not a.before:
+        raise SystemExit("part before needs --before DIR (a checkout of the jgran to compare with)")
+    rows = []
+    print("| scheme (method) | prec | n | members | before us/step | now us/step | speed-up (median of rounds) | "
+          "max rel. diff of rho |")
+    print("|---|---|---|---|---|---|---|---|")
+    for prec in a.precisions.split(","):
+        for n in (int(x) for x in a.grids.split(",")):
+            for sm in a.schemes.split(","):
+                scheme, method = sm.split(":")
+                cfg = dict(before=os.path.abspath(a.before), scheme=scheme, method=method, precision=prec, n=n,
+                           periods=a.periods, repeats=a.before_repeats)
+                p = subprocess.run(_record.worker_cmd("step") + ["--before-worker", json.dumps(cfg)], capture_output=True,
+                                   text=True, env=_record.worker_env(), cwd=str(_record.ROOT))
+                if p.returncode:
+                    print(p.stderr[-4000:])
+                    raise SystemExit(p.returncode)
+                r = json.loads(p.stdout.split("RESULT ", 1)[1])
+                rows.append(r)
+                print(f"| {scheme} ({method}) | {prec} | {n}² | {r['members']} | {r['s_per_step']['before'] * 1e6:.0f} | "
+                      f"{r['s_per_step']['now'] * 1e6:.0f} | **{r['speedup']:.2f}** | "
+                      f"{'0 (bitwise)' if r['bitwise'] else format(r['rho_max_rel_diff'], '.1e')} |", flush=True)
+    return {"before": os.path.abspath(a.before), "rows": rows}
+
+
 def main(argv=None):
     argv = list(sys.argv[1:] if argv is None else argv)
     ap = argparse.ArgumentParser(prog="python -m benchmarks step", description=__doc__.splitlines()[0])
-    ap.add_argument("--part", default="roofline,robust", help="roofline, robust (comma list)")
+    ap.add_argument("--part", default="roofline,robust", help="roofline, robust, before (comma list)")
     ap.add_argument("--quick", action="store_true", help="a small version (32^2, float64, one repeat, no profile); writes "
                                                          "only to a temporary folder")
     ap.add_argument("--grids", default="32,64,128,256")
@@ -530,16 +604,23 @@ def main(argv=None):
     ap.add_argument("--robust-steps", type=int, default=52, help="steps per period (the same for both schemes)")
     ap.add_argument("--robust-periods", type=int, default=2)
     ap.add_argument("--robust-repeats", type=int, default=7)
+    ap.add_argument("--before", help="part before: a checkout of the jgran to compare with (its jgran/ folder is used)")
+    ap.add_argument("--before-repeats", type=int, default=9)
     ap.add_argument("--worker", help=argparse.SUPPRESS)
+    ap.add_argument("--before-worker", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.worker:
         return roofline_worker(a)
+    if a.before_worker:
+        print("RESULT " + json.dumps(before_worker(json.loads(a.before_worker))))
+        return 0
     if a.quick:
         a.grids, a.periods, a.repeats, a.no_profile, a.precisions = "32", 1, 1, True, "float64"
         a.robust_grids, a.robust_steps, a.robust_periods, a.robust_repeats = [32], 26, 1, 1
+        a.before_repeats = 3
     for part in a.part.split(","):
         load0 = _record.load_average()
-        numbers = {"roofline": roofline, "robust": robust}[part](a)
+        numbers = {"roofline": roofline, "robust": robust, "before": before}[part](a)
         _record.write("step", part, numbers, argv, quick=a.quick, load=[load0, _record.load_average()])
     return 0
 
