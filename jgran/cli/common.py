@@ -164,11 +164,14 @@ def add_model_flags(p: argparse.ArgumentParser, spinup: bool = False) -> None:
     """The model flags of `jgran run`; `spinup`: --periods is a spin-up before Newton (0 allowed, continue)."""
     one_line_errors(p)
     g = p.add_argument_group("physics (paper defaults; Gamma = 2.25 is Fig. 3)")
-    g.add_argument("--gamma", type=finite_float, default=2.25, help="vibration strength Γ = Aω²/g (default %(default)s)")
-    g.add_argument("--omega", type=finite_float, default=1.0, help="vibration frequency ω (default %(default)s)")
-    g.add_argument("--tau", type=finite_float, default=1.0, help="relaxation time τ (default %(default)s)")
-    g.add_argument("--mu", type=finite_float, default=1.0, help="viscosity μ (default %(default)s)")
-    g.add_argument("--te", type=finite_float, default=2.0, help="T = c0², squared sound speed (default %(default)s)")
+    physics = default_numbers(Params)  # Params' own defaults, written once (its constructor)
+    g.add_argument("--gamma", type=finite_float, default=physics["gamma"],
+                   help="vibration strength Γ = Aω²/g (default %(default)s)")
+    g.add_argument("--omega", type=finite_float, default=physics["omega"], help="vibration frequency ω (default %(default)s)")
+    g.add_argument("--tau", type=finite_float, default=physics["tau"], help="relaxation time τ (default %(default)s)")
+    g.add_argument("--mu", type=finite_float, default=physics["mu"], help="viscosity μ (default %(default)s)")
+    g.add_argument("--te", type=finite_float, default=physics["te"],
+                   help="T = c0², squared sound speed (default %(default)s)")
     g.add_argument("--law", choices=tuple(LAWS), default="cutoff", help="mean-speed law V0(ρ) (default %(default)s)")
     cutoff, longtail = default_numbers(CutoffLaw), default_numbers(LongTailLaw)
     g.add_argument("--rho-c", type=finite_float, default=None,

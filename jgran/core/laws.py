@@ -240,7 +240,8 @@ class SplineLaw(eqx.Module):
 
 
 def default_numbers(law_class) -> dict:
-    """The numbers a law takes when none is given (its constructor's defaults): the one place they are written."""
+    """The numbers a law (or `Params`) takes when none is given (its constructor's defaults): the one place they
+    are written."""
     import inspect
 
     return {k: p.default for k, p in inspect.signature(law_class.__init__).parameters.items()

@@ -35,7 +35,6 @@ so that `jgran.apps.reproduce.X` keeps working.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import time
 from typing import Callable
@@ -148,7 +147,7 @@ class _Book:
         self.figure_errors.append(f"{name}: {_short(e)}")
 
     def write(self, num: dict, complete: bool = False, status: str | None = None, rows=None, wall=None) -> dict:
-        from ...files.io import atomic_write
+        from ...files.io import write_json
 
         public = public_numbers(num)
         public["complete"] = complete
@@ -162,12 +161,7 @@ class _Book:
             public["figure_errors"] = list(self.figure_errors)
         if wall is not None:
             public["wall_s"] = wall
-
-        def dump(tmp):
-            with open(tmp, "w") as f:
-                json.dump(public, f, indent=1, default=_json_default)
-
-        atomic_write(self.path, dump)
+        write_json(self.path, public)  # strict JSON, jgran's one rule (NaN -> null), with jgran_version
         return public
 
     def failure(self, e: BaseException) -> Exception:
@@ -186,9 +180,3 @@ class _Book:
         return cls(f"{self.stage} failed ({_short(e)}); {where}")
 
 
-def _json_default(o):
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    return str(o)
