@@ -49,7 +49,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ..core.boundaries import plate_lid_factors, side_factors, with_wall_faces
+from ..core.boundaries import plate_lid_factors, side_factors
 from ..core.grid import Grid
 from ..core.linear import with_linear
 from ..core.stencils import x_mean, z_mean
@@ -109,6 +109,14 @@ def _pad_wall(a, axis: int, factors, n: int = 2):
     return p.at[:, :n].set(g_lo).at[:, -n:].set(g_hi)
 
 
+def with_wall_faces(v, axis: int):
+    """`jgran.core.boundaries.with_wall_faces` as a zero pad: one materialised copy that the stencils
+    read (see `_pad_wall`; the concatenate fused into them made this scheme's step 1.3x slower)."""
+    widths = [(0, 0)] * v.ndim
+    widths[axis] = (1, 1)
+    return jnp.pad(v, widths)
+
+
 def _pad_normal(v, axis: int, periodic: bool = False):
     """A wall-normal face velocity with the zero wall faces and one odd ghost beyond each wall,
     written into a zero pad (see `_pad_wall`).
@@ -155,7 +163,7 @@ def upwind_difference(u_padded, a, h, axis: int):
     s = jax.lax.optimization_barrier(s)
     minus = _take(d, slice(1, n + 1), axis) + 0.5 * (_take(s, slice(1, n + 1), axis) - _take(s, slice(0, n), axis))
     plus = _take(d, slice(2, n + 2), axis) - 0.5 * (_take(s, slice(2, n + 2), axis) - _take(s, slice(1, n + 1), axis))
-    return jnp.where(a >= 0, minus, plus) / h
+    return jnp.where(a >= 0, minus, plus) * (1.0 / h)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -223,7 +231,7 @@ def continuity(fx, fz, grid: Grid):
     else:
         fx = with_wall_faces(fx, 0)
         dfx = fx[1:] - fx[:-1]
-    return -dfx / grid.dx - (fz[:, 1:] - fz[:, :-1]) / grid.dz
+    return -dfx * (1.0 / grid.dx) - (fz[:, 1:] - fz[:, :-1]) * (1.0 / grid.dz)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -232,7 +240,11 @@ def continuity(fx, fz, grid: Grid):
 
 
 def log_density(rho):
-    """ln rho, with rho floored at the smallest normal number (a cell emptied to underflow)."""
+    """ln rho, with rho floored at the smallest normal number (a cell emptied to underflow).
+
+    XLA's own log, not `jgran.core.elementary.log`: this one is its own kernel, read by several
+    stencils, and the polynomial would be fused into each of them and re-evaluated at every
+    shifted access (the step 1.1-1.35x slower, `python -m benchmarks step`)."""
     return jnp.log(jnp.maximum(rho, jnp.finfo(rho.dtype).tiny))
 
 
@@ -287,12 +299,12 @@ def nonlinear(t, state: State, params: Params, grid: Grid, dt=None) -> State:
     dvx = (
         -vx * upwind_difference(_pad_normal(vx, 0, per), vx, dx, 0)
         - vz_on_x * upwind_difference(vx_zside, vz_on_x, dz, 1)
-        - params.te * dlx / dx
+        - params.te * dlx * (1.0 / dx)
     )
     dvz = (
         -vx_on_z * upwind_difference(vz_xside, vx_on_z, dx, 0)
         - vz * upwind_difference(_pad_normal(vz, 1), vz, dz, 1)
-        - params.te * dlz / dz
-        + v0_face * params.forcing(t) / params.tau
+        - params.te * dlz * (1.0 / dz)
+        + v0_face * (params.forcing(t) / params.tau)
     )
     return State(rho=drho, vx=dvx, vz=dvz)
