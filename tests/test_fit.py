@@ -481,7 +481,7 @@ def test_a_fit_that_does_not_move_says_so(small_files, monkeypatch):
 
     def stuck(problem, u, **kw):
         out = real(problem, u, **{**kw, "max_trials": 0})
-        return LMOutcome(out.u, out.r, out.J, out.loss, 0, 10, False, "iteration limit reached")
+        return LMOutcome(out.u, out.r, out.J, out.obs, out.loss, 0, 10, False, "iteration limit reached")
 
     monkeypatch.setattr(opt, "levenberg_marquardt", stuck)
     res = fit(small_files, ("beta",), {"beta": 0.6}, adam_steps=0)

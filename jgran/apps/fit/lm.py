@@ -46,12 +46,14 @@ MAX_REJECTIONS = 17
 
 @dataclasses.dataclass
 class LMOutcome:
-    """Where the refinement stopped: u, residuals, Jacobian and loss there, accepted steps (the ones
-    logged) and trials (residual + Jacobian evaluations after the start), and why it stopped."""
+    """Where the refinement stopped: u, residuals, Jacobian, model observables (per group) and loss
+    there, accepted steps (the ones logged) and trials (residual + Jacobian evaluations after the
+    start), and why it stopped."""
 
     u: np.ndarray
     r: np.ndarray
     J: np.ndarray
+    obs: list
     loss: float
     accepted: int
     trials: int
@@ -65,11 +67,11 @@ _OPTIONS = {"jac": "fwd"}
 
 @eqx.filter_custom_jvp
 def _exact(y, args):
-    """(r, dr/dy) at the scaled variables y = u / scale, from one forward-mode program through the solve
-    (`FitProblem.jacobian`'s own, `jacobian_forward`: traced once, whoever calls it)."""
+    """(r, dr/dy, model observables) at the scaled variables y = u / scale, from one forward-mode
+    program through the solve (`jacobian_forward`)."""
     model, scale = args
-    r, J, _, _ = jacobian_forward(model, y * scale)
-    return r, J * scale
+    r, J, _, obs = jacobian_forward(model, y * scale)
+    return r, J * scale, obs
 
 
 @_exact.def_jvp
@@ -77,16 +79,16 @@ def _exact_jvp(primals, tangents):
     """The residuals' tangent map is their exact Jacobian, already computed: optimistix's linearisation
     then costs no second pass through the solve."""
     y, args = primals
-    r, Jy = _exact(y, args)
+    r, Jy, obs = _exact(y, args)
     t_y = tangents[0]
-    return (r, Jy), (None if t_y is None else Jy @ t_y, None)
+    return (r, Jy, obs), (None if t_y is None else Jy @ t_y, None, jax.tree_util.tree_map(jnp.zeros_like, obs))
 
 
 def _residuals(y, args):
-    """The residuals as optimistix takes them; aux: (y, r, dr/dy) there, so that the host reads the
-    Jacobian of an accepted point without evaluating it again."""
-    r, Jy = _exact(y, args)
-    return r, (y, r, Jy)
+    """The residuals as optimistix takes them; aux: (y, r, dr/dy, model observables) there, so that the
+    host reads the Jacobian and the model of an accepted point without evaluating them again."""
+    r, Jy, obs = _exact(y, args)
+    return r, (y, r, Jy, obs)
 
 
 @eqx.filter_jit
@@ -102,7 +104,25 @@ def _step(args, y, state):
     return y, state, aux, done, result
 
 
-def levenberg_marquardt(problem, u, *, method="forward", max_trials=20, tol=1e-2, record=None, record_start=False, r=None, J=None) -> LMOutcome:
+def _at(args, y):
+    """The aux at y: that of a first step from there, whose trial is y itself. `_step` is the fit's one
+    compiled program of the solve (its forward-mode Jacobian inside); every evaluation goes through it,
+    so that a fit compiles the solve once."""
+    return _step(args, y, _init(args, y))[2]
+
+
+def evaluate(problem, u):
+    """(r, J = dr/du, ok, model observables per group) at u, by forward mode, in the refinement's
+    compiled step (`_at`, unscaled)."""
+    dtype = jnp.zeros(()).dtype
+    y = jnp.asarray(u, dtype)
+    _, r, J, obs = _at((problem.model("forward"), jnp.ones_like(y)), y)
+    problem.n_jacobian += 1
+    r = np.array(r, dtype=float)
+    return r, np.array(J, dtype=float), bool(np.all(np.isfinite(r))), [{k: np.asarray(v) for k, v in o.items()} for o in obs]
+
+
+def levenberg_marquardt(problem, u, *, method="forward", max_trials=20, tol=1e-2, record=None, record_start=False, r=None, J=None, obs=None) -> LMOutcome:
     """Refine u by optimistix's Levenberg-Marquardt; at most `max_trials` trial points.
 
     Stops, converged, where the loss is at rounding level (noise-free data at the truth:
@@ -111,8 +131,8 @@ def levenberg_marquardt(problem, u, *, method="forward", max_trials=20, tol=1e-2
     itself), where optimistix's own Cauchy test (rtol = atol = 1e-12) holds, or where
     `MAX_REJECTIONS` trials in a row were rejected (no step lowers the loss).
     `record("lm", it, loss, u)` is called after each accepted step (and `record("start", 0, loss, u)`
-    first if `record_start`). Raises ValueError where the model fails at u itself. `r`, `J`: the
-    residuals and Jacobian at u, if the caller has them. `method`: how the Jacobian at each accepted
+    first if `record_start`). Raises ValueError where the model fails at u itself. `r`, `J`, `obs`: the
+    residuals, Jacobian and model observables at u (`evaluate`), if the caller has them. `method`: how the Jacobian at each accepted
     point (for the stopping tests, the covariance and GCV) is computed (`FitProblem.jacobian`:
     forward, reverse or fd); optimistix's own steps always use forward mode.
 
@@ -121,8 +141,10 @@ def levenberg_marquardt(problem, u, *, method="forward", max_trials=20, tol=1e-2
     """
     u = np.asarray(u, dtype=float)
     ok = True
-    if r is None or J is None:
-        r, J, ok = problem.jacobian(u, method)
+    if r is None or J is None or obs is None:
+        r, J, ok, obs = evaluate(problem, u)
+        if method != "forward":
+            r, J, ok = problem.jacobian(u, method)
     if not (ok and np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
         raise ValueError(f"the model fails at {problem.values(u)}: choose other --init values")
     # Marquardt's scaling, fixed at the start: y = u / scale gives J_y^T J_y the diagonal 1 / INITIAL_DAMPING,
@@ -135,21 +157,23 @@ def levenberg_marquardt(problem, u, *, method="forward", max_trials=20, tol=1e-2
     y = jnp.asarray(u / scale, dtype)
     state = _init(args, y)
     y, state, _, _, _ = _step(args, y, state)  # takes the start (always accepted), proposes a step
-    out = LMOutcome(u, r, J, float(r @ r), 0, 0, False, "iteration limit reached")
+    out = LMOutcome(u, r, J, obs, float(r @ r), 0, 0, False, "iteration limit reached")
     n_res, p = len(r), len(u)
     if record is not None and record_start:
         record("start", 0, out.loss, u)
     eps = working_eps(dtype)  # the solves' precision: float32's rounding is 5e8 times float64's
     rounding_loss = ROUNDING * n_res * eps**2  # residuals are relative to the data's scale
 
-    def accept(y_new, r_new, J_new, done) -> bool:
-        """Take an accepted point (logged); whether the refinement stops there."""
+    def accept(y_new, aux, done) -> bool:
+        """Take an accepted point (logged) with its aux; whether the refinement stops there."""
         u_new = np.asarray(y_new, dtype=float) * scale
+        r_new, J_new = np.array(aux[1], dtype=float), np.asarray(aux[2], dtype=float) / scale
         if method != "forward":
             r_new, J_new = problem.jacobian(u_new, method)[:2]
         loss_new = float(r_new @ r_new)
         small = _negligible(u_new - out.u, out.J, out.loss, loss_new, n_res, p, tol, eps)
         out.u, out.r, out.J, out.loss, out.accepted = u_new, r_new, J_new, loss_new, out.accepted + 1
+        out.obs = [{k: np.asarray(v) for k, v in o.items()} for o in aux[3]]
         if record is not None:
             record("lm", out.accepted, loss_new, u_new)
         if out.loss <= rounding_loss:
@@ -170,8 +194,7 @@ def levenberg_marquardt(problem, u, *, method="forward", max_trials=20, tol=1e-2
         if out.trials >= max_trials or rejected >= MAX_REJECTIONS:
             if pending is not None:  # its r and J by one more evaluation (no trial)
                 problem.n_jacobian += 1
-                r_p, Jy = _exact(pending[0], args)
-                if accept(pending[0], np.array(r_p, dtype=float), np.asarray(Jy, dtype=float) / scale, pending[1]):
+                if accept(pending[0], _at(args, pending[0]), pending[1]):
                     break
                 pending = None
                 continue
@@ -182,10 +205,10 @@ def levenberg_marquardt(problem, u, *, method="forward", max_trials=20, tol=1e-2
         y, state, aux, done, _ = _step(args, y, state)
         out.trials += 1
         if pending is not None:  # aux is at the pending point (where this step started)
-            if accept(pending[0], np.array(aux[1], dtype=float), np.asarray(aux[2], dtype=float) / scale, pending[1]):
+            if accept(pending[0], aux, pending[1]):
                 break
             pending = None
-        if bool(jnp.all(y == y_before)):
+        if np.array_equal(y, y_before):
             rejected += 1  # optimistix shrank the trust region
         else:
             rejected, pending = 0, (y, bool(done))

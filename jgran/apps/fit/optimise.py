@@ -17,7 +17,7 @@ import optax
 
 from ...files.io import json_safe
 from .data import Condition, check_observables, add_noise, load_conditions
-from .lm import levenberg_marquardt
+from .lm import evaluate, levenberg_marquardt
 from .problem import FitProblem
 
 
@@ -228,25 +228,24 @@ def fit(
     u = problem.to_u(start_values)
     warn = problem.stability_warnings(u)
     path = _Path(problem, callback)
-    _, _, model_initial = problem.residuals(u)
+    # the start's residuals, Jacobian and model, in the refinement's compiled step (the fit's one program of the solve)
+    r0, J0, ok0, model_initial = evaluate(problem, u)
+    if jacobian != "forward":
+        r0, J0, ok0 = problem.jacobian(u, jacobian)
     if prior is not None and prior.rule == "gcv":  # the first weight: GCV of the linearisation at the start
         from .spline import choose_lambda
 
-        r0, J0, ok0 = problem.jacobian(u, jacobian)
         if not ok0:
             raise ValueError(f"the model fails at the initial values {problem.values(u)}: choose other --init values")
         prior.lam, _ = choose_lambda(prior, u, r0, J0, problem.n_data)
         prior.history.append({"lambda": prior.lam, "at": "start"})
         problem.set_prior(prior)  # the model's rows at the new weight
         r0[problem.n_data:], J0[problem.n_data:] = prior(u)  # the same, without another solve
-    else:
-        r0 = J0 = None
     u0 = u
     u, n_adam = _adam(problem, u, path, adam_steps, learning_rate, adam_patience, adam_rtol)
-    if not np.array_equal(u, u0):
-        r0 = J0 = None
+    at_u0 = (r0, J0, model_initial) if np.array_equal(u, u0) else (None, None, None)
     lm = levenberg_marquardt(problem, u, method=jacobian, max_trials=lm_steps, tol=lm_tol, record=path.record,
-                             record_start=not path.history, r=r0, J=J0)
+                             record_start=not path.history, r=at_u0[0], J=at_u0[1], obs=at_u0[2])
     lm_accepted, lm_trials, lm_rounds, curve = lm.accepted, lm.trials, 1, None
     limit = max(MISFIT_FLOOR, 3.0 * float(noise if data_noise is None else data_noise))
     if fallback and not _misfit(problem, lm.r, conditions) <= limit:
@@ -270,7 +269,7 @@ def fit(
             r1, J1 = lm.r.copy(), lm.J.copy()
             r1[problem.n_data:], J1[problem.n_data:] = prior(lm.u)
             lm = levenberg_marquardt(problem, lm.u, method=jacobian, max_trials=lm_steps, tol=lm_tol, record=path.record,
-                                     r=r1, J=J1)
+                                     r=r1, J=J1, obs=lm.obs)
             lm_accepted, lm_trials, lm_rounds = lm_accepted + lm.accepted, lm_trials + lm.trials, lm_rounds + 1
         else:
             warn.append(f"the GCV weight of the smoothness prior did not settle in {MAX_LAMBDA_ROUNDS} rounds "
@@ -290,7 +289,6 @@ def fit(
             warn[:] = [w for w in warn if not w.startswith("J^T J is near singular")]
             warn.append(f"{', '.join(at_bound)}: the drop of V0 there is at its bound 0 (the data ask for V0 to stay flat); "
                         "its knot value is fixed by its neighbours")
-    _, _, model = problem.residuals(u)
     file_loss = _loss_at_file_values(problem, file_conditions, law)
     warn.extend(problem.stability_warnings(u))
     misfit = _misfit(problem, lm.r, conditions)
@@ -331,7 +329,7 @@ def fit(
         message=message, wall_time_s=time.perf_counter() - start, peak_rss_mb=peak_rss_mb(),
         transforms=problem.transforms, observables=problem.observables, weights=problem.weights,
         conditions=[c.name for c in conditions], jacobian_condition=gn["condition"],
-        model=_by_condition(problem, model), model_initial=_by_condition(problem, model_initial),
+        model=_by_condition(problem, lm.obs), model_initial=_by_condition(problem, model_initial),
         warnings=warn, loss_at_file_values=file_loss, u=u, problem=problem, misfit=misfit, misfit_limit=limit,
         undetermined=gn["undetermined"], precision=str(jnp.zeros(()).dtype), extra=extra,
     )
@@ -349,8 +347,9 @@ def _loss_at_file_values(problem, file_conditions, law) -> float:
     the truth). Where `law` replaced the files' laws, that is the data's part of the loss (the
     smoothness prior has no meaning for another law), from one more solve of the files' models."""
     try:
-        if law is None:
-            return problem.loss(problem.to_u(problem.initial_values()))
+        if law is None:  # in the refinement's compiled step, as every evaluation of this problem
+            r, _, ok, _ = evaluate(problem, problem.to_u(problem.initial_values()))
+            return float(r @ r) if ok else math.inf
         own = FitProblem(file_conditions, ("gamma",), problem.weights, per_condition=("gamma",), scales=problem.scales)
         return own.loss(own.to_u(own.initial_values()))
     except ValueError:  # a stored value outside the transform's domain (e.g. smoothing = 0 under log)
@@ -400,6 +399,8 @@ def _adam(problem, u, path, steps, learning_rate, patience, rtol):
     """Adam from u, robust far from the optimum (one reverse pass per step): stops when the best loss
     has not fallen by `rtol` (relative) in `patience` steps; where a solve fails it goes back to the
     best point with half the learning rate. Returns (best u, steps taken)."""
+    if steps == 0:  # (optax's state alone would cost a few small compiles)
+        return u, 0
     opt = optax.inject_hyperparams(optax.adam)(learning_rate=learning_rate)
     state = opt.init(jnp.asarray(u))
     best_u, best_loss, best_at, n = u.copy(), math.inf, 0, 0
