@@ -115,8 +115,8 @@ def evaluate(problem, u):
     """(r, J = dr/du, ok, model observables per group) at u, by forward mode, in the refinement's
     compiled step (`_at`, unscaled)."""
     dtype = jnp.zeros(()).dtype
-    y = jnp.asarray(u, dtype)
-    _, r, J, obs = _at((problem.model("forward"), jnp.ones_like(y)), y)
+    y = jax.device_put(np.asarray(u, dtype))
+    _, r, J, obs = _at((problem.model("forward"), jax.device_put(np.ones(len(u), dtype))), y)
     problem.n_jacobian += 1
     r = np.array(r, dtype=float)
     return r, np.array(J, dtype=float), bool(np.all(np.isfinite(r))), [{k: np.asarray(v) for k, v in o.items()} for o in obs]
@@ -153,8 +153,8 @@ def levenberg_marquardt(problem, u, *, method="forward", max_trials=20, tol=1e-2
     col = np.maximum(col, COLUMN_FLOOR * np.max(col, initial=0.0))
     scale = 1.0 / (np.sqrt(INITIAL_DAMPING) * np.where(col > 0, col, 1.0))
     dtype = jnp.zeros(()).dtype
-    args = (problem.model("forward"), jnp.asarray(scale, dtype))
-    y = jnp.asarray(u / scale, dtype)
+    args = (problem.model("forward"), jax.device_put(np.asarray(scale, dtype)))
+    y = jax.device_put(np.asarray(u / scale, dtype))
     state = _init(args, y)
     y, state, _, _, _ = _step(args, y, state)  # takes the start (always accepted), proposes a step
     out = LMOutcome(u, r, J, obs, float(r @ r), 0, 0, False, "iteration limit reached")

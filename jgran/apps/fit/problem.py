@@ -196,14 +196,15 @@ class _Group:
 def _stack(trees, keep=()):
     """Stack scalar leaves along a new batch axis; a leaf equal in every tree stays a shared scalar
     unless its getter is in `keep` (`solve_batch` then broadcasts it, and can carry the batch as
-    the innermost array axis when omega is shared)."""
-    stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
+    the innermost array axis when omega is shared). On the host (numpy), then moved to the device
+    once: eager JAX would compile a small program per shape."""
+    stacked = jax.tree_util.tree_map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *trees)
     forced = {id(x) for x in (get(stacked) for get in keep)}
 
     def shrink(x):
-        if id(x) not in forced and x.ndim == 1 and bool(jnp.all(x == x[0])):
-            return x[0]
-        return x
+        if id(x) not in forced and x.ndim == 1 and bool(np.all(x == x[0])):
+            return jax.device_put(x[0])
+        return jax.device_put(x)
 
     return jax.tree_util.tree_map(shrink, stacked)
 
@@ -340,10 +341,10 @@ class FitProblem:
             c0 = cs[0]
             fac, data, n_res = {}, {}, 0
             for k in self.observables:
-                data[k] = jnp.asarray(np.stack([c.data[k] for c in cs]))
+                data[k] = jax.device_put(np.stack([c.data[k] for c in cs]))
                 n_k = int(np.prod(c0.data[k].shape))
                 s = [float(self.scales[k]) if k in self.scales else rms(c.data[k]) for c in cs]
-                fac[k] = jnp.asarray([math.sqrt(self.weights[k] / n_k) / si for si in s])
+                fac[k] = jax.device_put(np.array([math.sqrt(self.weights[k] / n_k) / si for si in s]))
                 n_res += n_k * len(cs)
             groups.append(
                 _Group(
@@ -419,7 +420,7 @@ class FitProblem:
             elif ci in group.members:
                 b = group.members.index(ci)
                 sel[b], idx[b] = True, s
-        return tuple(w if w is None else (jnp.asarray(w[0]), jnp.asarray(w[1])) for w in where)
+        return tuple(w if w is None else (jax.device_put(w[0]), jax.device_put(w[1])) for w in where)
 
     def model(self, adjoint: str = "checkpoint") -> _Model:
         """The residuals as a pure JAX function of u (`_Model`); `adjoint`: the solves' diffrax
@@ -428,14 +429,20 @@ class FitProblem:
         if self._models.get(adjoint, (None, None))[0] != key:
             groups = tuple((g.params_b, self._wheres[gi], g.state0_b, g.grid, dataclasses.replace(g.config, adjoint=adjoint),
                             g.t0, g.spec, g.data, g.fac) for gi, g in enumerate(self.groups))
-            log = jnp.asarray([self.transforms[self.names[j]] == "log" for j, _ in self._slots])
+            log = jax.device_put(np.array([self.transforms[self.names[j]] == "log" for j, _ in self._slots]))
             prior = None if self.prior is None else self.prior.jax_args()
             self._models[adjoint] = (key, _Model(log, groups, prior))
         return self._models[adjoint][1]
 
     def _params_b(self, group, theta):
-        """The group's batched Params with the fitted values `theta` put in (host side, eagerly)."""
-        return _place(group.params_b, jnp.asarray(theta), self._wheres[self.groups.index(group)])
+        """The group's batched Params with the fitted values `theta` put in: `_place` on the host (numpy:
+        eager JAX would compile a small program per operation)."""
+        leaves, tree = jax.tree_util.tree_flatten(group.params_b)
+        where = self._wheres[self.groups.index(group)]
+        theta = np.asarray(theta)
+        out = [x if w is None else jax.device_put(np.where(np.asarray(w[0]), theta[np.asarray(w[1])], np.asarray(x)))
+               for x, w in zip(leaves, where)]
+        return jax.tree_util.tree_unflatten(tree, out)
 
     # --- evaluations --------------------------------------------------------------------------
 
