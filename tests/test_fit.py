@@ -190,10 +190,25 @@ def small_files(tmp_path_factory):
     return paths
 
 
-def test_noise_free_fit_stops_converged_at_the_truth(small_files):
+def test_noise_free_fit_stops_converged_at_the_truth(small_files, monkeypatch):
     """Started off the truth without Adam, optimistix's LM reaches it and says so; the iteration
-    counts are the logged ones; a run out of trials says so; started at the truth, nothing to do."""
-    res = fit(small_files, ("beta", "rho_c"), {"beta": 0.6, "rho_c": 0.52}, adam_steps=0)
+    counts are the logged ones; a run out of trials says so; started at the truth, nothing to do.
+    The solve is compiled once, in the refinement's step: the problem's own forward and Jacobian
+    programs are never called (each would compile the solve again), and the model at the start,
+    the end and the files' values comes from the step's evaluations (start, first step, trials)."""
+    import jgran.apps.fit.problem as fp
+
+    def not_here(*_):
+        raise AssertionError("a second compiled program of the solve")
+
+    with monkeypatch.context() as m:
+        m.setattr(fp, "_forward", not_here)
+        m.setattr(fp, "jacobian_forward", not_here)
+        res = fit(small_files, ("beta", "rho_c"), {"beta": 0.6, "rho_c": 0.52}, adam_steps=0)
+    assert res.to_dict()["evaluations"] == {"gradient": 0, "forward": 1, "jacobian": res.lm_trials + 2}
+    for c, start, end in zip(res.problem.conditions, res.model_initial, res.model):  # the end's model is the data's
+        np.testing.assert_allclose(end["rho_mean"], c.data["rho_mean"], rtol=1e-10)
+        assert not np.allclose(start["rho_mean"], c.data["rho_mean"], rtol=1e-6)
     assert res.converged and "rounding" in res.message, res.message
     for k, true in TRUTH.items():
         assert abs(res.values[k] - true) < 1e-12, (k, res.values[k])

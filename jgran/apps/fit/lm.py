@@ -7,6 +7,11 @@ The solver is stepped through its public interface (`init`, `step`, `terminate`,
 per problem size), one trial at a time, so that each accepted step is logged and the fit's own
 statistical stopping tests apply. A failed solve gives infinite residuals, and optimistix's trust
 region rejects the step.
+
+The compiled step is also the fit's one program of the solve: the start and the files' values are
+evaluated in it too (`linearise`: the aux of a first step from there), so that a fit traces and
+compiles the solve once (a forward program and a Jacobian program beside it took 2-5 s of compile
+each, more than all the fit's solves).
 """
 
 from __future__ import annotations
@@ -105,19 +110,18 @@ def _step(args, y, state):
 
 
 def _at(args, y):
-    """The aux at y: that of a first step from there, whose trial is y itself. `_step` is the fit's one
-    compiled program of the solve (its forward-mode Jacobian inside); every evaluation goes through it,
-    so that a fit compiles the solve once."""
+    """The aux (y, r, dr/dy, model observables) at y, from the compiled step: a first step evaluates at
+    the point it starts from."""
     return _step(args, y, _init(args, y))[2]
 
 
-def evaluate(problem, u):
+def linearise(problem, u):
     """(r, J = dr/du, ok, model observables per group) at u, by forward mode, in the refinement's
-    compiled step (`_at`, unscaled)."""
+    compiled step (`_at`, unscaled). The caller counts it: a Jacobian evaluation where J is used,
+    a forward run where only r is."""
     dtype = jnp.zeros(()).dtype
     y = jax.device_put(np.asarray(u, dtype))
     _, r, J, obs = _at((problem.model("forward"), jax.device_put(np.ones(len(u), dtype))), y)
-    problem.n_jacobian += 1
     r = np.array(r, dtype=float)
     return r, np.array(J, dtype=float), bool(np.all(np.isfinite(r))), [{k: np.asarray(v) for k, v in o.items()} for o in obs]
 
@@ -131,10 +135,11 @@ def levenberg_marquardt(problem, u, *, method="forward", max_trials=20, tol=1e-2
     itself), where optimistix's own Cauchy test (rtol = atol = 1e-12) holds, or where
     `MAX_REJECTIONS` trials in a row were rejected (no step lowers the loss).
     `record("lm", it, loss, u)` is called after each accepted step (and `record("start", 0, loss, u)`
-    first if `record_start`). Raises ValueError where the model fails at u itself. `r`, `J`, `obs`: the
-    residuals, Jacobian and model observables at u (`evaluate`), if the caller has them. `method`: how the Jacobian at each accepted
-    point (for the stopping tests, the covariance and GCV) is computed (`FitProblem.jacobian`:
-    forward, reverse or fd); optimistix's own steps always use forward mode.
+    first if `record_start`). Raises ValueError where the model fails at u itself. `r`, `J`, `obs`:
+    the residuals, Jacobian and model observables at u (`linearise`), if the caller has them.
+    `method`: how the Jacobian at each accepted point (for the stopping tests, the covariance and
+    GCV) is computed (`FitProblem.jacobian`: forward, reverse or fd); optimistix's own steps always
+    use forward mode.
 
     The first damping is `INITIAL_DAMPING` times diag(J^T J) (Marquardt's scaling, by a fixed
     change of variables y = u / scale); optimistix then adapts it by its trust-region ratio.
@@ -142,8 +147,11 @@ def levenberg_marquardt(problem, u, *, method="forward", max_trials=20, tol=1e-2
     u = np.asarray(u, dtype=float)
     ok = True
     if r is None or J is None or obs is None:
-        r, J, ok, obs = evaluate(problem, u)
-        if method != "forward":
+        r, J, ok, obs = linearise(problem, u)
+        if method == "forward":
+            problem.n_jacobian += 1
+        else:  # the model alone is used; the Jacobian by the method asked for
+            problem.n_forward += 1
             r, J, ok = problem.jacobian(u, method)
     if not (ok and np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
         raise ValueError(f"the model fails at {problem.values(u)}: choose other --init values")

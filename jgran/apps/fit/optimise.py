@@ -17,7 +17,7 @@ import optax
 
 from ...files.io import json_safe
 from .data import Condition, check_observables, add_noise, load_conditions
-from .lm import evaluate, levenberg_marquardt
+from .lm import levenberg_marquardt, linearise
 from .problem import FitProblem
 
 
@@ -229,8 +229,11 @@ def fit(
     warn = problem.stability_warnings(u)
     path = _Path(problem, callback)
     # the start's residuals, Jacobian and model, in the refinement's compiled step (the fit's one program of the solve)
-    r0, J0, ok0, model_initial = evaluate(problem, u)
-    if jacobian != "forward":
+    r0, J0, ok0, model_initial = linearise(problem, u)
+    if jacobian == "forward":
+        problem.n_jacobian += 1
+    else:  # the model alone is used; the Jacobian by the method asked for
+        problem.n_forward += 1
         r0, J0, ok0 = problem.jacobian(u, jacobian)
     if prior is not None and prior.rule == "gcv":  # the first weight: GCV of the linearisation at the start
         from .spline import choose_lambda
@@ -348,7 +351,8 @@ def _loss_at_file_values(problem, file_conditions, law) -> float:
     smoothness prior has no meaning for another law), from one more solve of the files' models."""
     try:
         if law is None:  # in the refinement's compiled step, as every evaluation of this problem
-            r, _, ok, _ = evaluate(problem, problem.to_u(problem.initial_values()))
+            r, _, ok, _ = linearise(problem, problem.to_u(problem.initial_values()))
+            problem.n_forward += 1  # its residuals alone are used
             return float(r @ r) if ok else math.inf
         own = FitProblem(file_conditions, ("gamma",), problem.weights, per_condition=("gamma",), scales=problem.scales)
         return own.loss(own.to_u(own.initial_values()))
