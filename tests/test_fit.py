@@ -458,14 +458,19 @@ def test_a_failed_solve_rejects_the_step():
     """optimistix's trust region rejects a trial whose solve fails (infinite residuals): the Gauss-Newton
     step to u = 3 lands where the model fails, is rejected, and the refinement goes on from the last good
     point with shorter steps; the failure is never accepted."""
-    from jgran.apps.fit.lm import levenberg_marquardt
+    from jgran.apps.fit.lm import levenberg_marquardt, linearise
 
     out = levenberg_marquardt(_ToyProblem(), np.array([0.0]), max_trials=12)
     assert 0 < out.accepted < out.trials, (out.accepted, out.trials)
     assert 0.0 < out.u[0] < 1.5 and np.isfinite(out.loss) and out.loss < 1.01 * 9.0
-    # and in the model: the failure is infinite residuals, not NaN (a rejected step, not a NaN Jacobian)
+    # and in the model: the failure is infinite residuals, not NaN (a rejected step, not a NaN Jacobian),
+    # also where the step's program evaluates a start that fails (`linearise`: refused, not an error there)
     r, J, ok = _ToyProblem().jacobian(np.array([2.0]))
     assert not ok and np.all(np.isinf(r)) and np.all(J == 0)
+    r, J, ok, _ = linearise(_ToyProblem(), np.array([2.0]))
+    assert not ok and np.all(np.isinf(r)) and np.all(J == 0)
+    with pytest.raises(ValueError, match="the model fails at"):
+        levenberg_marquardt(_ToyProblem(), np.array([2.0]))
 
 
 def test_a_spline_fit_moves_and_the_loss_at_the_files_values_is_the_files_law(small_files, tmp_path):
