@@ -13,7 +13,6 @@ from typing import Callable, Mapping, Sequence
 
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from ...files.io import json_safe
 from .data import Condition, check_observables, add_noise, load_conditions
@@ -403,8 +402,10 @@ def _adam(problem, u, path, steps, learning_rate, patience, rtol):
     """Adam from u, robust far from the optimum (one reverse pass per step): stops when the best loss
     has not fallen by `rtol` (relative) in `patience` steps; where a solve fails it goes back to the
     best point with half the learning rate. Returns (best u, steps taken)."""
-    if steps == 0:  # (optax's state alone would cost a few small compiles)
+    if steps == 0:  # (optax's import and state alone cost 40 ms and a few small compiles)
         return u, 0
+    import optax
+
     opt = optax.inject_hyperparams(optax.adam)(learning_rate=learning_rate)
     state = opt.init(jnp.asarray(u))
     best_u, best_loss, best_at, n = u.copy(), math.inf, 0, 0
