@@ -190,10 +190,25 @@ def small_files(tmp_path_factory):
     return paths
 
 
-def test_noise_free_fit_stops_converged_at_the_truth(small_files):
+def test_noise_free_fit_stops_converged_at_the_truth(small_files, monkeypatch):
     """Started off the truth without Adam, optimistix's LM reaches it and says so; the iteration
-    counts are the logged ones; a run out of trials says so; started at the truth, nothing to do."""
-    res = fit(small_files, ("beta", "rho_c"), {"beta": 0.6, "rho_c": 0.52}, adam_steps=0)
+    counts are the logged ones; a run out of trials says so; started at the truth, nothing to do.
+    The solve is compiled once, in the refinement's step: the problem's own forward and Jacobian
+    programs are never called (each would compile the solve again), and the model at the start,
+    the end and the files' values comes from the step's evaluations (start, first step, trials)."""
+    import jgran.apps.fit.problem as fp
+
+    def not_here(*_):
+        raise AssertionError("a second compiled program of the solve")
+
+    with monkeypatch.context() as m:
+        m.setattr(fp, "_forward", not_here)
+        m.setattr(fp, "jacobian_forward", not_here)
+        res = fit(small_files, ("beta", "rho_c"), {"beta": 0.6, "rho_c": 0.52}, adam_steps=0)
+    assert res.to_dict()["evaluations"] == {"gradient": 0, "forward": 1, "jacobian": res.lm_trials + 2}
+    for c, start, end in zip(res.problem.conditions, res.model_initial, res.model):  # the end's model is the data's
+        np.testing.assert_allclose(end["rho_mean"], c.data["rho_mean"], rtol=1e-10)
+        assert not np.allclose(start["rho_mean"], c.data["rho_mean"], rtol=1e-6)
     assert res.converged and "rounding" in res.message, res.message
     for k, true in TRUTH.items():
         assert abs(res.values[k] - true) < 1e-12, (k, res.values[k])
@@ -443,14 +458,19 @@ def test_a_failed_solve_rejects_the_step():
     """optimistix's trust region rejects a trial whose solve fails (infinite residuals): the Gauss-Newton
     step to u = 3 lands where the model fails, is rejected, and the refinement goes on from the last good
     point with shorter steps; the failure is never accepted."""
-    from jgran.apps.fit.lm import levenberg_marquardt
+    from jgran.apps.fit.lm import levenberg_marquardt, linearise
 
     out = levenberg_marquardt(_ToyProblem(), np.array([0.0]), max_trials=12)
     assert 0 < out.accepted < out.trials, (out.accepted, out.trials)
     assert 0.0 < out.u[0] < 1.5 and np.isfinite(out.loss) and out.loss < 1.01 * 9.0
-    # and in the model: the failure is infinite residuals, not NaN (a rejected step, not a NaN Jacobian)
+    # and in the model: the failure is infinite residuals, not NaN (a rejected step, not a NaN Jacobian),
+    # also where the step's program evaluates a start that fails (`linearise`: refused, not an error there)
     r, J, ok = _ToyProblem().jacobian(np.array([2.0]))
     assert not ok and np.all(np.isinf(r)) and np.all(J == 0)
+    r, J, ok, _ = linearise(_ToyProblem(), np.array([2.0]))
+    assert not ok and np.all(np.isinf(r)) and np.all(J == 0)
+    with pytest.raises(ValueError, match="the model fails at"):
+        levenberg_marquardt(_ToyProblem(), np.array([2.0]))
 
 
 def test_a_spline_fit_moves_and_the_loss_at_the_files_values_is_the_files_law(small_files, tmp_path):
@@ -481,7 +501,7 @@ def test_a_fit_that_does_not_move_says_so(small_files, monkeypatch):
 
     def stuck(problem, u, **kw):
         out = real(problem, u, **{**kw, "max_trials": 0})
-        return LMOutcome(out.u, out.r, out.J, out.loss, 0, 10, False, "iteration limit reached")
+        return LMOutcome(out.u, out.r, out.J, out.obs, out.loss, 0, 10, False, "iteration limit reached")
 
     monkeypatch.setattr(opt, "levenberg_marquardt", stuck)
     res = fit(small_files, ("beta",), {"beta": 0.6}, adam_steps=0)
