@@ -126,6 +126,18 @@ def linearise(problem, u):
     return r, np.array(J, dtype=float), bool(np.all(np.isfinite(r))), [{k: np.asarray(v) for k, v in o.items()} for o in obs]
 
 
+def linearise_counted(problem, u, method="forward"):
+    """`linearise` at u, counted: a Jacobian evaluation where its J is used (`method` "forward"), else a
+    forward run, J then by `method` (`FitProblem.jacobian`: reverse or fd)."""
+    r, J, ok, obs = linearise(problem, u)
+    if method == "forward":
+        problem.n_jacobian += 1
+    else:  # the model alone is used; the Jacobian by the method asked for
+        problem.n_forward += 1
+        r, J, ok = problem.jacobian(u, method)
+    return r, J, ok, obs
+
+
 def levenberg_marquardt(problem, u, *, method="forward", max_trials=20, tol=1e-2, record=None, record_start=False, r=None, J=None, obs=None) -> LMOutcome:
     """Refine u by optimistix's Levenberg-Marquardt; at most `max_trials` trial points.
 
@@ -147,12 +159,7 @@ def levenberg_marquardt(problem, u, *, method="forward", max_trials=20, tol=1e-2
     u = np.asarray(u, dtype=float)
     ok = True
     if r is None or J is None or obs is None:
-        r, J, ok, obs = linearise(problem, u)
-        if method == "forward":
-            problem.n_jacobian += 1
-        else:  # the model alone is used; the Jacobian by the method asked for
-            problem.n_forward += 1
-            r, J, ok = problem.jacobian(u, method)
+        r, J, ok, obs = linearise_counted(problem, u, method)
     if not (ok and np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
         raise ValueError(f"the model fails at {problem.values(u)}: choose other --init values")
     # Marquardt's scaling, fixed at the start: y = u / scale gives J_y^T J_y the diagonal 1 / INITIAL_DAMPING,

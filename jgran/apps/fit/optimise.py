@@ -16,7 +16,7 @@ import numpy as np
 
 from ...files.io import json_safe
 from .data import Condition, check_observables, add_noise, load_conditions
-from .lm import levenberg_marquardt, linearise
+from .lm import levenberg_marquardt, linearise, linearise_counted
 from .problem import FitProblem
 
 
@@ -228,12 +228,7 @@ def fit(
     warn = problem.stability_warnings(u)
     path = _Path(problem, callback)
     # the start's residuals, Jacobian and model, in the refinement's compiled step (the fit's one program of the solve)
-    r0, J0, ok0, model_initial = linearise(problem, u)
-    if jacobian == "forward":
-        problem.n_jacobian += 1
-    else:  # the model alone is used; the Jacobian by the method asked for
-        problem.n_forward += 1
-        r0, J0, ok0 = problem.jacobian(u, jacobian)
+    r0, J0, ok0, model_initial = linearise_counted(problem, u, jacobian)
     if prior is not None and prior.rule == "gcv":  # the first weight: GCV of the linearisation at the start
         from .spline import choose_lambda
 
