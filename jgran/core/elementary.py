@@ -4,8 +4,10 @@ On the CPU, XLA's float64 `log` is a call to a scalar routine, and a fused loop 
 vectorised (its exp is: no such function is needed for it). The law's power exp(beta log u) made
 the centred float64 step's largest kernel; with the log below that step is 1.19x faster at 32^2
 (`python -m benchmarks step`). Use it where the log sits in a kernel with other work; a log that is
-its own kernel, read by several stencils, is better left to XLA (`jgran.core.upwind.log_density`). It is fdlibm's `__ieee754_log`, with the reduction to
-[sqrt(1/2), sqrt(2)) by integer arithmetic on the bits (as musl's log does), written with jnp
+its own kernel, read by several stencils, is better left to XLA (`jgran.core.upwind.log_density`).
+
+It is fdlibm's `__ieee754_log`, with the reduction to [sqrt(1/2), sqrt(2)) by integer arithmetic on
+the bits (as musl's log does), written with jnp
 operations that XLA fuses and vectorises: within 1 ulp of the correctly rounded value
 (`tests/test_fast_paths.py`), so the solver's numbers change to rounding only. Its derivative is
 that of log (a custom JVP: the bit arithmetic is never differentiated). Subnormal arguments count as

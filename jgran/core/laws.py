@@ -17,6 +17,7 @@ import numpy as np
 
 from ..core import elementary
 
+
 def _leaf(x):
     return jnp.asarray(x, dtype=float)
 

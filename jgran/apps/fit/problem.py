@@ -77,13 +77,13 @@ def _residuals(params_b, state0_b, grid, config, t0, spec, data, fac):
     return r, (ok, obs)
 
 
-def _place(params_b, theta, where):
+def _place(params_b, theta, where, xp=jnp):
     """`params_b` with the fitted numbers put in: each floating leaf x becomes theta[idx] where `sel`,
     and stays x elsewhere (`where`: one (sel, idx) pair of x's shape per leaf, None for other leaves).
     Which names are fitted is data here, not structure: one compile serves any choice of them
-    (with the same number p of entries of u)."""
+    (with the same number p of entries of u). `xp=np`: the same on the host."""
     leaves, tree = jax.tree_util.tree_flatten(params_b)
-    out = [x if w is None else jnp.where(w[0], theta[w[1]], x) for x, w in zip(leaves, where)]
+    out = [x if w is None else xp.where(w[0], theta[w[1]], x) for x, w in zip(leaves, where)]
     return jax.tree_util.tree_unflatten(tree, out)
 
 
@@ -437,12 +437,8 @@ class FitProblem:
     def _params_b(self, group, theta):
         """The group's batched Params with the fitted values `theta` put in: `_place` on the host (numpy:
         eager JAX would compile a small program per operation)."""
-        leaves, tree = jax.tree_util.tree_flatten(group.params_b)
-        where = self._wheres[self.groups.index(group)]
-        theta = np.asarray(theta)
-        out = [x if w is None else jax.device_put(np.where(np.asarray(w[0]), theta[np.asarray(w[1])], np.asarray(x)))
-               for x, w in zip(leaves, where)]
-        return jax.tree_util.tree_unflatten(tree, out)
+        where = [w if w is None else (np.asarray(w[0]), np.asarray(w[1])) for w in self._wheres[self.groups.index(group)]]
+        return jax.tree_util.tree_map(jax.device_put, _place(group.params_b, np.asarray(theta), where, xp=np))
 
     # --- evaluations --------------------------------------------------------------------------
 
