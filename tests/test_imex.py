@@ -139,23 +139,22 @@ def test_tableaux_satisfy_their_order_conditions(method):
 
 @pytest.fixture(scope="module")
 def order_runs():
-    """Every IMEX method over 2 time units on an 8 x 8 box, 16..128 steps (one compile each),
-    against rk3 at 2048 steps."""
+    """Every IMEX method over 2 time units on an 8 x 8 box, 16..128 steps (one compile per method:
+    the step is an argument), against rk3 at 2048 steps."""
     g, p = Grid(8, 8), Params()
     s0 = initial_state(g, 0.35, 0.05)
     y0 = (s0, Integrals(s0.rho, s0.vx, s0.vz))
     span = 2.0
 
-    def run(method, n):
-        h = span / n
+    def run(method, h, max_steps):
         sol = diffrax.diffeqsolve(model_term(method), SOLVERS[method](), 0.0, span, h, y0, args=(p, g, h),
                                   stepsize_controller=diffrax.ConstantStepSize(), saveat=diffrax.SaveAt(t1=True),
-                                  max_steps=n, throw=False)
+                                  max_steps=max_steps, throw=False)
         return jax.tree_util.tree_map(lambda a: a[-1], sol.ys[0])
 
-    run = jax.jit(run, static_argnums=(0, 1))
-    ref = run("rk3", 2048)
-    out = {m: [run(m, n) for n in (16, 32, 64, 128)] for m in IMEX_TABLEAUX}
+    run = jax.jit(run, static_argnums=(0, 2))
+    ref = run("rk3", span / 2048, 2048)
+    out = {m: [run(m, jnp.asarray(span / n), 128) for n in (16, 32, 64, 128)] for m in IMEX_TABLEAUX}
     return s0, ref, out
 
 
