@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -35,7 +36,9 @@ class MeanFields(eqx.Module):
 def window_mean(solution, k0: int, k1: int) -> MeanFields:
     """Average between saved times number k0 < k1 (exact: from the carried time integrals)."""
     integ = solution.integrals
-    return _window_mean(integ.rho, integ.jx, integ.jz, solution.t, jnp.asarray(k0), jnp.asarray(k1))
+    # host indices as NumPy (traced by the jit: one program for every window; jnp.asarray compiled its own)
+    k0, k1 = (k if isinstance(k, jax.Array) else np.asarray(k, dtype=jax.dtypes.canonicalize_dtype(int)) for k in (k0, k1))
+    return _window_mean(integ.rho, integ.jx, integ.jz, solution.t, k0, k1)
 
 
 # The functions of this module are jitted, each one program: called on a finished run (host side)

@@ -85,7 +85,7 @@ class Grid(eqx.Module):
             if isinstance(h, (int, float, np.floating, np.integer)):  # and within what the precision computes with
                 from ..core.params import check_number
 
-                check_number(name, h, jnp.asarray(0.0, dtype=float).dtype)
+                check_number(name, h)
         lid_boundary = z_boundary if lid_boundary is None else lid_boundary
         for name, b, allowed in (("x_boundary", x_boundary, X_BOUNDARIES), ("z_boundary", z_boundary, WALLS),
                                  ("lid_boundary", lid_boundary, WALLS)):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -225,7 +226,7 @@ def number_range(dtype=None) -> tuple[float, float]:
     scheme's terms, e.g. T / rho * d_z rho / dx, or mu dt / dx^2) stays finite and normal. float64:
     8.6e-78 .. 1.2e77; float32: 2.3e-10 .. 4.3e9.
     """
-    dtype = jnp.asarray(0.0, dtype=float).dtype if dtype is None else np.dtype(dtype)
+    dtype = jax.dtypes.canonicalize_dtype(float) if dtype is None else np.dtype(dtype)  # no device op
     big = float(np.finfo(dtype).max) ** 0.25
     return 1.0 / big, big
 
@@ -237,7 +238,7 @@ def check_number(name: str, value, dtype=None, rule=None, flag=None) -> None:
     command line's name for it (e.g. '--gamma'). The one range check of each number, for runs, sweeps, fits."""
     v = np.asarray(value, dtype=float)
     rule = rule or RULES.get(name.split(".")[-1], "number")
-    dtype = jnp.asarray(0.0, dtype=float).dtype if dtype is None else np.dtype(dtype)
+    dtype = jax.dtypes.canonicalize_dtype(float) if dtype is None else np.dtype(dtype)  # no device op
     small, big = number_range(dtype)
 
     def fail(mask, why):

@@ -39,11 +39,17 @@ def check_state(state: State, grid: Grid) -> None:
         raise ValueError(f"the density must be positive everywhere (min {rho.min():g}); T/rho is singular at rho = 0")
 
 
+@functools.partial(jax.jit, static_argnums=(1, 2))
+def _draw64(seed, nx: int, nz: int):
+    # one program (op by op the draw compiled five per process); the seed traced: one per grid
+    xi = jax.random.normal(jax.random.PRNGKey(seed), (nx, nz), dtype=jnp.float64)
+    return xi - jnp.mean(xi)
+
+
 @functools.lru_cache(maxsize=64)
 def _noise64(nx: int, nz: int, seed: int) -> np.ndarray:
     with jax.enable_x64(True):  # JAX's float64 stream, also in a float32 process
-        xi = jax.random.normal(jax.random.PRNGKey(seed), (nx, nz), dtype=jnp.float64)
-        xi = np.asarray(xi - jnp.mean(xi))
+        xi = np.asarray(_draw64(np.int64(seed), nx, nz))
     xi.flags.writeable = False  # shared by every caller of the cache
     return xi
 
@@ -84,8 +90,16 @@ def initial_state(grid: Grid, mean_density=0.35, noise=1e-3, seed=0) -> State:
     v = concrete(noise)
     if v is not None and np.any(v >= 1):
         raise ValueError(f"noise = {np.max(v):g}: must be below 1 (rho = mean_density (1 + noise N(0, 1)) must stay positive)")
+    xi = initial_noise(grid.nx, grid.nz, seed)
+    dtype = jax.dtypes.canonicalize_dtype(float)  # the working precision
+    if concrete(mean_density) is not None and concrete(noise) is not None:
+        # on the host: the same IEEE operations in the same dtype as below, without a device program each
+        md = np.asarray(mean_density, dtype=dtype)
+        rho = md * (1.0 + np.asarray(noise, dtype=dtype) * xi.astype(dtype))
+        zeros = np.zeros(grid.shapes["vx"], dtype), np.zeros(grid.shapes["vz"], dtype)
+        return State(rho=jax.device_put(rho), vx=jax.device_put(zeros[0]), vz=jax.device_put(zeros[1]))  # jnp.asarray compiles one per shape
     mean_density = jnp.asarray(mean_density, dtype=float)
-    rho = mean_density * (1.0 + noise * jnp.asarray(initial_noise(grid.nx, grid.nz, seed), dtype=mean_density.dtype))
+    rho = mean_density * (1.0 + noise * jnp.asarray(xi, dtype=mean_density.dtype))
     zeros = jnp.zeros_like(mean_density)
     return State(
         rho=rho,

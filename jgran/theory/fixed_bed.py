@@ -91,7 +91,7 @@ def fixed_bed_profile(law, tau, te, lz, mean_density, z=None):
     mean_density = float(mean_density)
     z = np.linspace(0.0, lz, 257) if z is None else np.asarray(z, dtype=float)
     order = np.argsort(-z)  # diffrax saves in the direction of integration: downwards
-    z_desc = jnp.asarray(z[order])
+    z_desc = jax.device_put(z[order])  # (jnp.asarray of a NumPy array compiles a program per shape)
     target = mean_density * lz
     cutoff = getattr(law, "cutoff", None)
     if cutoff is not None and mean_density >= float(cutoff):
@@ -99,7 +99,7 @@ def fixed_bed_profile(law, tau, te, lz, mean_density, z=None):
     tau, te = jnp.asarray(float(tau)), jnp.asarray(float(te))
 
     def descend(s_top):
-        rho, m, ok = _descend(jnp.asarray(s_top), law, tau, te, lz, z_desc)
+        rho, m, ok = _descend(jax.device_put(np.float64(s_top)), law, tau, te, lz, z_desc)
         if not bool(ok):
             raise RuntimeError(f"the fixed-bed ODE did not integrate (lid density {np.exp(s_top):.3g}, "
                                f"tau {float(tau)}, T {float(te)}, Lz {lz}): diffrax stopped before the plate: its step limit, or a value that is not finite")
