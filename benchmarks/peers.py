@@ -549,33 +549,47 @@ def _cli_sweep_wall(members, periods, dt, folder):
 def cli_bar(args) -> list:
     """The command against the peers per step: the difference of a long and a short `jgran sweep` (so start-up,
     compiles and writing drop out) over the steps between them, against NumPy's and py-pde's numba loop's
-    time per step of the same 64 members on 32^2 at the same step."""
+    time per step of the same 64 members on 32^2 at the same step. The three run in turn in every round
+    (this machine's speed drifts): each speed-up is the median of the rounds' own ratios."""
     import tempfile
 
     short, long_ = args.bar_periods
-    rows, walls = [], {short: [], long_: []}
-    with tempfile.TemporaryDirectory() as folder:
-        _cli_sweep_wall(MAIN["batch"], short, args.bar_dt, folder)  # fills the compilation cache
-        for _ in range(args.repeats):
-            for p in (short, long_):
-                w, spp = _cli_sweep_wall(MAIN["batch"], p, args.bar_dt, folder)
-                walls[p].append(w)
-                print(f"jgran sweep, {p} periods: {w:.2f} s ({spp} steps per period)", flush=True)
-    steps = (long_ - short) * spp
-    cli_s = (statistics.median(walls[long_]) - statistics.median(walls[short])) / steps
-    cli = dict(impl="cli", label=f"jgran sweep ({long_} - {short} periods, dt {args.bar_dt})", walls_s=walls,
-               steps_per_period=spp, s_per_step=cli_s)
-    rows.append(cli)
-    m = dict(n=MAIN["n"], batch=MAIN["batch"], repeats=args.repeats, periods=1, steps_per_period=spp)
+    walls = {short: [], long_: []}
+    m = dict(n=MAIN["n"], batch=MAIN["batch"], repeats=1, periods=1)
     peers = [dict(impl="numpy", label="NumPy, batch trailing (nx, nz, B)", layout="trailing", **m)]
     if "pypde" in args.available:
         peers.append(dict(impl="pypde", label="py-pde (numba), fused hand-written rhs loop, one core", variant="fused", **m))
+    per_round = {cfg["label"]: [] for cfg in peers}  # (peer s per step, the round's CLI s per step)
+    last = {}
+    with tempfile.TemporaryDirectory() as folder:
+        _, spp = _cli_sweep_wall(MAIN["batch"], short, args.bar_dt, folder)  # fills the compilation cache
+        steps = (long_ - short) * spp
+        for k in range(args.repeats):
+            for p in (short, long_):
+                w, _ = _cli_sweep_wall(MAIN["batch"], p, args.bar_dt, folder)
+                walls[p].append(w)
+            cli_round = (walls[long_][-1] - walls[short][-1]) / steps
+            print(f"round {k}: jgran sweep {short} / {long_} periods {walls[short][-1]:.2f} / {walls[long_][-1]:.2f} s, "
+                  f"{1e3 * cli_round:.2f} ms per step", flush=True)
+            for cfg in peers:
+                r = run_job(dict(cfg, steps_per_period=spp), args.timeout)
+                last[cfg["label"]] = r
+                if "error" not in r:
+                    per_round[cfg["label"]].append((r["median_s"] / (r["periods"] * spp), cli_round))
+                    print(f"  {cfg['label']}: {1e3 * per_round[cfg['label']][-1][0]:.2f} ms per step", flush=True)
+    cli_s = (statistics.median(walls[long_]) - statistics.median(walls[short])) / steps
+    rows = [dict(impl="cli", label=f"jgran sweep ({long_} - {short} periods, dt {args.bar_dt})", walls_s=walls,
+                 steps_per_period=spp, s_per_step=cli_s)]
     for cfg in peers:
-        r = run_job(cfg, args.timeout)
-        if "error" not in r:
-            r["s_per_step"] = r["median_s"] / (r["periods"] * spp)
-            r["cli_speedup"] = r["s_per_step"] / cli_s
-            print(f"{r['label']}: {1e3 * r['s_per_step']:.2f} ms per step; the command is {r['cli_speedup']:.2f}x", flush=True)
+        r, pairs = dict(last[cfg["label"]]), per_round[cfg["label"]]
+        r["repeats"] = args.repeats
+        if pairs:
+            r["s_per_step_rounds"] = [a for a, _ in pairs]
+            r["s_per_step"] = statistics.median(r["s_per_step_rounds"])
+            r["cli_speedup_rounds"] = [a / c for a, c in pairs]
+            r["cli_speedup"] = statistics.median(r["cli_speedup_rounds"])  # the median of the rounds' own ratios
+            print(f"{r['label']}: {1e3 * r['s_per_step']:.2f} ms per step; the command is {r['cli_speedup']:.2f}x "
+                  f"(rounds {', '.join(f'{x:.2f}' for x in r['cli_speedup_rounds'])})", flush=True)
         rows.append(r)
     print(f"jgran sweep: {1e3 * cli_s:.2f} ms per step of {MAIN['batch']} x {MAIN['n']}^2", flush=True)
     return rows
