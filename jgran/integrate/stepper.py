@@ -286,6 +286,24 @@ def _stiffly_accurate(tab: IMEXTableau) -> bool:
     return tab.b[-1] == 0.0 and tuple(tab.a[-1]) == tuple(tab.b[:-1]) and tuple(tab.a_hat[-1]) == tuple(tab.b_hat)
 
 
+def _apart(f):
+    """f as an XLA computation of its own: the branch of a conditional whose predicate is always true
+    (hidden from the compiler behind an optimization barrier, so it is never folded away).
+
+    The stages of `imex_step` are unrolled, and XLA's CPU fusion then merges each explicit right-hand
+    side into the stage sums and solves around it, recomputing its stencils in each (the same effect
+    as `LoopedBosh3` avoids with a loop); kept apart, each is compiled as on its own. The numbers are
+    the same to rounding (each fusion may round differently)."""
+
+    def g(*args):
+        taken = jax.lax.optimization_barrier(jnp.asarray(True))
+        shapes = jax.eval_shape(f, *args)
+        return jax.lax.cond(taken, lambda a: f(*a),
+                            lambda a: jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes), args)
+
+    return g
+
+
 def imex_step(n, t, y, h, tableau, params, grid):
     """One IMEX step of y' = N(t, y) + L y: N = `n(t, y)` explicit (the nonlinear part of the model,
     `jgran.core.model.nonlinear`, with whatever rides along in y), L the linear part of
@@ -293,13 +311,15 @@ def imex_step(n, t, y, h, tableau, params, grid):
     the State: the integrals of `jgran.integrate.solve` ride along, explicit), implicit, inverted
     exactly by `jgran.core.implicit.solve`. Each stage evaluates N once where the method uses its
     explicit part and L once (from the solve itself where the stage has one) where it uses its
-    implicit part. Stages unrolled at trace time (plain JAX: vmap, grad, jvp go through).
+    implicit part. Stages unrolled at trace time, each N kept a computation of its own (`_apart`);
+    plain JAX: vmap, grad, jvp go through.
     """
     from ..core import implicit
     from ..core.linear import linear_velocities
 
     tab = IMEX_TABLEAUX[tableau] if isinstance(tableau, str) else tableau
     expl, impl = _needed(tab)
+    n = _apart(n)
     state_of = (lambda v: v) if not isinstance(y, tuple) else (lambda v: v[0])
     with_state = (lambda v, s: s) if not isinstance(y, tuple) else (lambda v, s: (s,) + tuple(v[1:]))
     tmap = jax.tree_util.tree_map
