@@ -67,6 +67,24 @@ def test_solve_is_the_dense_solve_of_the_same_matrix(name):
         np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12 * np.max(np.abs(ref)))
 
 
+@pytest.mark.parametrize("name", ["no-slip", "periodic", "slip-each"])
+def test_solve_chain_is_the_stages_solved_one_after_another(name):
+    """`implicit.solve_chain` (one forward transform for every stage; line solves with slip walls) gives
+    the stages Y_i = (I - c L)^-1 (r + sum_j w_ij c L Y_j) that `solve` gives one after another (to 1e-12)."""
+    g, p = _setup(name)
+    rx, rz = _random_velocities(g, seed=3)
+    c, weights = 0.37, [[], [-1.0], [0.4, -0.7]]
+    got = jax.jit(lambda a, b: implicit.solve_chain(a, b, c, weights, p, g))(rx, rz)
+    ref, cly = [], []
+    for w in weights:
+        r = [rx + sum(wj * l[0] for wj, l in zip(w, cly)), rz + sum(wj * l[1] for wj, l in zip(w, cly))]
+        y = implicit.solve(*r, c, p, g)
+        ref.append(y)
+        cly.append((y[0] - r[0], y[1] - r[1]))
+    np.testing.assert_allclose(ravel_pytree(got)[0], ravel_pytree(ref)[0], rtol=0,
+                               atol=1e-12 * float(np.max(np.abs(ravel_pytree(ref)[0]))))
+
+
 @pytest.mark.parametrize("name", ["slip-each", "periodic", "upwind-slip"])
 def test_the_right_hand_side_is_nonlinear_plus_linear(name):
     """rhs = nonlinear + L (L = `jgran.core.linear`, the operator `implicit.solve` inverts); the

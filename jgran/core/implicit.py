@@ -243,11 +243,13 @@ def _fast(u, tag, axis: int, inverse: bool):
     return 2 * _slice(jnp.fft.irfft(z, n=2 * m, axis=axis), axis, 0, m)
 
 
-def _solve_field(r, c, mu, drag, axes, spacings):
+def _solve_field(r, c, mu, drag, axes, spacings, multipliers=None):
     """(I - c (mu (A_x/dx^2 + A_z/dz^2) - drag)) u = r for one field (drag 0 for vx, 1/tau for vz).
 
     Real transforms first, then a periodic direction's rfft (so that every transform but that
     one sees real data), then the diagonal division or the tridiagonal solve, then back.
+    `multipliers` (constant directions only): a function of the diagonal d giving a list of
+    per-mode factors; one field comes back for each, u_i = Q (factor_i Q^T r) (None: [1 / d], the solve).
     """
     dtype, nd = r.dtype, r.ndim
     u, diag, tri, rfft_axis = r, 1.0 + c * drag, None, None
@@ -269,23 +271,36 @@ def _solve_field(r, c, mu, drag, axes, spacings):
     if rfft_axis is not None:
         u = jnp.fft.rfft(u, axis=rfft_axis)
     if tri is None:
-        u = u / diag
+        modes = [u / diag] if multipliers is None else [u * f for f in multipliers(diag)]
     else:
-        axis, lo, hi, h = tri
-        m = u.shape[axis]
-        first, last = (_along(jnp.asarray(np.eye(m)[i], dtype), axis, nd) for i in (0, -1))
-        t_diag = -2.0 + lo * first + hi * last  # the ghost matrix's diagonal, along the slip direction
-        shape = jnp.broadcast_shapes(u.shape, jnp.shape(diag), jnp.shape(t_diag))
-        d = jnp.broadcast_to(diag - c * mu * t_diag / h**2, shape)
-        off = jnp.broadcast_to(-c * mu / h**2 * jnp.ones_like(d), shape)
-        d, off, b = (jnp.moveaxis(jnp.broadcast_to(a, shape), axis, -1) for a in (d, off, u))
-        dl, du = off.at[..., 0].set(0.0), off.at[..., -1].set(0.0)
-        if jnp.iscomplexobj(b):  # after a periodic direction's rfft: real and imaginary parts as two columns
-            x = tridiagonal_solve(dl, d, du, jnp.stack([b.real, b.imag], axis=-1))
-            x = x[..., 0] + 1j * x[..., 1]
-        else:
-            x = tridiagonal_solve(dl, d, du, b[..., None])[..., 0]
-        u = jnp.moveaxis(x, -1, axis)
+        if multipliers is not None:
+            raise ValueError("multipliers need every direction constant (no slip wall)")
+        modes = [_tridiagonal(u, diag, c, mu, tri)]
+    return [_back(v, axes, rfft_axis, n_rfft) for v in modes]
+
+
+def _tridiagonal(u, diag, c, mu, tri):
+    """The slip direction's tridiagonal solve, per mode of the other direction (`_solve_field`)."""
+    dtype, nd = u.real.dtype, u.ndim
+    axis, lo, hi, h = tri
+    m = u.shape[axis]
+    first, last = (_along(jnp.asarray(np.eye(m)[i], dtype), axis, nd) for i in (0, -1))
+    t_diag = -2.0 + lo * first + hi * last  # the ghost matrix's diagonal, along the slip direction
+    shape = jnp.broadcast_shapes(u.shape, jnp.shape(diag), jnp.shape(t_diag))
+    d = jnp.broadcast_to(diag - c * mu * t_diag / h**2, shape)
+    off = jnp.broadcast_to(-c * mu / h**2 * jnp.ones_like(d), shape)
+    d, off, b = (jnp.moveaxis(jnp.broadcast_to(a, shape), axis, -1) for a in (d, off, u))
+    dl, du = off.at[..., 0].set(0.0), off.at[..., -1].set(0.0)
+    if jnp.iscomplexobj(b):  # after a periodic direction's rfft: real and imaginary parts as two columns
+        x = tridiagonal_solve(dl, d, du, jnp.stack([b.real, b.imag], axis=-1))
+        x = x[..., 0] + 1j * x[..., 1]
+    else:
+        x = tridiagonal_solve(dl, d, du, b[..., None])[..., 0]
+    return jnp.moveaxis(x, -1, axis)
+
+
+def _back(u, axes, rfft_axis, n_rfft):
+    """From the modes back to the field: the inverse transforms of `_solve_field`."""
     if rfft_axis is not None:
         u = jnp.fft.irfft(u, n=n_rfft, axis=rfft_axis)
     for axis, ax in enumerate(axes):
@@ -303,6 +318,42 @@ def solve(rx, rz, c, params, grid, dense=None, split=True):
     `dense`: True / False: every constant direction by its dense eigenbasis / its fast
     transform; None: dense up to `DENSE_MAX` points, fast beyond (the faster one, measured)."""
     (ax_vx, ax_vz), h = _axes(params, grid, dense, split), (grid.dx, grid.dz)
-    vx = _solve_field(rx, c, params.mu, 0.0, ax_vx, h)
-    vz = _solve_field(rz, c, params.mu, 1.0 / params.tau, ax_vz, h)
+    (vx,) = _solve_field(rx, c, params.mu, 0.0, ax_vx, h)
+    (vz,) = _solve_field(rz, c, params.mu, 1.0 / params.tau, ax_vz, h)
     return vx, vz
+
+
+def solve_chain(rx, rz, c, weights, params, grid, dense=None, split=True):
+    """The leading stages of a DIRK that see no explicit part, all with the same diagonal c:
+
+        Y_0 = (I - c L)^{-1} r,    Y_i = (I - c L)^{-1} (r + sum_{j<i} weights[i][j] c L Y_j),
+
+    each a function of r alone: per mode (I - c L = d), c L = 1 - d and Y_i = m_i r with
+    m_0 = 1/d, m_i = (1 + sum_j weights[i][j] (1 - d) m_j) / d. So one forward transform of r
+    serves every stage (one inverse each), where `solve` would transform each stage's input again.
+    Walls with a traced slip (tridiagonal directions) take the stages one `solve` after another.
+    Returns [(vx_i, vz_i)] for i = 0 .. len(weights) - 1 (weights[0] is empty)."""
+    (ax_vx, ax_vz), h = _axes(params, grid, dense, split), (grid.dx, grid.dz)
+    if any(ax[0] == "tri" for ax in ax_vx + ax_vz):
+        stages, cly = [], []
+        for w in weights:
+            ry, rzz = rx, rz
+            for wj, (lx, lz) in zip(w, cly):
+                ry, rzz = ry + wj * lx, rzz + wj * lz
+            vx, vz = solve(ry, rzz, c, params, grid, dense, split)
+            stages.append((vx, vz))
+            cly.append((vx - ry, vz - rzz))  # c L Y = Y - R
+        return stages
+
+    def multipliers(d):
+        inv, ms = 1.0 / d, []
+        for w in weights:
+            m = 1.0
+            for wj, mj in zip(w, ms):
+                m = m + wj * (1.0 - d) * mj
+            ms.append(m * inv)
+        return ms
+
+    vxs = _solve_field(rx, c, params.mu, 0.0, ax_vx, h, multipliers)
+    vzs = _solve_field(rz, c, params.mu, 1.0 / params.tau, ax_vz, h, multipliers)
+    return list(zip(vxs, vzs))

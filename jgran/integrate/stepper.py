@@ -286,6 +286,15 @@ def _stiffly_accurate(tab: IMEXTableau) -> bool:
     return tab.b[-1] == 0.0 and tuple(tab.a[-1]) == tuple(tab.b[:-1]) and tuple(tab.a_hat[-1]) == tuple(tab.b_hat)
 
 
+def _implicit_prefix(tab: IMEXTableau) -> int:
+    """How many leading stages see no explicit part and share stage 0's (nonzero) diagonal weight: their
+    stages are functions of y alone, solved from one transform (`jgran.core.implicit.solve_chain`)."""
+    k = 0
+    while (k < len(tab.c) and tab.a_hat[k][k] == tab.a_hat[0][0] != 0.0 and not any(tab.a[k])):
+        k += 1
+    return k
+
+
 def _apart(f):
     """f as an XLA computation of its own: the branch of a conditional whose predicate is always true
     (hidden from the compiler behind an optimization barrier, so it is never folded away).
@@ -325,6 +334,10 @@ def imex_step(n, t, y, h, tableau, params, grid):
     tmap = jax.tree_util.tree_map
     es, ls = [], []  # explicit parts (pytrees like y), implicit parts (lvx, lvz)
     y_stage = y
+    chain, k = None, _implicit_prefix(tab)
+    if k > 1:  # e.g. imex-ssp3's stages 0 and 1: one forward transform for both
+        weights = [[tab.a_hat[i][j] / tab.a_hat[i][i] for j in range(i)] for i in range(k)]
+        chain = implicit.solve_chain(state_of(y).vx, state_of(y).vz, h * tab.a_hat[0][0], weights, params, grid)
     for i in range(len(tab.c)):
         r = _axpy(y, h, es, tab.a[i][:len(es)])
         st = state_of(r)
@@ -336,7 +349,7 @@ def imex_step(n, t, y, h, tableau, params, grid):
         if tab.a_hat[i][i] != 0.0:
             cii = h * tab.a_hat[i][i]
             rx, rz = vx, vz
-            vx, vz = implicit.solve(rx, rz, cii, params, grid)
+            vx, vz = chain[i] if chain is not None and i < k else implicit.solve(rx, rz, cii, params, grid)
             # L Y from the solve itself, (I - c L) Y = R: no second pass over the stencils. Its rounding,
             # eps |Y| / c, enters the step only times h a_ij, so the step stays exact to rounding.
             lv = ((vx - rx) / cii, (vz - rz) / cii)
