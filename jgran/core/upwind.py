@@ -49,6 +49,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from ..core import elementary
 from ..core.boundaries import plate_lid_factors, side_factors
 from ..core.grid import Grid
 from ..core.linear import with_linear
@@ -131,6 +132,15 @@ def _pad_normal(v, axis: int, periodic: bool = False):
     if axis == 0:
         return p.at[:1].set(-v[:1]).at[-1:].set(-v[-1:])
     return p.at[:, :1].set(-v[:, :1]).at[:, -1:].set(-v[:, -1:])
+
+
+def _materialised(a):
+    """`a` as a buffer of its own: a one-row zero pad (x) with that row written, which XLA's CPU backend runs in
+    place on a materialised copy. The stencils then read `a` at their shifts instead of each re-evaluating the
+    fused expression that makes it (a bare `a`, or an optimisation barrier, which XLA's CPU pipeline drops, would be
+    fused into every reader)."""
+    p = jnp.pad(a, [(1, 0)] + [(0, 0)] * (a.ndim - 1))
+    return p.at[:1].set(a[:1])[1:]
 
 
 def van_leer(a, b):
@@ -242,10 +252,10 @@ def continuity(fx, fz, grid: Grid):
 def log_density(rho):
     """ln rho, with rho floored at the smallest normal number (a cell emptied to underflow).
 
-    XLA's own log, not `jgran.core.elementary.log`: this one is its own kernel, read by several
-    stencils, and the polynomial would be fused into each of them and re-evaluated at every
-    shifted access (the step 1.1-1.35x slower, `python -m benchmarks step`)."""
-    return jnp.log(jnp.maximum(rho, jnp.finfo(rho.dtype).tiny))
+    The vectorised polynomial `jgran.core.elementary.log` (XLA's float64 log is a scalar call), in a buffer of its
+    own (`_materialised`): several stencils read it at shifted points, and fused into each of them it would be
+    re-evaluated at every access."""
+    return _materialised(elementary.log(jnp.maximum(rho, jnp.finfo(rho.dtype).tiny)))
 
 
 def _capped(dl, h, v_star, params: Params):
