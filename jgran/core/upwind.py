@@ -216,32 +216,47 @@ def face_fluxes(state: State, grid: Grid, dt=None):
     Upwind MUSCL face densities; with `dt` (the integrator's step) the outflow of
     each cell limited so that an Euler step of dt keeps rho > 0 (module docstring).
     """
+    fx, fz = wall_face_fluxes(state, grid, dt)
+    return (fx if grid.periodic else fx[1:-1]), fz[:, 1:-1]
+
+
+def wall_face_fluxes(state: State, grid: Grid, dt=None):
+    """`face_fluxes` on every face, the walls' zero fluxes included: shapes (nx + 1, nz) (periodic: (nx, nz))
+    and (nx, nz + 1).
+
+    The limiter scales the padded fluxes that the outflow was summed from, so the fluxes are padded once
+    (a pad is a full copy) and the continuity equation reads them as they are."""
     rho = state.rho
     lx, rx = _muscl_faces(rho, 0, grid.periodic)
     lz, rz = _muscl_faces(rho, 1, False)
     fx = state.vx * jnp.where(state.vx >= 0, lx, rx)
     fz = state.vz * jnp.where(state.vz >= 0, lz, rz)
-    if dt is None:
-        return fx, fz
     fx_all = fx if grid.periodic else with_wall_faces(fx, 0)
     fz_all = with_wall_faces(fz, 1)
+    if dt is None:
+        return fx_all, fz_all
     theta = _outflow_scale(rho, fx_all, fz_all, grid, dt)
-    theta_x_right = _roll(theta, -1, 0) if grid.periodic else theta[1:]
-    theta_x_left = theta if grid.periodic else theta[:-1]
-    fx = fx * jnp.where(fx >= 0, theta_x_left, theta_x_right)
-    fz = fz * jnp.where(fz >= 0, theta[:, :-1], theta[:, 1:])
-    return fx, fz
+    # each face takes its donor cell's factor; a wall face (flux 0) either neighbour's: its own cell's, repeated
+    if grid.periodic:
+        theta_x_left, theta_x_right = theta, _roll(theta, -1, 0)
+    else:
+        theta_x_left, theta_x_right = jnp.concatenate([theta[:1], theta]), jnp.concatenate([theta, theta[-1:]])
+    theta_z_left = jnp.concatenate([theta[:, :1], theta], axis=1)
+    theta_z_right = jnp.concatenate([theta, theta[:, -1:]], axis=1)
+    fx_all = fx_all * jnp.where(fx_all >= 0, theta_x_left, theta_x_right)
+    fz_all = fz_all * jnp.where(fz_all >= 0, theta_z_left, theta_z_right)
+    return fx_all, fz_all
 
 
 def continuity(fx, fz, grid: Grid):
     """-div(rho v) at cell centres from the stored face fluxes (walls carry no flux)."""
-    fz = with_wall_faces(fz, 1)
-    if grid.periodic:
-        dfx = fx - _roll(fx, 1, 0)
-    else:
-        fx = with_wall_faces(fx, 0)
-        dfx = fx[1:] - fx[:-1]
-    return -dfx * (1.0 / grid.dx) - (fz[:, 1:] - fz[:, :-1]) * (1.0 / grid.dz)
+    return wall_continuity(fx if grid.periodic else with_wall_faces(fx, 0), with_wall_faces(fz, 1), grid)
+
+
+def wall_continuity(fx_all, fz_all, grid: Grid):
+    """`continuity` from the fluxes on every face (`wall_face_fluxes`)."""
+    dfx = (fx_all - _roll(fx_all, 1, 0)) if grid.periodic else (fx_all[1:] - fx_all[:-1])
+    return -dfx * (1.0 / grid.dx) - (fz_all[:, 1:] - fz_all[:, :-1]) * (1.0 / grid.dz)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -282,8 +297,7 @@ def nonlinear(t, state: State, params: Params, grid: Grid, dt=None) -> State:
     lnr = log_density(rho)
 
     # mass
-    fx, fz = face_fluxes(state, grid, dt)
-    drho = continuity(fx, fz, grid)
+    drho = wall_continuity(*wall_face_fluxes(state, grid, dt), grid)
 
     # V0 at the z-faces (geometric-mean density) and the largest speed a face can need
     v0_face = params.law(jnp.exp(z_mean(lnr)))
