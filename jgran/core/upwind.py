@@ -235,14 +235,14 @@ def wall_face_fluxes(state: State, grid: Grid, dt=None):
     fz_all = with_wall_faces(fz, 1)
     if dt is None:
         return fx_all, fz_all
-    theta = _outflow_scale(rho, fx_all, fz_all, grid, dt)
-    # each face takes its donor cell's factor; a wall face (flux 0) either neighbour's: its own cell's, repeated
+    # each face takes its donor cell's factor; a wall face (flux 0) the ghost ring's 1
+    theta = jnp.pad(_outflow_scale(rho, fx_all, fz_all, grid, dt), [(1, 1), (1, 1)] + [(0, 0)] * (rho.ndim - 2),
+                    constant_values=1.0)
     if grid.periodic:
-        theta_x_left, theta_x_right = theta, _roll(theta, -1, 0)
+        theta_x_left, theta_x_right = theta[1:-1, 1:-1], _roll(theta[1:-1, 1:-1], -1, 0)
     else:
-        theta_x_left, theta_x_right = jnp.concatenate([theta[:1], theta]), jnp.concatenate([theta, theta[-1:]])
-    theta_z_left = jnp.concatenate([theta[:, :1], theta], axis=1)
-    theta_z_right = jnp.concatenate([theta, theta[:, -1:]], axis=1)
+        theta_x_left, theta_x_right = theta[:-1, 1:-1], theta[1:, 1:-1]
+    theta_z_left, theta_z_right = theta[1:-1, :-1], theta[1:-1, 1:]
     fx_all = fx_all * jnp.where(fx_all >= 0, theta_x_left, theta_x_right)
     fz_all = fz_all * jnp.where(fz_all >= 0, theta_z_left, theta_z_right)
     return fx_all, fz_all
