@@ -306,28 +306,28 @@ def nonlinear(t, state: State, params: Params, grid: Grid, dt=None) -> State:
     dlx = (_roll(lnr, -1, 0) - lnr) if per else (lnr[1:] - lnr[:-1])
     dlx = _capped(dlx, dx, v0_vacuum, params)
 
-    # velocities brought to the other component's faces, as the centred scheme does
-    vx_walls = with_wall_faces(vx, 0)
-    vz_walls = with_wall_faces(vz, 1)
-    vz_c = z_mean(vz_walls)  # vz at cell centres
+    # velocities brought to the other component's faces, as the centred scheme does; the zero wall faces
+    # read from the normal stencils' padded copies (`_pad_normal`: one copy of each field, not two)
+    vx_normal, vz_normal = _pad_normal(vx, 0, per), _pad_normal(vz, 1)
+    vz_c = z_mean(vz_normal[:, 1:-1])  # vz at cell centres
     if per:
         vz_on_x = 0.5 * (vz_c + _roll(vz_c, -1, 0))
         vx_on_z = z_mean(0.5 * (vx + _roll(vx, 1, 0)))
         vz_xside = _pad(vz, 0, "periodic")
     else:
         vz_on_x = x_mean(vz_c)
-        vx_on_z = z_mean(x_mean(vx_walls))
+        vx_on_z = z_mean(x_mean(vx_normal[1:-1]))
         vz_xside = _pad_wall(vz, 0, side_factors(grid, params))
     vx_zside = _pad_wall(vx, 1, plate_lid_factors(grid, params))
 
     dvx = (
-        -vx * upwind_difference(_pad_normal(vx, 0, per), vx, dx, 0)
+        -vx * upwind_difference(vx_normal, vx, dx, 0)
         - vz_on_x * upwind_difference(vx_zside, vz_on_x, dz, 1)
         - params.te * dlx * (1.0 / dx)
     )
     dvz = (
         -vx_on_z * upwind_difference(vz_xside, vx_on_z, dx, 0)
-        - vz * upwind_difference(_pad_normal(vz, 1), vz, dz, 1)
+        - vz * upwind_difference(vz_normal, vz, dz, 1)
         - params.te * dlz * (1.0 / dz)
         + v0_face * (params.forcing(t) / params.tau)
     )
