@@ -54,3 +54,20 @@ def test_rhs_equals_the_saved_reference(data):
                 np.testing.assert_allclose(np.asarray(getattr(d, k)), ref, rtol=0, atol=1e-14 * np.max(np.abs(ref)),
                                            err_msg=f"{name} {tag} {k}")
     assert not np.array_equal(data["noslip/lim/rho"], data["noslip/nolim/rho"])  # the limiter acted: it is checked
+
+
+def test_wall_faces_carry_no_flux_when_the_limiter_acts():
+    """The limited fluxes on every face (what the continuity equation reads): exactly zero on the walls, the
+    stored faces' fluxes (`face_fluxes`) inside, and the same divergence as `continuity` of those."""
+    from jgran.core.upwind import continuity, face_fluxes, wall_continuity, wall_face_fluxes
+
+    for name, g, p, s in cases():
+        fx_all, fz_all, fx, fz = jax.jit(lambda s, g=g: (*wall_face_fluxes(s, g, 0.5), *face_fluxes(s, g, 0.5)))(s)
+        assert np.all(np.asarray(fz_all)[:, [0, -1]] == 0), name
+        inner_x = fx_all if g.periodic else fx_all[1:-1]
+        if not g.periodic:
+            assert np.all(np.asarray(fx_all)[[0, -1]] == 0), name
+        np.testing.assert_array_equal(np.asarray(inner_x), np.asarray(fx), err_msg=name)
+        np.testing.assert_array_equal(np.asarray(fz_all[:, 1:-1]), np.asarray(fz), err_msg=name)
+        np.testing.assert_array_equal(np.asarray(wall_continuity(fx_all, fz_all, g)), np.asarray(continuity(fx, fz, g)),
+                                      err_msg=name)
