@@ -300,7 +300,8 @@ def nonlinear(t, state: State, params: Params, grid: Grid, dt=None) -> State:
     drho = wall_continuity(*wall_face_fluxes(state, grid, dt), grid)
 
     # V0 at the z-faces (geometric-mean density) and the largest speed a face can need
-    v0_face = params.law(jnp.exp(z_mean(lnr)))
+    root = jnp.sqrt(jnp.maximum(rho, jnp.finfo(rho.dtype).tiny))  # the geometric mean of two cells, never 0 x 0
+    v0_face = params.law(root[:, 1:] * root[:, :-1])
     v0_vacuum = jnp.abs(params.law(jnp.zeros_like(params.gamma)))
     dlz = _capped(lnr[:, 1:] - lnr[:, :-1], dz, jnp.maximum(jnp.abs(v0_face), v0_vacuum), params)
     dlx = (_roll(lnr, -1, 0) - lnr) if per else (lnr[1:] - lnr[:-1])
