@@ -235,7 +235,7 @@ def wall_face_fluxes(state: State, grid: Grid, dt=None):
     fz_all = with_wall_faces(fz, 1)
     if dt is None:
         return fx_all, fz_all
-    # each face takes its donor cell's factor; a wall face (flux 0) the ghost ring's 1
+    # each face takes its donor cell's factor; a wall face (flux 0) takes the ring of 1s around the cells
     theta = jnp.pad(_outflow_scale(rho, fx_all, fz_all, grid, dt), [(1, 1), (1, 1)] + [(0, 0)] * (rho.ndim - 2),
                     constant_values=1.0)
     if grid.periodic:
@@ -300,7 +300,9 @@ def nonlinear(t, state: State, params: Params, grid: Grid, dt=None) -> State:
     drho = wall_continuity(*wall_face_fluxes(state, grid, dt), grid)
 
     # V0 at the z-faces (geometric-mean density) and the largest speed a face can need
-    root = jnp.sqrt(jnp.maximum(rho, jnp.finfo(rho.dtype).tiny))  # the geometric mean of two cells, never 0 x 0
+    # rho_f = sqrt(rho_j) sqrt(rho_j+1): rho floored at the smallest normal, so rho_f never underflows to 0
+    # and its derivative stays finite (sqrt(rho_j rho_j+1) could)
+    root = jnp.sqrt(jnp.maximum(rho, jnp.finfo(rho.dtype).tiny))
     v0_face = params.law(root[:, 1:] * root[:, :-1])
     v0_vacuum = jnp.abs(params.law(jnp.zeros_like(params.gamma)))
     dlz = _capped(lnr[:, 1:] - lnr[:, :-1], dz, jnp.maximum(jnp.abs(v0_face), v0_vacuum), params)
