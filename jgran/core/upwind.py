@@ -196,6 +196,19 @@ def _muscl_faces(rho, axis: int, periodic: bool):
     return _take(up, slice(0, -1), axis), _take(down, slice(1, None), axis)
 
 
+def _donor_density(rho, v, axis: int):
+    """The MUSCL density that a face velocity `v` carries between wall-bounded cells along `axis`: the donor
+    cell's value, rho + s/2 from the cell before the face (v >= 0) or rho - s/2 from the one after, as
+    `_muscl_faces` gives them; the donor's two differences are chosen before its slope is formed (one slope per
+    face, not two)."""
+    n = rho.shape[axis]
+    d = jnp.diff(_pad(rho, axis, "even", n=1), axis=axis)  # d[j] = rho[j] - rho[j - 1], mirror ghosts: d = 0 at walls
+    dj = [_take(d, slice(j, n - 1 + j), axis) for j in range(3)]  # face i: d[i], d[i + 1], d[i + 2]
+    up = v >= 0
+    s = van_leer(jnp.where(up, dj[0], dj[1]), jnp.where(up, dj[1], dj[2]))
+    return jnp.where(up, _take(rho, slice(0, -1), axis) + 0.5 * s, _take(rho, slice(1, None), axis) - 0.5 * s)
+
+
 def _outflow_scale(rho, fx_all, fz_all, grid: Grid, dt):
     """Per cell, the factor theta in (0, 1] that caps its outflow in one Euler step of dt at (1 - EPS) rho."""
     pos, neg = (lambda f: jnp.maximum(f, 0.0)), (lambda f: jnp.maximum(-f, 0.0))
@@ -227,10 +240,12 @@ def wall_face_fluxes(state: State, grid: Grid, dt=None):
     The limiter scales the padded fluxes that the outflow was summed from, so the fluxes are padded once
     (a pad is a full copy) and the continuity equation reads them as they are."""
     rho = state.rho
-    lx, rx = _muscl_faces(rho, 0, grid.periodic)
-    lz, rz = _muscl_faces(rho, 1, False)
-    fx = state.vx * jnp.where(state.vx >= 0, lx, rx)
-    fz = state.vz * jnp.where(state.vz >= 0, lz, rz)
+    if grid.periodic:
+        lx, rx = _muscl_faces(rho, 0, True)
+        fx = state.vx * jnp.where(state.vx >= 0, lx, rx)
+    else:
+        fx = state.vx * _donor_density(rho, state.vx, 0)
+    fz = state.vz * _donor_density(rho, state.vz, 1)
     fx_all = fx if grid.periodic else with_wall_faces(fx, 0)
     fz_all = with_wall_faces(fz, 1)
     if dt is None:
