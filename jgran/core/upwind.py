@@ -49,6 +49,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from ..core import elementary
 from ..core.boundaries import plate_lid_factors, side_factors
 from ..core.grid import Grid
 from ..core.linear import with_linear
@@ -133,6 +134,15 @@ def _pad_normal(v, axis: int, periodic: bool = False):
     return p.at[:, :1].set(-v[:, :1]).at[:, -1:].set(-v[:, -1:])
 
 
+def _materialised(a):
+    """`a` as a buffer of its own: a one-row zero pad (x) with that row written, which XLA's CPU backend runs in
+    place on a materialised copy. The stencils then read `a` at their shifts instead of each re-evaluating the
+    fused expression that makes it (a bare `a`, or an optimisation barrier, which XLA's CPU pipeline drops, would be
+    fused into every reader)."""
+    p = jnp.pad(a, [(1, 0)] + [(0, 0)] * (a.ndim - 1))
+    return p.at[:1].set(a[:1])[1:]
+
+
 def van_leer(a, b):
     """The van Leer (harmonic-mean) slope of two one-sided differences: 2ab/(a + b) if ab > 0, else 0.
 
@@ -186,6 +196,19 @@ def _muscl_faces(rho, axis: int, periodic: bool):
     return _take(up, slice(0, -1), axis), _take(down, slice(1, None), axis)
 
 
+def _donor_density(rho, v, axis: int):
+    """The MUSCL density that a face velocity `v` carries between wall-bounded cells along `axis`: the donor
+    cell's value, rho + s/2 from the cell before the face (v >= 0) or rho - s/2 from the one after, as
+    `_muscl_faces` gives them; the donor's two differences are chosen before its slope is formed (one slope per
+    face, not two)."""
+    n = rho.shape[axis]
+    d = jnp.diff(_pad(rho, axis, "even", n=1), axis=axis)  # d[j] = rho[j] - rho[j - 1], mirror ghosts: d = 0 at walls
+    dj = [_take(d, slice(j, n - 1 + j), axis) for j in range(3)]  # face i: d[i], d[i + 1], d[i + 2]
+    up = v >= 0
+    s = van_leer(jnp.where(up, dj[0], dj[1]), jnp.where(up, dj[1], dj[2]))
+    return jnp.where(up, _take(rho, slice(0, -1), axis) + 0.5 * s, _take(rho, slice(1, None), axis) - 0.5 * s)
+
+
 def _outflow_scale(rho, fx_all, fz_all, grid: Grid, dt):
     """Per cell, the factor theta in (0, 1] that caps its outflow in one Euler step of dt at (1 - EPS) rho."""
     pos, neg = (lambda f: jnp.maximum(f, 0.0)), (lambda f: jnp.maximum(-f, 0.0))
@@ -206,32 +229,49 @@ def face_fluxes(state: State, grid: Grid, dt=None):
     Upwind MUSCL face densities; with `dt` (the integrator's step) the outflow of
     each cell limited so that an Euler step of dt keeps rho > 0 (module docstring).
     """
+    fx, fz = wall_face_fluxes(state, grid, dt)
+    return (fx if grid.periodic else fx[1:-1]), fz[:, 1:-1]
+
+
+def wall_face_fluxes(state: State, grid: Grid, dt=None):
+    """`face_fluxes` on every face, the walls' zero fluxes included: shapes (nx + 1, nz) (periodic: (nx, nz))
+    and (nx, nz + 1).
+
+    The limiter scales the padded fluxes that the outflow was summed from, so the fluxes are padded once
+    (a pad is a full copy) and the continuity equation reads them as they are."""
     rho = state.rho
-    lx, rx = _muscl_faces(rho, 0, grid.periodic)
-    lz, rz = _muscl_faces(rho, 1, False)
-    fx = state.vx * jnp.where(state.vx >= 0, lx, rx)
-    fz = state.vz * jnp.where(state.vz >= 0, lz, rz)
-    if dt is None:
-        return fx, fz
+    if grid.periodic:
+        lx, rx = _muscl_faces(rho, 0, True)
+        fx = state.vx * jnp.where(state.vx >= 0, lx, rx)
+    else:
+        fx = state.vx * _donor_density(rho, state.vx, 0)
+    fz = state.vz * _donor_density(rho, state.vz, 1)
     fx_all = fx if grid.periodic else with_wall_faces(fx, 0)
     fz_all = with_wall_faces(fz, 1)
-    theta = _outflow_scale(rho, fx_all, fz_all, grid, dt)
-    theta_x_right = _roll(theta, -1, 0) if grid.periodic else theta[1:]
-    theta_x_left = theta if grid.periodic else theta[:-1]
-    fx = fx * jnp.where(fx >= 0, theta_x_left, theta_x_right)
-    fz = fz * jnp.where(fz >= 0, theta[:, :-1], theta[:, 1:])
-    return fx, fz
+    if dt is None:
+        return fx_all, fz_all
+    # each face takes its donor cell's factor; a wall face (flux 0) takes the ring of 1s around the cells
+    theta = jnp.pad(_outflow_scale(rho, fx_all, fz_all, grid, dt), [(1, 1), (1, 1)] + [(0, 0)] * (rho.ndim - 2),
+                    constant_values=1.0)
+    if grid.periodic:
+        theta_x_left, theta_x_right = theta[1:-1, 1:-1], _roll(theta[1:-1, 1:-1], -1, 0)
+    else:
+        theta_x_left, theta_x_right = theta[:-1, 1:-1], theta[1:, 1:-1]
+    theta_z_left, theta_z_right = theta[1:-1, :-1], theta[1:-1, 1:]
+    fx_all = fx_all * jnp.where(fx_all >= 0, theta_x_left, theta_x_right)
+    fz_all = fz_all * jnp.where(fz_all >= 0, theta_z_left, theta_z_right)
+    return fx_all, fz_all
 
 
 def continuity(fx, fz, grid: Grid):
     """-div(rho v) at cell centres from the stored face fluxes (walls carry no flux)."""
-    fz = with_wall_faces(fz, 1)
-    if grid.periodic:
-        dfx = fx - _roll(fx, 1, 0)
-    else:
-        fx = with_wall_faces(fx, 0)
-        dfx = fx[1:] - fx[:-1]
-    return -dfx * (1.0 / grid.dx) - (fz[:, 1:] - fz[:, :-1]) * (1.0 / grid.dz)
+    return wall_continuity(fx if grid.periodic else with_wall_faces(fx, 0), with_wall_faces(fz, 1), grid)
+
+
+def wall_continuity(fx_all, fz_all, grid: Grid):
+    """`continuity` from the fluxes on every face (`wall_face_fluxes`)."""
+    dfx = (fx_all - _roll(fx_all, 1, 0)) if grid.periodic else (fx_all[1:] - fx_all[:-1])
+    return -dfx * (1.0 / grid.dx) - (fz_all[:, 1:] - fz_all[:, :-1]) * (1.0 / grid.dz)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -242,10 +282,10 @@ def continuity(fx, fz, grid: Grid):
 def log_density(rho):
     """ln rho, with rho floored at the smallest normal number (a cell emptied to underflow).
 
-    XLA's own log, not `jgran.core.elementary.log`: this one is its own kernel, read by several
-    stencils, and the polynomial would be fused into each of them and re-evaluated at every
-    shifted access (the step 1.1-1.35x slower, `python -m benchmarks step`)."""
-    return jnp.log(jnp.maximum(rho, jnp.finfo(rho.dtype).tiny))
+    The vectorised polynomial `jgran.core.elementary.log` (XLA's float64 log is a scalar call), in a buffer of its
+    own (`_materialised`): several stencils read it at shifted points, and fused into each of them it would be
+    re-evaluated at every access."""
+    return _materialised(elementary.log(jnp.maximum(rho, jnp.finfo(rho.dtype).tiny)))
 
 
 def _capped(dl, h, v_star, params: Params):
@@ -272,38 +312,40 @@ def nonlinear(t, state: State, params: Params, grid: Grid, dt=None) -> State:
     lnr = log_density(rho)
 
     # mass
-    fx, fz = face_fluxes(state, grid, dt)
-    drho = continuity(fx, fz, grid)
+    drho = wall_continuity(*wall_face_fluxes(state, grid, dt), grid)
 
     # V0 at the z-faces (geometric-mean density) and the largest speed a face can need
-    v0_face = params.law(jnp.exp(z_mean(lnr)))
+    # rho_f = sqrt(rho_j) sqrt(rho_j+1): rho floored at the smallest normal, so rho_f never underflows to 0
+    # and its derivative stays finite (sqrt(rho_j rho_j+1) could)
+    root = jnp.sqrt(jnp.maximum(rho, jnp.finfo(rho.dtype).tiny))
+    v0_face = params.law(root[:, 1:] * root[:, :-1])
     v0_vacuum = jnp.abs(params.law(jnp.zeros_like(params.gamma)))
     dlz = _capped(lnr[:, 1:] - lnr[:, :-1], dz, jnp.maximum(jnp.abs(v0_face), v0_vacuum), params)
     dlx = (_roll(lnr, -1, 0) - lnr) if per else (lnr[1:] - lnr[:-1])
     dlx = _capped(dlx, dx, v0_vacuum, params)
 
-    # velocities brought to the other component's faces, as the centred scheme does
-    vx_walls = with_wall_faces(vx, 0)
-    vz_walls = with_wall_faces(vz, 1)
-    vz_c = z_mean(vz_walls)  # vz at cell centres
+    # velocities brought to the other component's faces, as the centred scheme does; the zero wall faces
+    # read from the normal stencils' padded copies (`_pad_normal`: one copy of each field, not two)
+    vx_normal, vz_normal = _pad_normal(vx, 0, per), _pad_normal(vz, 1)
+    vz_c = z_mean(vz_normal[:, 1:-1])  # vz at cell centres
     if per:
         vz_on_x = 0.5 * (vz_c + _roll(vz_c, -1, 0))
         vx_on_z = z_mean(0.5 * (vx + _roll(vx, 1, 0)))
         vz_xside = _pad(vz, 0, "periodic")
     else:
         vz_on_x = x_mean(vz_c)
-        vx_on_z = z_mean(x_mean(vx_walls))
+        vx_on_z = z_mean(x_mean(vx_normal[1:-1]))
         vz_xside = _pad_wall(vz, 0, side_factors(grid, params))
     vx_zside = _pad_wall(vx, 1, plate_lid_factors(grid, params))
 
     dvx = (
-        -vx * upwind_difference(_pad_normal(vx, 0, per), vx, dx, 0)
+        -vx * upwind_difference(vx_normal, vx, dx, 0)
         - vz_on_x * upwind_difference(vx_zside, vz_on_x, dz, 1)
         - params.te * dlx * (1.0 / dx)
     )
     dvz = (
         -vx_on_z * upwind_difference(vz_xside, vx_on_z, dx, 0)
-        - vz * upwind_difference(_pad_normal(vz, 1), vz, dz, 1)
+        - vz * upwind_difference(vz_normal, vz, dz, 1)
         - params.te * dlz * (1.0 / dz)
         + v0_face * (params.forcing(t) / params.tau)
     )
