@@ -24,7 +24,7 @@ The peak: two cores × clock × FMA units × vector lanes × 2 flops (stated in 
 `/proc/cpuinfo`'s flags and clock).
 
 Part `robust`: per grid n (32, 64, 128; 65536 / n² members, Γ in 0.25-3.5, so every grid steps the same
-cell count), float64, `solve_batch` (lanes layout, one device, compile excluded): the upwind scheme with
+cell count), float64, `solve_batch` (its default layout: vmap below 16 members; one device, compile excluded): the upwind scheme with
 ssprk3 and the centred scheme with rk3 on the same step grid, timed in interleaved rounds, median per
 step, the ratio, and the XLA kernels of one right-hand side and of each solve's time-step loop body.
 
@@ -32,6 +32,11 @@ Part `before` (not in the default parts; `--before DIR`, a checkout of an earlie
 jgran (imported as a package of another name) and this one compiled in the same process, each
 scheme's default method, 64 × (32 / n)² members, timed in interleaved rounds: the speed-up as the
 median of each round's ratio, and how far the two give the same ρ after `--periods` periods.
+
+Part `lanes` (not in the default parts): per precision (a process each), grid (`--robust-grids`), scheme and
+member count (`--lanes-members`, Γ in 0.25-3.5, about 2e6 cell-steps a call), `solve_batch` with the members
+as the fastest axis (lanes) and with vmap, interleaved rounds: the median of the rounds' vmap / lanes time
+ratios (> 1: lanes faster), from which `jgran.integrate.solve.LANES_MIN_MEMBERS` is chosen.
 
 A full run writes benchmarks/results/step.json (one record per part).
 """
@@ -41,6 +46,7 @@ import argparse
 import json
 import os
 import re
+import subprocess
 import sys
 import time
 from collections import Counter
@@ -588,10 +594,66 @@ def before(a) -> dict:
     return {"before": os.path.abspath(a.before), "rows": rows}
 
 
+def lanes_worker(a) -> dict:
+    """Part `lanes` in this process's precision (`--lanes-worker PREC`)."""
+    import statistics
+
+    import jgran
+
+    jgran.set_precision(a.lanes_worker)
+    import jax
+    import jax.numpy as jnp
+
+    from jgran import Grid, Params, initial_state
+    from jgran.integrate.solve import SolverConfig, solve_batch
+
+    todo = []
+    for n in a.robust_grids:
+        for scheme in ("centred", "upwind"):
+            g = Grid(n, n, scheme=scheme)
+            s0 = initial_state(g, 0.35, noise=1e-2, seed=0)
+            for m in a.lanes_members:
+                p = Params(gamma=jnp.linspace(0.25, 3.5, m))
+                steps = max(4, int(2e6 / (n * n * m)))
+                cfg = SolverConfig(method=ROBUST_METHOD[scheme], periods=1, steps_per_period=steps, save_periods=(0, 1))
+                fs = {lay: jax.jit(lambda s, p, g=g, cfg=cfg, lay=lay: solve_batch(s, p, g, cfg, lanes=lay == "lanes"))
+                      for lay in ("lanes", "vmap")}
+                for f in fs.values():
+                    jax.block_until_ready(f(s0, p))
+                todo.append((dict(n=n, scheme=scheme, members=m, steps=steps), fs, (s0, p), {k: [] for k in fs}))
+    for _ in range(a.robust_repeats):
+        for _, fs, args, times in todo:
+            for k, f in fs.items():
+                t = time.perf_counter()
+                jax.block_until_ready(f(*args))
+                times[k].append(time.perf_counter() - t)
+    rows = []
+    for row, _, _, times in todo:
+        ratio = statistics.median(v / lane for v, lane in zip(times["vmap"], times["lanes"]))
+        rows.append(dict(row, precision=a.lanes_worker, vmap_over_lanes=ratio, lanes_s=times["lanes"], vmap_s=times["vmap"]))
+    return {"rows": rows}
+
+
+def lanes(a) -> dict:
+    """Part `lanes`: one process per precision (`lanes_worker`)."""
+    rows = []
+    for prec in a.precisions.split(","):
+        cmd = [sys.executable, "-m", "benchmarks", "step", "--lanes-worker", prec,
+               "--robust-grids", ",".join(map(str, a.robust_grids)), "--lanes-members", ",".join(map(str, a.lanes_members)),
+               "--robust-repeats", str(a.robust_repeats)]
+        out = subprocess.run(cmd, capture_output=True, text=True, check=True, env=_record.worker_env())
+        rows += json.loads([ln for ln in out.stdout.splitlines() if ln.startswith("RESULT ")][-1][7:])["rows"]
+    print("| precision | n | scheme | members | vmap / lanes time (> 1: lanes faster) |")
+    print("|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['precision']} | {r['n']}² | {r['scheme']} | {r['members']} | {r['vmap_over_lanes']:.2f} |")
+    return {"rows": rows}
+
+
 def main(argv=None):
     argv = list(sys.argv[1:] if argv is None else argv)
     ap = argparse.ArgumentParser(prog="python -m benchmarks step", description=__doc__.splitlines()[0])
-    ap.add_argument("--part", default="roofline,robust", help="roofline, robust, before (comma list)")
+    ap.add_argument("--part", default="roofline,robust", help="roofline, robust, before, lanes (comma list)")
     ap.add_argument("--quick", action="store_true", help="a small version (32^2, float64, one repeat, no profile); writes "
                                                          "only to a temporary folder")
     ap.add_argument("--grids", default="32,64,128,256")
@@ -606,11 +668,16 @@ def main(argv=None):
     ap.add_argument("--robust-repeats", type=int, default=7)
     ap.add_argument("--before", help="part before: a checkout of the jgran to compare with (its jgran/ folder is used)")
     ap.add_argument("--before-repeats", type=int, default=9)
+    ap.add_argument("--lanes-members", type=lambda s: [int(x) for x in s.split(",")], default=[2, 4, 8, 16, 32])
+    ap.add_argument("--lanes-worker", help=argparse.SUPPRESS)
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     ap.add_argument("--before-worker", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.worker:
         return roofline_worker(a)
+    if a.lanes_worker:
+        print("RESULT " + json.dumps(lanes_worker(a)))
+        return 0
     if a.before_worker:
         print("RESULT " + json.dumps(before_worker(json.loads(a.before_worker))))
         return 0
@@ -620,7 +687,7 @@ def main(argv=None):
         a.before_repeats = 3
     for part in a.part.split(","):
         load0 = _record.load_average()
-        numbers = {"roofline": roofline, "robust": robust, "before": before}[part](a)
+        numbers = {"roofline": roofline, "robust": robust, "before": before, "lanes": lanes}[part](a)
         _record.write("step", part, numbers, argv, quick=a.quick, load=[load0, _record.load_average()])
     return 0
 

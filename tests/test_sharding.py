@@ -63,7 +63,7 @@ BATCH_SCRIPT = textwrap.dedent(
     s0 = initial_state(grid, noise=1e-2, seed=2)
     cfg = SolverConfig(method="rk3", periods=2, steps_per_period=26, save_periods=(0, 1, 2), probe=(3, 4), probe_per_period=8)
     out = {}
-    for label, params, lanes in (("lanes", Params(gamma=jnp.linspace(0.5, 3.0, 6)), None),
+    for label, params, lanes in (("lanes", Params(gamma=jnp.linspace(0.5, 3.0, 6)), True),  # 3 a device: vmap by default
                                  ("vmap", Params(gamma=jnp.linspace(0.5, 3.0, 6), omega=jnp.linspace(0.9, 1.1, 6)), None),
                                  ("odd batch", Params(gamma=jnp.linspace(0.5, 3.0, 5)), None)):
         a = solve_batch(s0, params, grid, cfg, lanes=lanes, devices=jax.local_devices())

@@ -227,12 +227,31 @@ def test_shared_leaves_makes_uniform_member_leaves_scalars():
 
 
 def test_lanes_layout_equals_vmap_layout(gamma_sweep, monkeypatch):
-    """A shared omega runs the members as the fastest array axis (one clock); the vmap layout (each member
-    on its own clock, as before issue 34) gives the same numbers: bitwise for the centred scheme here."""
-    import jgran.apps.sweep.run as sweep_run
+    """A shared omega can run the members as the fastest array axis (one clock; by default from
+    LANES_MIN_MEMBERS members on, so these 3 run in vmap); forced into lanes they give the same numbers."""
+    import equinox as eqx
+    import jax
 
-    monkeypatch.setattr(sweep_run, "shared_leaves", lambda p: p)  # every leaf per member: vmap
-    v = sweep(GRID, Params(), GAMMAS, **KW)
+    import jgran.integrate.solve as solve_mod
+
+    assert len(GAMMAS) < solve_mod.LANES_MIN_MEMBERS  # gamma_sweep ran in vmap
+    layouts, real = [], solve_mod.solve
+
+    def spy(state0, *a, **k):  # the member axis trailing the fields (lanes) or vmapped away
+        layouts.append("lanes" if state0.rho.ndim == 3 else "vmap")
+        return real(state0, *a, **k)
+
+    monkeypatch.setattr(solve_mod, "solve", spy)
+    monkeypatch.setattr(solve_mod, "LANES_MIN_MEMBERS", 1)  # lanes from one member on
+    eqx.clear_caches()  # the layout is chosen while tracing: trace the segment again
+    jax.clear_caches()
+    try:
+        v = sweep(GRID, Params(), GAMMAS, **KW)
+    finally:
+        monkeypatch.undo()
+        eqx.clear_caches()
+        jax.clear_caches()
+    assert layouts and set(layouts) == {"lanes"}, layouts
     for name in ("amplitude", "psi", "rho_mean", "history"):
         np.testing.assert_allclose(getattr(gamma_sweep, name), getattr(v, name), rtol=1e-13, atol=1e-18)
     np.testing.assert_allclose(gamma_sweep.final_state.rho, v.final_state.rho, rtol=1e-13)

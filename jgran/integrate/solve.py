@@ -38,6 +38,11 @@ SAFETY = 0.9
 # limit alone gives 2 at omega = 15, which does not sample sin(wt)). `choose_steps_per_period`
 # applies it for the upwind scheme; `planned_steps` (run, sweep) for every scheme.
 MIN_STEPS_PER_PERIOD = 16
+#: The least members that `solve_members` runs as the fastest array axis ("lanes") by default. With
+#: fewer, XLA's CPU code leaves the short member loop scalar and vmap is 1.5-3x faster (float64 and
+#: float32, both schemes, 32^2-128^2, 2-8 members); from 16 on lanes is as fast or faster (up to 2.4x).
+#: `python -m benchmarks step --part lanes` measures it.
+LANES_MIN_MEMBERS = 16
 
 
 def default_method(grid: Grid) -> str:
@@ -366,13 +371,14 @@ def solve_members(state0: State, params, grid, config, t0=0.0, lanes: bool | Non
     """`solve` of every member, on this device: vmap, or the members as the fastest array axis (lanes).
 
     `t0` may be one time or one per member (vmap only). lanes=None: lanes where they apply
-    (a shared omega, fixed steps, a shared t0), about 1.3x faster on the CPU, the same
-    numbers to rounding.
+    (a shared omega, fixed steps, a shared t0) and pay (`LANES_MIN_MEMBERS` members or more on
+    this device), the same numbers to rounding.
     """
     p_axes, s_axes = batch_axes(params), batch_axes(state0)
     t_axis = 0 if jnp.ndim(t0) > 0 else None
     if lanes is None:
-        lanes = np.ndim(params.omega) == 0 and config.steps_per_period > 0 and t_axis is None
+        lanes = (np.ndim(params.omega) == 0 and config.steps_per_period > 0 and t_axis is None
+                 and batch_size(params, state0) >= LANES_MIN_MEMBERS)
     if not lanes:
         fn = eqx.filter_vmap(lambda s, p, t: solve(s, p, grid, config, t), in_axes=(s_axes, p_axes, t_axis))
         return fn(state0, params, t0)
@@ -405,9 +411,10 @@ def solve_batch(state0: State, params: Params, grid: Grid, config: SolverConfig,
 
     Two layouts, the same numbers (to rounding): `lanes=True` carries the batch
     as the innermost (fastest) array axis and lets the right-hand side
-    broadcast over it (about 1.3x faster on the CPU); it needs one clock for
-    all members, so it is used when w is shared. Otherwise `jax.vmap`
-    (`solve_members`).
+    broadcast over it (up to 2.4x faster on the CPU from 16 members on); it needs
+    one clock for all members, so by default it is used when w is shared and
+    there are at least `LANES_MIN_MEMBERS` members on a device. Otherwise
+    `jax.vmap` (`solve_members`; 1.5-3x faster than lanes for 2-8 members).
 
     `devices` (e.g. `jax.local_devices()`; default None: the default device
     only): the members are split over as many of them as divide the batch
