@@ -3,8 +3,9 @@
 On the CPU, XLA's float64 `log` is a call to a scalar routine, and a fused loop that holds it is not
 vectorised (its exp is: no such function is needed for it). The law's power exp(beta log u) made
 the centred float64 step's largest kernel; with the log below that step is 1.19x faster at 32^2
-(`python -m benchmarks step`). Use it where the log sits in a kernel with other work; a log that is
-its own kernel, read by several stencils, is better left to XLA (`jgran.core.upwind.log_density`).
+(`python -m benchmarks step`). Use it where the log sits in a kernel with other work, or in a buffer of
+its own where several stencils read it (`jgran.core.upwind.log_density`): fused into each reader, it
+would be evaluated again at every shifted access.
 
 It is fdlibm's `__ieee754_log`, with the reduction to [sqrt(1/2), sqrt(2)) by integer arithmetic on
 the bits (as musl's log does), written with jnp
