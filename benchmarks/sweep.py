@@ -173,7 +173,7 @@ def main(argv=None) -> int:
     ap.add_argument("--periods", type=int, default=200)
     ap.add_argument("--variants", default="lib-1dev,lib-2dev,cli-2dev,cli-1dev")
     ap.add_argument("--precisions", default="float64,float32")
-    ap.add_argument("--label", default="")
+    ap.add_argument("--label", default="", help="the record's part is fresh-processes-LABEL (default: fresh-processes)")
     ap.add_argument("--before", default=None, help="a copy of jgran before the change: variants old-<N>dev run its CLI")
     ap.add_argument("--worker", nargs=2, metavar=("DEVICES", "PREC"))
     ap.add_argument("--vmap", action="store_true", help=argparse.SUPPRESS)
@@ -231,7 +231,8 @@ def main(argv=None) -> int:
            "work": {"members": a.members, "periods": a.periods, "grid": "32x32", "method": "rk3", "steps_per_period": 26},
            "rounds": a.rounds, "runs": runs, "summary": summary}
     print(json.dumps(summary, indent=1))
-    _record.write("sweep", "fresh-processes", out, argv, quick=a.quick, load=[load0, _record.load_average()])
+    part = "fresh-processes" + (f"-{a.label}" if a.label else "")  # a label keeps its own record
+    _record.write("sweep", part, out, argv, quick=a.quick, load=[load0, _record.load_average()])
     return 0
 
 
