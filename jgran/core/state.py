@@ -90,22 +90,16 @@ def initial_state(grid: Grid, mean_density=0.35, noise=1e-3, seed=0) -> State:
     v = concrete(noise)
     if v is not None and np.any(v >= 1):
         raise ValueError(f"noise = {np.max(v):g}: must be below 1 (rho = mean_density (1 + noise N(0, 1)) must stay positive)")
-    xi = initial_noise(grid.nx, grid.nz, seed)
+    # concrete numbers on the host (the same IEEE operations, without a small device program each); traced
+    # ones (a vmapped sweep's fill) in jnp
+    xp = np if concrete(mean_density) is not None and v is not None else jnp
     dtype = jax.dtypes.canonicalize_dtype(float)  # the working precision
-    if concrete(mean_density) is not None and concrete(noise) is not None:
-        # on the host: the same IEEE operations in the same dtype as below, without a device program each
-        md = np.asarray(mean_density, dtype=dtype)
-        rho = md * (1.0 + np.asarray(noise, dtype=dtype) * xi.astype(dtype))
-        zeros = np.zeros(grid.shapes["vx"], dtype), np.zeros(grid.shapes["vz"], dtype)
-        return State(rho=jax.device_put(rho), vx=jax.device_put(zeros[0]), vz=jax.device_put(zeros[1]))  # jnp.asarray compiles one per shape
-    mean_density = jnp.asarray(mean_density, dtype=float)
-    rho = mean_density * (1.0 + noise * jnp.asarray(xi, dtype=mean_density.dtype))
-    zeros = jnp.zeros_like(mean_density)
-    return State(
-        rho=rho,
-        vx=jnp.broadcast_to(zeros, grid.shapes["vx"]),
-        vz=jnp.broadcast_to(zeros, grid.shapes["vz"]),
-    )
+    xi = initial_noise(grid.nx, grid.nz, seed).astype(dtype)
+    rho = xp.asarray(mean_density, dtype=dtype) * (1.0 + xp.asarray(noise, dtype=dtype) * xi)
+    fields = (rho, xp.zeros(grid.shapes["vx"], dtype), xp.zeros(grid.shapes["vz"], dtype))
+    if xp is np:
+        fields = jax.device_put(fields)  # (jnp.asarray of a NumPy array compiles a program per shape)
+    return State(*fields)
 
 
 def uniform_fixed_bed(grid: Grid, rho_c) -> State:

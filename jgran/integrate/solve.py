@@ -39,8 +39,9 @@ SAFETY = 0.9
 # applies it for the upwind scheme; `planned_steps` (run, sweep) for every scheme.
 MIN_STEPS_PER_PERIOD = 16
 #: The least members that `solve_members` runs as the fastest array axis ("lanes") by default. With
-#: fewer, XLA's CPU code leaves the short member loop scalar and vmap is 1.5-3x faster (float64 and
-#: float32, both schemes, 32^2-128^2, 2-8 members); from 16 on lanes is as fast or faster (up to 2.4x).
+#: fewer, XLA's CPU code leaves the short member loop scalar and vmap is 1.2-4x faster (float64 and
+#: float32, both schemes, 32^2-128^2, 2-8 members); from 16 on lanes is as fast or faster (up to 2.4x),
+#: but for the centred scheme at 128^2.
 #: `python -m benchmarks step --part lanes` measures it.
 LANES_MIN_MEMBERS = 16
 
@@ -414,7 +415,7 @@ def solve_batch(state0: State, params: Params, grid: Grid, config: SolverConfig,
     broadcast over it (up to 2.4x faster on the CPU from 16 members on); it needs
     one clock for all members, so by default it is used when w is shared and
     there are at least `LANES_MIN_MEMBERS` members on a device. Otherwise
-    `jax.vmap` (`solve_members`; 1.5-3x faster than lanes for 2-8 members).
+    `jax.vmap` (`solve_members`; 1.2-4x faster than lanes for 2-8 members).
 
     `devices` (e.g. `jax.local_devices()`; default None: the default device
     only): the members are split over as many of them as divide the batch

@@ -295,20 +295,19 @@ def _implicit_prefix(tab: IMEXTableau) -> int:
     return k
 
 
-def _apart(f):
-    """f as an XLA computation of its own: the branch of a conditional whose predicate is always true
-    (hidden from the compiler behind an optimization barrier, so it is never folded away).
+def _apart(n):
+    """The explicit part n(t, y) as an XLA computation of its own: the branch of a conditional whose
+    predicate is always true (hidden from the compiler behind an optimization barrier, so it is never
+    folded away); the other branch gives zeros shaped like y, as n's tendencies are.
 
     The stages of `imex_step` are unrolled, and XLA's CPU fusion then merges each explicit right-hand
     side into the stage sums and solves around it, recomputing its stencils in each (the same effect
     as `LoopedBosh3` avoids with a loop); kept apart, each is compiled as on its own. The numbers are
     the same to rounding (each fusion may round differently)."""
 
-    def g(*args):
+    def g(t, y):
         taken = jax.lax.optimization_barrier(jnp.asarray(True))
-        shapes = jax.eval_shape(f, *args)
-        return jax.lax.cond(taken, lambda a: f(*a),
-                            lambda a: jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes), args)
+        return jax.lax.cond(taken, n, lambda t, y: jax.tree_util.tree_map(jnp.zeros_like, y), t, y)
 
     return g
 
