@@ -5,7 +5,7 @@ of periodic orbits at p = 0 exactly, one with a symmetry-breaking pitchfork at p
 logistic map (period doubling at p = 3, period-2 branch known in closed form) and the delayed
 logistic map (Neimark-Sacker at p = 2, arg pi/3). The period maps are RK4 with fixed steps, whose
 fixed points are the ODE's equilibria exactly, so the answers are exact for the discrete maps too.
-Model B on an 8 x 8 box (dx = 4, 8 steps per period): the continued branch against direct
+Model B on an 8 x 8 box (dx = 4, 16 steps per period): the continued branch against direct
 Newton solves (floquet.find_periodic_state), and the command's branch file.
 """
 
@@ -172,7 +172,7 @@ def test_neimark_sacker_located():
 # ------------------------------------------------------------------------------------------------ model B, 8 x 8
 
 GRID = Grid(8, 8, dx=4.0)
-SPP = 8
+SPP = 16  # the command's floor: `jgran continue` below then reuses this fixture's compiled programs (36 s -> 5 s)
 
 
 @pytest.fixture(scope="module")
