@@ -2,6 +2,7 @@
 
 import functools
 
+import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -11,7 +12,8 @@ import pytest
 from jgran import CutoffLaw, Grid, LongTailLaw, Params, State, initial_state, uniform_fixed_bed
 from jgran import fixed_bed_profile
 from jgran.core.model import rhs
-from jgran.integrate.solve import SolverConfig, solve_jit, simulate, solve_batch
+from jgran.integrate.solve import Integrals, SolverConfig, model_term, solve_jit, simulate, solve_batch
+from jgran.integrate.stepper import SOLVERS
 
 
 def slope(h, err):
@@ -113,10 +115,24 @@ def smooth_start(g):
     return State(rho=jnp.asarray(rho), vx=jnp.zeros(g.shapes["vx"]), vz=jnp.zeros(g.shapes["vz"]))
 
 
-def final(method, spp, params=PAR, g=GT):
-    cfg = SolverConfig(method=method, periods=1, steps_per_period=spp, save_periods=(0, 1))
-    sol = solve_jit(smooth_start(g), params, g, cfg)
-    return jnp.concatenate([sol.state.rho[-1].ravel(), sol.state.vx[-1].ravel(), sol.state.vz[-1].ravel()])
+@functools.cache
+def _period_run(method, max_steps):
+    """One period of `method` from `smooth_start(GT)` with the step h an argument: one compile per method
+    and step cap, not one per step count (`solve` takes its steps per period as a static number)."""
+
+    def run(h, s0):
+        sol = diffrax.diffeqsolve(model_term(method), SOLVERS[method](), 0.0, PAR.period, h,
+                                  (s0, Integrals(s0.rho, s0.vx, s0.vz)), args=(PAR, GT, h),
+                                  stepsize_controller=diffrax.ConstantStepSize(), saveat=diffrax.SaveAt(t1=True),
+                                  max_steps=max_steps, throw=False)
+        s = sol.ys[0]
+        return jnp.concatenate([s.rho[-1].ravel(), s.vx[-1].ravel(), s.vz[-1].ravel()])
+
+    return jax.jit(run)
+
+
+def final(method, spp):
+    return _period_run(method, max(spp, 160))(jnp.asarray(float(PAR.period) / spp), smooth_start(GT))
 
 
 @pytest.mark.parametrize("method,order,spps", [("euler", 1, (40, 80, 160)), ("rk3", 3, (20, 40, 80))])
