@@ -1,5 +1,6 @@
 """Free-slip walls and the laterally periodic box (Fourier pseudo-spectral in x)."""
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -52,7 +53,7 @@ def test_spectral_convergence_in_x():
         rho_c, _ = fields_x(xc)
         _, vx_f = fields_x(xf)
         s = State(rho=jnp.asarray(np.repeat(rho_c[:, None], 4, 1)), vx=jnp.asarray(np.repeat(vx_f[:, None], 4, 1)), vz=jnp.zeros((n, 3)))
-        d = rhs(t, s, PAR, g)
+        d = eqx.filter_jit(rhs)(t, s, PAR, g)  # one program per grid: op by op it was 239 small compiles
         # exact: d rho/dt = -(rho vx)' at centres; d vx/dt = -vx vx' - T rho'/rho + mu vx'' at faces
         drx, vx, dvx, d2vx, rho = exact_x(xc, t)
         _, vxc, dvxc, _, _ = exact_x(xc, t)

@@ -105,7 +105,7 @@ def test_rest_state_kept_to_rounding(law, te):
     rho = discrete_profile(law, 1.0, te, 1.0, nz, 0.35)
     g = Grid(4, nz, scheme="upwind")
     s0 = State(rho=jnp.asarray(np.tile(rho, (4, 1))), vx=jnp.zeros(g.shapes["vx"]), vz=jnp.zeros(g.shapes["vz"]))
-    d = rhs(0.0, s0, Params(gamma=0.0, te=te, law=law), g)
+    d = eqx.filter_jit(rhs)(0.0, s0, Params(gamma=0.0, te=te, law=law), g)  # compiled, as a run evaluates it
     assert float(jnp.max(jnp.abs(d.rho))) == 0.0
     assert float(jnp.max(jnp.abs(d.vz))) < 1e-13 and float(jnp.max(jnp.abs(d.vx))) < 1e-13
     run = simulate(s0, Params(gamma=0.0, te=te, law=law), g, periods=10, save_every=10, average_periods=1)
