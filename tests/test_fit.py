@@ -92,6 +92,8 @@ def longtail_problem(run_files):
     return FitProblem(conds, ("alpha", "beta"))
 
 
+@pytest.mark.slow  # its own compile of the reverse pass (~15 s); the long-tail law's derivative through a solve is in the default
+# suite by tests/test_upwind.py::test_gradient_matches_finite_differences (d/d beta)
 def test_longtail_gradient_matches_finite_differences(longtail_problem):
     pr = longtail_problem
     u = pr.to_u({"alpha": 0.3, "beta": 0.8})
