@@ -16,8 +16,8 @@ Parts: main (jgran on one device and on one device per core, NumPy with the batc
 pypde (py-pde, a hand-written numba loop and its built-in operators; needs `pip install -r
 benchmarks/requirements.txt`, its numba compile alone takes a minute or more), batch (batch 1, 8, 64, 256
 on 32^2), grid (32^2 .. 256^2), dtype (float32 against float64), grad (one jax.grad w.r.t. Γ against one
-forward run), cli-bar (the command itself per step: a 12- less a 4-period `jgran sweep` of the 64 members at
-dt 0.05, against NumPy's and the numba loop's time per step). A full run writes benchmarks/results/peers.json (one record per part).
+forward run), cli-bar (the command itself per step: a 40- less a 4-period `jgran sweep` of the 64 members at
+dt 0.05 (about 12 s between the two process walls, so their noise stays small), against NumPy's and the numba loop's time per step). A full run writes benchmarks/results/peers.json (one record per part).
 
 Figures: cell-steps/s = cells x batch x steps / median wall time, compile excluded. Peak memory:
 `ru_maxrss` of the configuration's own process.
@@ -604,8 +604,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m benchmarks peers", description=__doc__.splitlines()[0])
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     ap.add_argument("--part", default="main,pypde,batch,grid,dtype,grad,cli-bar")
-    ap.add_argument("--bar-periods", type=lambda v: tuple(int(x) for x in v.split(",")), default=(4, 12),
-                    help="cli-bar: the short and the long sweep's periods (default 4,12)")
+    ap.add_argument("--bar-periods", type=lambda v: tuple(int(x) for x in v.split(",")), default=(4, 40),
+                    help="cli-bar: the short and the long sweep's periods (default 4,40)")
     ap.add_argument("--bar-dt", type=float, default=0.05, help="cli-bar: the fixed step (default 0.05)")
     ap.add_argument("--periods", type=int, default=10, help="periods per timed run of the main workload")
     ap.add_argument("--repeats", type=int, default=3)

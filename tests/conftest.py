@@ -19,6 +19,20 @@ def _run_cache_dir():
     return os.path.join(tempfile.gettempdir(), f"jgran-test-cache-{uid}")
 
 
+def _test_optimisation_level():
+    """XLA's CPU back end compiles the tests' programs at LLVM's -O0: the same HLO programs (XLA's own passes,
+    the fusions and the operations' order, are untouched), machine code that is cheaper to build. Compiling is
+    about half of this suite's time, and -O0 cut a compile-bound file (tests/test_upwind.py) by 15-25 %.
+    Set before JAX starts, and inherited by the subprocesses the tests start. JGRAN_TEST_XLA_OPT=default
+    compiles as a user's run does (the numbers agree to rounding)."""
+    if os.environ.get("JGRAN_TEST_XLA_OPT", "").lower() == "default":
+        return
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_backend_optimization_level" not in flags:
+        os.environ["XLA_FLAGS"] = (flags + " --xla_backend_optimization_level=0").strip()
+
+
+_test_optimisation_level()
 CACHE_DIR = _run_cache_dir()
 # the CLI called in-process (jgran.cli.main) finds this cache already set and keeps it; tests/test_cli_cache.py
 # runs the CLI in subprocesses with caches of their own
