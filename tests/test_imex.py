@@ -5,7 +5,6 @@ the robust scheme keeps rho > 0 with imex-ssp3."""
 
 import itertools
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -21,10 +20,10 @@ from jgran.core.model import nonlinear, rhs, z_mean
 from jgran.core.params import Params
 from jgran.core.state import State, initial_state
 from jgran.integrate.batch import batch_axes
-from jgran.integrate.solve import (Integrals, SolverConfig, model_term, planned_steps, simulate, solve_batch, solve_jit,
-                                   SOLVERS)
+from jgran.integrate.solve import (Integrals, SolverConfig, model_term, planned_steps, simulate, solve_batch, solve_jit)
 from jgran.integrate.stepper import IMEX_SOLVERS, IMEX_TABLEAUX, imex_step
 from jgran.integrate.timestep import stability_limit
+from step_helpers import final_state
 
 # every wall kind: (grid keywords, slip lengths)
 WALLS = {
@@ -161,18 +160,9 @@ def order_runs():
     the step is an argument), against rk3 at 2048 steps."""
     g, p = Grid(8, 8), Params()
     s0 = initial_state(g, 0.35, 0.05)
-    y0 = (s0, Integrals(s0.rho, s0.vx, s0.vz))
     span = 2.0
-
-    def run(method, h, max_steps):
-        sol = diffrax.diffeqsolve(model_term(method), SOLVERS[method](), 0.0, span, h, y0, args=(p, g, h),
-                                  stepsize_controller=diffrax.ConstantStepSize(), saveat=diffrax.SaveAt(t1=True),
-                                  max_steps=max_steps, throw=False)
-        return jax.tree_util.tree_map(lambda a: a[-1], sol.ys[0])
-
-    run = jax.jit(run, static_argnums=(0, 2))
-    ref = run("rk3", span / 2048, 2048)
-    out = {m: [run(m, jnp.asarray(span / n), 128) for n in (16, 32, 64, 128)] for m in IMEX_TABLEAUX}
+    ref = final_state("rk3", s0, p, g, span, jnp.asarray(span / 2048), 2048)
+    out = {m: [final_state(m, s0, p, g, span, jnp.asarray(span / n), 128) for n in (16, 32, 64, 128)] for m in IMEX_TABLEAUX}
     return s0, ref, out
 
 

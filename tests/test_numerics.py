@@ -2,7 +2,6 @@
 
 import functools
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -12,8 +11,8 @@ import pytest
 from jgran import CutoffLaw, Grid, LongTailLaw, Params, State, initial_state, uniform_fixed_bed
 from jgran import fixed_bed_profile
 from jgran.core.model import rhs
-from jgran.integrate.solve import Integrals, SolverConfig, model_term, solve_jit, simulate, solve_batch
-from jgran.integrate.stepper import SOLVERS
+from jgran.integrate.solve import SolverConfig, solve_jit, simulate, solve_batch
+from step_helpers import final_state
 
 
 def slope(h, err):
@@ -115,24 +114,10 @@ def smooth_start(g):
     return State(rho=jnp.asarray(rho), vx=jnp.zeros(g.shapes["vx"]), vz=jnp.zeros(g.shapes["vz"]))
 
 
-@functools.cache
-def _period_run(method, max_steps):
-    """One period of `method` from `smooth_start(GT)` with the step h an argument: one compile per method
-    and step cap, not one per step count (`solve` takes its steps per period as a static number)."""
-
-    def run(h, s0):
-        sol = diffrax.diffeqsolve(model_term(method), SOLVERS[method](), 0.0, PAR.period, h,
-                                  (s0, Integrals(s0.rho, s0.vx, s0.vz)), args=(PAR, GT, h),
-                                  stepsize_controller=diffrax.ConstantStepSize(), saveat=diffrax.SaveAt(t1=True),
-                                  max_steps=max_steps, throw=False)
-        s = sol.ys[0]
-        return jnp.concatenate([s.rho[-1].ravel(), s.vx[-1].ravel(), s.vz[-1].ravel()])
-
-    return jax.jit(run)
-
-
 def final(method, spp):
-    return _period_run(method, max(spp, 160))(jnp.asarray(float(PAR.period) / spp), smooth_start(GT))
+    """The state after one period of `method` at spp steps (`step_helpers.final_state`: the step an argument)."""
+    s = final_state(method, smooth_start(GT), PAR, GT, float(PAR.period), jnp.asarray(float(PAR.period) / spp), max(spp, 160))
+    return jnp.concatenate([s.rho.ravel(), s.vx.ravel(), s.vz.ravel()])
 
 
 @pytest.mark.parametrize("method,order,spps", [("euler", 1, (40, 80, 160)), ("rk3", 3, (20, 40, 80))])

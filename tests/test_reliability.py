@@ -100,28 +100,27 @@ def test_two_processes_give_bitwise_identical_outputs(runs):
     assert summary[0] == summary[1]
 
 
-# a small run, saved to the path in sys.argv[1]: in a subprocess compiled as users compile, and here
+# a small run, saved to {out}: in a subprocess compiled as users compile, and here
 _SMALL_RUN = """
-import sys
 import numpy as np
 from jgran import Grid, Params, initial_state
 from jgran.integrate.solve import simulate
 g = Grid(8, 8)
 s = simulate(initial_state(g, 0.35, 1e-2, 3), Params(gamma=2.5), g, periods=4, average_periods=2).final_state
-np.save(sys.argv[1], np.concatenate([np.asarray(a).ravel() for a in (s.rho, s.vx, s.vz)]))
+np.save({out!r}, np.concatenate([np.asarray(a).ravel() for a in (s.rho, s.vx, s.vz)]))
 """
 
 
-def test_the_suites_machine_code_gives_a_users_numbers_to_rounding(tmp_path, monkeypatch):
+def test_the_suites_machine_code_gives_a_users_numbers_to_rounding(tmp_path):
     """The suite compiles at LLVM's -O0 (tests/conftest.py), a user's run at XLA's default level: the same HLO
     programs, so the same numbers to rounding (not bitwise: multiply-adds may become FMAs)."""
     assert "xla_backend_optimization_level=0" in os.environ.get("XLA_FLAGS", "") or os.environ.get("JGRAN_TEST_XLA_OPT") == "default"
     flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split() if "xla_backend_optimization_level" not in f)
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     env = dict(os.environ, XLA_FLAGS=flags, JGRAN_CACHE_DIR="off", PYTHONPATH=os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]))
-    subprocess.run([sys.executable, "-c", _SMALL_RUN, str(tmp_path / "user.npy")], env=env, check=True, timeout=300, capture_output=True)
-    monkeypatch.setattr(sys, "argv", ["here", str(tmp_path / "suite.npy")])
-    exec(_SMALL_RUN, {})
+    subprocess.run([sys.executable, "-c", _SMALL_RUN.format(out=str(tmp_path / "user.npy"))], env=env, check=True, timeout=300,
+                   capture_output=True)
+    exec(_SMALL_RUN.format(out=str(tmp_path / "suite.npy")), {})
     suite, user = np.load(tmp_path / "suite.npy"), np.load(tmp_path / "user.npy")
     np.testing.assert_allclose(suite, user, rtol=0, atol=1e-14 * np.max(np.abs(user)))
 
